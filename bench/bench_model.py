@@ -2,7 +2,9 @@
 
 One thesis-like configuration (5 ms both sides, plant buffer 8, controller buffer
 1, -40 ppm drift, shifted-gamma delivery 150/200 us, 0.5 % delivery spikes of
-1-3 ms, 1 % loss each way).  Peers in the same run, on the same trace:
+1-3 ms, 1 % loss each way, process stalls on both hosts: the plant on 0.1 % of its
+ticks for 6-24 ms, catching up; the controller on 0.1 % for 6-12 ms, skipping).  Peers
+in the same run, on the same trace:
 
 * ``engine``  :func:`hiltime.model.run_engine` (numba) on all N rounds;
 * ``oracle``  :func:`hiltime.model.run_oracle` (SimPy) on the first ``--oracle-rounds``
@@ -26,7 +28,7 @@ import time
 import numpy as np
 
 from hiltime.model import ClockModel, ModelConfig, generate_trace, run_engine, run_oracle
-from hiltime.model.effects import DeliveryTail
+from hiltime.model.effects import DeliveryTail, Stall
 from hiltime.model.result import CTRL_COLUMNS, ROUND_COLUMNS
 
 TARGET_RPS = 5_000_000
@@ -39,7 +41,10 @@ def config() -> ModelConfig:
         clock=ClockModel(offset_ns=123_456_789, drift_ppm=-40.0), controller_phase_ns=1_300_000,
         delivery_fwd="gamma:min=150us,mean=200us,shape=2", delivery_rev="gamma:min=150us,mean=200us,shape=2",
         loss_fwd=0.01, loss_rev=0.01,
-        effects=(DeliveryTail(prob=0.005, extra="uniform:low=1ms,high=3ms"),),
+        effects=(DeliveryTail(prob=0.005, extra="uniform:low=1ms,high=3ms"),
+                 Stall(prob=0.001, length="uniform:low=6ms,high=24ms", host="plant", policy="catch-up",
+                       spacing="uniform:low=70us,high=160us"),
+                 Stall(prob=0.001, length="uniform:low=6ms,high=12ms", host="controller", policy="skip")),
     )
 
 

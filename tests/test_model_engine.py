@@ -23,6 +23,7 @@ from hiltime.model.effects import (
     ExecOverrun,
     ReadPolicy,
     Reordering,
+    Stall,
     TickJitter,
     WireLoss,
 )
@@ -213,7 +214,7 @@ def test_replay_of_hand_made_trace() -> None:
 def test_registry_has_every_named_effect() -> None:
     assert set(EFFECTS) == {
         "clock-drift", "clock-step", "drift-change", "buffer-depth", "delivery-tail", "wire-loss",
-        "exec-overrun", "tick-jitter", "read-policy", "reordering",
+        "exec-overrun", "tick-jitter", "read-policy", "reordering", "stall",
     }
 
 
@@ -341,3 +342,74 @@ def test_bad_clock_and_trace_raise_parameter_error() -> None:
                                 ctrl_tick_ns=[1], ctrl_send_ns=[2], rev_arrival_ns=[3], controller_times="true")
     with pytest.raises(ParameterError):
         ModelConfig.from_dict({"plant_period_ns": 5, "controller_period_ns": 5, "effects": [{"name": "gremlins"}]})
+
+
+# ----------------------------------------------------------------- stalls
+def test_stall_catch_up_runs_the_missed_ticks_back_to_back() -> None:
+    # plant stopped from tick 100's deadline for 23.7 ms: ticks 100-104 run on resume, 100 us apart
+    st = Stall(host="plant", policy="catch-up", spacing="const:100us", events=((100, 23_700_000),))
+    tr = generate_trace(cfg(effects=(st,)), 300, seed=1)
+    t = tr.plant_tick_ns
+    resume = 100 * 5 * TS // 5 + 23_700_000
+    assert t[100:105].tolist() == [resume + i * 100_000 for i in range(5)]
+    assert t[99] == 99 * 5 * TS // 5 and t[105] == 105 * 5 * TS // 5 and t[299] == 299 * 5 * TS // 5
+    res = run_engine(tr, cfg(plant_buffer=8, effects=(st,)))
+    # with room in the plant's buffer the replies that queued up during the stall are popped
+    # by the catch-up ticks; the burst of catch-up packets overflows the controller's
+    # one-slot buffer: rounds 101-104 are dropped there, every other round is answered
+    r = res.rounds
+    assert not res.controller_ticks["plant_dropped"].any()
+    assert np.flatnonzero(r["ctrl_dropped"]).tolist() == [101, 102, 103, 104]
+    assert r["applied"][:290].sum() == 290 - 4
+    assert r["T_r"][98] == 33_700_000  # waited for the plant to resume
+    # with one slot, the stale replies sent while the plant was stopped are dropped
+    one = run_engine(tr, cfg(effects=(st,)))
+    assert one.controller_ticks["plant_dropped"].sum() >= 3
+
+
+def test_stall_skip_drops_the_missed_ticks_and_the_run_gets_longer() -> None:
+    st = Stall(host="plant", policy="skip", events=((100, 23_700_000),))
+    c = cfg(effects=(st,))
+    tr = generate_trace(c, 300, seed=1)
+    t = tr.plant_tick_ns
+    assert len(t) == 300
+    assert t[100] == 100 * 5 * TS // 5 + 23_700_000
+    # ticks 101-104 of the grid are dropped: round 101 is the grid's tick 105
+    assert t[101] == 105 * 5 * TS // 5 and t[299] == 303 * 5 * TS // 5
+    # the controller still answers the last rounds
+    assert tr.ctrl_tick_ns[-1] > t[-1] + 2 * 5 * TS // 5
+    res = run_engine(tr, c.replace(plant_buffer=8))
+    assert res.rounds["applied"][:290].all()
+    assert_same_as_oracle(tr, c)
+
+
+def test_stall_on_the_controller_skip_and_catch_up() -> None:
+    base = generate_trace(cfg(), 400, seed=2)
+    for policy, n_missing in (("catch-up", 0), ("skip", 3)):
+        st = Stall(host="controller", policy=policy, events=((200, 17_500_000),))
+        c = cfg(effects=(st,))
+        tr = generate_trace(c, 400, seed=2)
+        assert tr.n_ctrl == base.n_ctrl - n_missing
+        assert tr.ctrl_tick_ns[200] == base.ctrl_tick_ns[200] + 17_500_000
+        assert np.array_equal(tr.plant_tick_ns, base.plant_tick_ns)
+        assert_same_as_oracle(tr, c)
+
+
+def test_random_stalls_follow_their_rate_and_length() -> None:
+    st = Stall(prob=0.01, length="uniform:low=6ms,high=12ms", host="plant", policy="catch-up", spacing="const:80us")
+    tr = generate_trace(cfg(effects=(st,)), 20_000, seed=5)
+    late = tr.plant_tick_ns - np.arange(20_000) * 5 * TS // 5
+    starts = np.flatnonzero((late > 0) & (np.concatenate([[0], late[:-1]]) == 0))
+    # ~200 stalls expected (a stall starting inside another merges with it)
+    assert 150 <= len(starts) <= 250
+    assert late.max() <= 12 * TS // 5
+    back_to_back = np.diff(tr.plant_tick_ns) == 80_000
+    assert back_to_back.sum() >= len(starts)  # 6-12 ms stalls miss at least one 5 ms tick
+
+
+def assert_same_as_oracle(tr, c) -> None:  # type: ignore[no-untyped-def]
+    e, o = run_engine(tr, c), run_oracle(tr, c)
+    for col in ROUND_COLUMNS:
+        assert np.array_equal(e.rounds[col], o.rounds[col]), col
+    for col in CTRL_COLUMNS:
+        assert np.array_equal(e.controller_ticks[col], o.controller_ticks[col]), col

@@ -21,7 +21,14 @@ from hiltime.model import (
     run_engine,
     run_oracle,
 )
-from hiltime.model.effects import DeliveryTail, ExecOverrun, ReadPolicy, Reordering, TickJitter
+from hiltime.model.effects import (
+    DeliveryTail,
+    ExecOverrun,
+    ReadPolicy,
+    Reordering,
+    Stall,
+    TickJitter,
+)
 from hiltime.model.result import CTRL_COLUMNS, ROUND_COLUMNS
 
 MS = 1_000_000
@@ -76,6 +83,12 @@ def configs(draw: st.DrawFn, fifo: bool = True) -> tuple[ModelConfig, int, int]:
     if draw(st.booleans()):
         effects.append(TickJitter(jitter=draw(distributions(tp // 10)),
                                   host=draw(st.sampled_from(["plant", "controller", "both"]))))
+    if draw(st.booleans()):  # process stalls, random and/or at given ticks, either policy
+        events = tuple((draw(st.integers(0, n)), draw(st.integers(0, 6 * tp))) for _ in range(draw(st.integers(0, 3))))
+        effects.append(Stall(prob=draw(st.sampled_from([0.0, 0.01, 0.1])), length=draw(distributions(2 * tp)),
+                             host=draw(st.sampled_from(["plant", "controller", "both"])),
+                             policy=draw(st.sampled_from(["catch-up", "skip"])),
+                             spacing=draw(distributions(tp // 20)), events=events))
     if not fifo:
         if draw(st.booleans()):
             effects.append(Reordering(direction=draw(st.sampled_from(["fwd", "rev", "both"]))))

@@ -308,6 +308,116 @@ class Reordering(Effect):
             draft.fifo_rev = False
 
 
+# ----------------------------------------------------------------- stalls
+STALL_POLICIES = ("catch-up", "skip")
+
+
+def stall_ticks(ticks: npt.NDArray[np.int64], starts: npt.NDArray[np.int64], lengths: npt.NDArray[np.int64],
+                policy: str, spacing: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """Tick times of a process that is stopped during ``[starts[e], starts[e] + lengths[e])``.
+
+    A tick due while the process is stopped runs when it resumes.  ``"catch-up"``: every
+    missed tick runs, back to back (``spacing[i]`` after the previous tick: the loop's own
+    work), until the ticks are back on their deadlines; ``"skip"``: the first missed tick
+    runs at the resume, the others are dropped.  Whatever the policy, a tick starts at least
+    ``spacing[i]`` after the previous one, so the result is strictly increasing.
+
+    Examples
+    --------
+    >>> t = np.arange(6, dtype=np.int64) * 5000
+    >>> sp = np.full(6, 100, np.int64)
+    >>> stall_ticks(t, np.array([5000]), np.array([12000]), "catch-up", sp).tolist()
+    [0, 17000, 17100, 17200, 20000, 25000]
+    >>> stall_ticks(t, np.array([5000]), np.array([12000]), "skip", sp).tolist()
+    [0, 17000, 20000, 25000]
+    """
+    t = np.asarray(ticks, dtype=np.int64)
+    if t.size == 0 or len(starts) == 0:
+        return t.copy()
+    o = np.argsort(starts, kind="stable")
+    s = np.asarray(starts, dtype=np.int64)[o]
+    e = s + np.maximum(np.asarray(lengths, dtype=np.int64)[o], 0)
+    # merge overlapping stalls: a window ends at the latest end so far
+    e = np.maximum.accumulate(e)
+    new_win = np.concatenate([[True], s[1:] >= e[:-1]])
+    ws = s[new_win]
+    we = e[np.concatenate([np.flatnonzero(new_win)[1:] - 1, [len(e) - 1]])]
+    idx = np.searchsorted(ws, t, side="right") - 1
+    inside = (idx >= 0) & (t < we[np.maximum(idx, 0)])
+    moved = np.where(inside, we[np.maximum(idx, 0)], t)
+    sp = np.asarray(spacing, dtype=np.int64)
+    if policy == "skip":
+        first = inside & np.concatenate([[True], (idx[1:] != idx[:-1]) | ~inside[:-1]])
+        keep = ~inside | first
+        moved, sp = moved[keep], sp[keep]
+    # a tick starts no earlier than spacing after the previous one (vectorised running max)
+    cs = np.cumsum(np.maximum(sp, 1))
+    return np.asarray(np.maximum.accumulate(moved - cs) + cs, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class Stall(Effect):
+    """The process on ``host`` is stopped now and then (preempted, a busy host), so its
+    ticks run late; after a stall it catches up (``policy="catch-up"``: the missed ticks
+    run back to back, ``spacing`` apart — a loop on absolute deadlines) or skips
+    (``"skip"``: the first missed tick runs at the resume, the rest are dropped).
+
+    Stalls are drawn at random — each tick starts one with probability ``prob``, lasting
+    ``length`` — and/or given as ``events``: ``(tick_index, length_ns)``, a stall that
+    starts at that tick's due time (the host's tick grid, before any skip).  A skipping
+    plant still makes ``n_rounds`` rounds: its run gets longer.
+    """
+
+    name: ClassVar[str] = "stall"
+    stage: ClassVar[str | None] = "ticks"
+    prob: float = 0.0
+    length: Distribution = Distribution.constant(0)
+    host: str = "plant"
+    policy: str = "catch-up"
+    spacing: Distribution = Distribution.constant(100_000)
+    events: tuple[tuple[int, int], ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "length", as_distribution(self.length))
+        object.__setattr__(self, "spacing", as_distribution(self.spacing))
+        object.__setattr__(self, "events", tuple(sorted((int(i), int(n)) for i, n in self.events)))
+
+    def validate(self, config: ModelConfig) -> None:
+        _check_prob(self.name, self.prob)
+        _host_mask(self.host)
+        if self.policy not in STALL_POLICIES:
+            raise ParameterError(f"effect stall: policy must be one of {', '.join(STALL_POLICIES)}, got {self.policy!r}")
+        for i, n in self.events:
+            if i < 0 or n < 0:
+                raise ParameterError(f"effect stall: event ({i}, {n}): tick index and length must be >= 0")
+
+    def _apply(self, t: npt.NDArray[np.int64], period: int, want: int, seed: int) -> npt.NDArray[np.int64]:
+        """Stalled ticks; with ``want`` > 0 the grid is extended until ``want`` ticks survive."""
+        size = len(t)
+        while True:
+            rng = np.random.default_rng(seed)  # the same draws on every attempt (prefix-stable)
+            grid = t if size == len(t) else np.concatenate(
+                [t, t[-1] + period * np.arange(1, size - len(t) + 1, dtype=np.int64)])
+            hit = np.flatnonzero(rng.random(size) < self.prob) if self.prob > 0 else np.empty(0, np.int64)
+            lens = self.length.sample(rng, hit.size) if hit.size else np.empty(0, np.int64)
+            ev = [(i, n) for i, n in self.events if i < size]
+            idx = np.concatenate([hit, np.array([i for i, _ in ev], dtype=np.int64)]).astype(np.int64)
+            lens = np.concatenate([lens, np.array([n for _, n in ev], dtype=np.int64)]).astype(np.int64)
+            out = stall_ticks(grid, grid[idx], lens, self.policy, self.spacing.sample(rng, size))
+            if want <= 0 or len(out) >= want or period <= 0:
+                return out[:want] if want > 0 else out
+            size += (want - len(out)) + 16
+
+    def apply_trace(self, draft: TraceDraft, rng: np.random.Generator, config: ModelConfig) -> None:
+        on_p, on_c = _host_mask(self.host)
+        if on_p:
+            draft.plant_tick_ns = self._apply(draft.plant_tick_ns, int(config.plant_period_ns), draft.n_rounds,
+                                              int(rng.integers(2**63)))
+        if on_c:
+            draft.ctrl_tick_ns = self._apply(draft.ctrl_tick_ns, int(config.controller_period_ns), 0,
+                                             int(rng.integers(2**63)))
+
+
 # ----------------------------------------------------------------- core-only
 @dataclass(frozen=True)
 class BufferDepth(Effect):
@@ -367,6 +477,7 @@ EFFECTS: dict[str, type[Effect]] = {
         TickJitter,
         ReadPolicy,
         Reordering,
+        Stall,
     )
 }
 

@@ -175,45 +175,52 @@ def generate_trace(config: ModelConfig, n_rounds: int, seed: int) -> Trace:
     n = int(n_rounds)
     comps = config.components()
     by_stage = {s: [(i, c) for i, c in enumerate(comps) if c.stage == s] for s in STAGES}
-    draft = TraceDraft(n_rounds=n, clock=ClockModel(offset_ns=config.clock.offset_ns))
-
-    def run(stage: str) -> None:
-        for i, c in by_stage[stage]:
-            c.apply_trace(draft, _rng(seed, c.name, i), config)
-
-    run("clock")
-    clock = draft.clock
-    # ticks
     tp, tc = int(config.plant_period_ns), int(config.controller_period_ns)
-    draft.plant_tick_ns = np.arange(n, dtype=np.int64) * tp
     bounded = [d.max_ns() for d in (config.delivery_fwd, config.delivery_rev, config.exec_plant)]
     extra = int(sum(b for b in bounded if np.isfinite(b)))
-    end_true = int(draft.plant_tick_ns[-1]) + MARGIN_PERIODS * max(tp, tc) + extra
     phase = int(config.controller_phase_ns)
-    osc0 = int(clock.oscillator(np.array([phase]))[0])
-    osc_end = int(clock.oscillator(np.array([max(end_true, phase)]))[0])
-    nc = max((osc_end - osc0) // tc + 1, 1)
-    ctrl = clock.oscillator_to_true(osc0 + np.arange(nc, dtype=np.int64) * tc)
-    ctrl[0] = phase
-    draft.ctrl_tick_ns = ctrl
-    run("ticks")
+    longer = 0  # a stalled plant that skips ticks runs longer: then the controller's ticks are redrawn
+
+    def run_on(stage: str, d: TraceDraft) -> None:
+        for i, c in by_stage[stage]:
+            c.apply_trace(d, _rng(seed, c.name, i), config)
+
+    for _ in range(16):
+        draft = TraceDraft(n_rounds=n, clock=ClockModel(offset_ns=config.clock.offset_ns))
+        run_on("clock", draft)
+        clock = draft.clock
+        # ticks
+        draft.plant_tick_ns = np.arange(n, dtype=np.int64) * tp
+        end_true = int(draft.plant_tick_ns[-1]) + MARGIN_PERIODS * max(tp, tc) + extra + longer
+        osc0 = int(clock.oscillator(np.array([phase]))[0])
+        osc_end = int(clock.oscillator(np.array([max(end_true, phase)]))[0])
+        nc = max((osc_end - osc0) // tc + 1, 1)
+        ctrl = clock.oscillator_to_true(osc0 + np.arange(nc, dtype=np.int64) * tc)
+        ctrl[0] = phase
+        draft.ctrl_tick_ns = ctrl
+        run_on("ticks", draft)
+        # the margin of MARGIN_PERIODS periods may shrink by one (tick jitter stays below half a period)
+        short = int(draft.plant_tick_ns[-1]) - (n - 1) * tp
+        if short <= longer + max(tp, tc):
+            break
+        longer = short + max(tp, tc)
     nc = len(draft.ctrl_tick_ns)
     # exec
     draft.plant_exec_ns = config.exec_plant.sample(_rng(seed, "exec-plant"), n)
     draft.ctrl_exec_ns = config.exec_controller.sample(_rng(seed, "exec-controller"), nc)
-    run("exec")
+    run_on("exec", draft)
     # delivery (>= 1 ns: nothing arrives at the instant it is sent)
     draft.fwd_delay_ns = config.delivery_fwd.sample(_rng(seed, "delivery-fwd"), n)
     draft.rev_delay_ns = config.delivery_rev.sample(_rng(seed, "delivery-rev"), nc)
-    run("delivery")
+    run_on("delivery", draft)
     draft.fwd_delay_ns = np.maximum(draft.fwd_delay_ns, 1)
     draft.rev_delay_ns = np.maximum(draft.rev_delay_ns, 1)
     # loss
     draft.fwd_lost = np.zeros(n, dtype=np.bool_)
     draft.rev_lost = np.zeros(nc, dtype=np.bool_)
-    run("loss")
+    run_on("loss", draft)
     # wire
-    run("wire")
+    run_on("wire", draft)
     fsend = draft.plant_tick_ns + draft.plant_exec_ns
     fwd_arr = _fifo(fsend, draft.fwd_delay_ns) if draft.fifo_fwd else fsend + draft.fwd_delay_ns
     rsend = draft.ctrl_tick_ns + draft.ctrl_exec_ns
