@@ -58,3 +58,17 @@ def test_predict_command_and_report_section(tmp_path: Path, capsys: pytest.Captu
     assert "Control performance predicted from the measured latency" in html.read_text()
     assert main(["control", "predict", str(tmp_path), "--out", str(tmp_path / "x")]) == 2
     assert "trajectory" in capsys.readouterr().err
+
+
+def test_latencies_just_below_the_grid_are_read_at_its_end(prediction) -> None:  # type: ignore[no-untyped-def]
+    """T_r / T_s = 0.9997 is latency 1 with timing noise: predicted at 1 sample, with a note."""
+    p = prediction.to_pandas()
+    lat = p["latency_samples"].to_numpy()
+    below = lat < 1.0
+    assert below.sum() >= 3  # the bundled run has several (issue 8 §6: 7 of 20 were NaN)
+    assert p["predicted_rise_time_s"].notna().all() and p["predicted_overshoot_pct"].notna().all()
+    at1 = prediction.curve.predict(np.array([1.0]))
+    assert np.allclose(p["predicted_rise_time_s"][below], at1[0][0])
+    assert np.allclose(p["predicted_overshoot_pct"][below], at1[1][0])
+    assert any(f"{int(below.sum())} pulse(s) with a latency just outside the SIL grid" in n for n in prediction.notes)
+    assert prediction.summary()["notes"] == list(prediction.notes)

@@ -33,6 +33,7 @@ from .timeline.rounds import (
 )
 from .timeline.select import Direction, select_direction, wrap_bits
 from .units import ns_to_s
+from .warnlog import collect_warnings
 
 I64 = npt.NDArray[np.int64]
 Progress = Callable[[str], Any]
@@ -51,6 +52,9 @@ class Analysis:
     exec_ns: I64 | None
     sources: dict[str, str]
     notes: list[str] = field(default_factory=list)
+    #: Every :class:`~hiltime.errors.HiltimeWarning` raised while analysing (and while
+    #: validating / predicting for the same summary), once each: the JSON's ``warnings``.
+    warnings: list[str] = field(default_factory=list)
     #: Results of later stages added to the JSON summary (e.g. ``"control"``).
     extra_summary: dict[str, Any] = field(default_factory=dict)
 
@@ -82,6 +86,7 @@ class Analysis:
             "sources": dict(self.sources),
             "notes": list(self.notes) + list(self.timeline.notes),
             **self.extra_summary,
+            "warnings": list(self.warnings),
         }
 
     def _clock_summary(self) -> dict[str, Any]:
@@ -269,8 +274,29 @@ def analyze(
     Returns
     -------
     Analysis
-        With ``.to_pandas()`` (per round), ``.summary()`` (the JSON), the clock fit.
+        With ``.to_pandas()`` (per round), ``.summary()`` (the JSON), the clock fit, and
+        ``.warnings``: every HiltimeWarning raised meanwhile (also issued as warnings).
     """
+    caught: list[str] = []
+    with collect_warnings(caught):
+        a = _analyze(plant, controller, rig, scope, scope_format=scope_format, scope_semantics=scope_semantics,
+                     scope_channel=scope_channel, backend=backend, progress=progress)
+    a.warnings.extend(w for w in caught if w not in a.warnings)
+    return a
+
+
+def _analyze(
+    plant: str | Path | Any | None,
+    controller: str | Path | Any | None,
+    rig: str | Path | RigProfile,
+    scope: str | Path | None,
+    *,
+    scope_format: str | None,
+    scope_semantics: str,
+    scope_channel: str | None,
+    backend: str,
+    progress: Progress | None,
+) -> Analysis:
     profile = rig if isinstance(rig, RigProfile) else load_rig(rig)
     sources: dict[str, str] = {"rig": profile.source}
     notes: list[str] = []

@@ -60,6 +60,11 @@ def _format_warning(message: Warning | str, category: type[Warning], filename: s
     return f"hiltime: warning: {message}\n"
 
 
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: object = None, line: str | None = None) -> None:
+    print(_format_warning(message, category, filename, lineno, line), end="", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
     parser = build_parser()
@@ -75,6 +80,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("always", HiltimeWarning)
+            # print them ourselves: the one-line form on stderr, whoever called main()
+            warnings.showwarning = _show_warning
             return int(args.func(args) or 0)
     except HiltimeError as exc:
         print(f"hiltime: error: {exc}", file=sys.stderr)

@@ -50,3 +50,21 @@ def parse_duration_ns(text: str) -> int:
         return int(round(float(t) * NS_PER_S))
     except ValueError:
         raise ValueError(f"not a duration: {text!r}") from None
+
+
+def format_duration(ns: int | float | np.integer | np.floating, digits: int = 4) -> str:
+    """A duration in ns as text with a unit a reader can take in (ns, us, ms or s).
+
+    Examples
+    --------
+    >>> format_duration(250), format_duration(12_345), format_duration(4_900_000), format_duration(-2.5e9)
+    ('250 ns', '12.35 us', '4.9 ms', '-2.5 s')
+    """
+    v = float(ns)
+    if v != v:  # NaN
+        return "unknown"
+    a = abs(v)
+    for unit, scale in (("s", NS_PER_S), ("ms", NS_PER_MS), ("us", NS_PER_US)):
+        if a >= scale:
+            return f"{v / scale:.{digits}g} {unit}"
+    return f"{v:.{digits}g} ns"

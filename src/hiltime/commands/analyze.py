@@ -7,8 +7,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ..errors import InputFileError, ParameterError
+from ..errors import ParameterError
 from ..outdir import check_output_file
+from ..warnlog import collect_warnings
+from ._inputs import add_input_args, resolve_inputs
 
 #: Up to this many rounds, analyze also fits and validates the model unless told not to.
 VALIDATE_AUTO_MAX_ROUNDS = 100_000
@@ -36,11 +38,7 @@ def register(sub: Any) -> None:
         description=HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("inputs", nargs="+", metavar="DIR | PLANT CONTROLLER",
-                   help="a capture directory, or the plant's and the controller's capture (pcap/pcapng; '-' = missing)")
-    p.add_argument("--rig", metavar="RIG.toml", help="the rig profile (default: DIR/rig.toml)")
-    p.add_argument("--scope", metavar="CSV", help="oscilloscope/logic-analyzer CSV of the controller's GPIO (default: DIR/scope.csv if present)")
-    p.add_argument("--no-scope", action="store_true", help="ignore DIR/scope.csv")
+    add_input_args(p)
     p.add_argument("--scope-format", metavar="FMT", help="the scope CSV's format, when sniffing is not enough (see `hiltime scopeinfo --help`)")
     p.add_argument("--scope-semantics", choices=("level", "start-end"), default="level",
                    help="'level': the pin is high while the step executes (default); 'start-end': one pulse marks the start, the next the end")
@@ -61,41 +59,12 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _resolve(args: argparse.Namespace) -> tuple[Path | None, Path | None, Path, Path | None]:
-    from ..analysis import find_capture_dir
-
-    scope = Path(args.scope) if args.scope else None
-    if len(args.inputs) == 1:
-        d = Path(args.inputs[0])
-        if not d.exists():
-            raise InputFileError(f"{d}: no such file or directory")
-        if not d.is_dir():
-            raise ParameterError(f"{d}: give a capture directory, or both captures (PLANT CONTROLLER) with --rig")
-        found = find_capture_dir(d, require_rig=args.rig is None)
-        if args.rig is not None:
-            found["rig"] = Path(args.rig)
-        if scope is None and not args.no_scope:
-            scope = found["scope"]
-        rig = found["rig"]
-        assert rig is not None
-        return found["plant"], found["controller"], rig, scope
-    if len(args.inputs) != 2:
-        raise ParameterError("give a capture directory, or exactly two captures (PLANT CONTROLLER)")
-    if args.rig is None:
-        raise ParameterError("with two captures, give the rig profile with --rig RIG.toml")
-    plant = None if args.inputs[0] == "-" else Path(args.inputs[0])
-    ctrl = None if args.inputs[1] == "-" else Path(args.inputs[1])
-    for f in (plant, ctrl):
-        if f is not None and not f.exists():
-            raise InputFileError(f"{f}: no such file")
-    return plant, ctrl, Path(args.rig), scope
-
-
 def run(args: argparse.Namespace) -> int:
     from ..analysis import analyze, report_data
     from ..progress import Steps
 
-    plant, ctrl, rig, scope = _resolve(args)
+    inp = resolve_inputs(args)
+    plant, ctrl, rig, scope = inp.plant, inp.controller, inp.rig, inp.scope
     outputs = [o for o in (args.json, args.html, args.pdf, args.rounds_out) if o]
     for o in outputs:  # refuse before doing the work
         check_output_file(o, args.force)
@@ -106,26 +75,27 @@ def run(args: argparse.Namespace) -> int:
         a = analyze(plant, ctrl, rig, scope, scope_format=args.scope_format, scope_semantics=args.scope_semantics,
                     scope_channel=args.scope_channel, backend=args.backend, progress=steps.step)
         control = None
-        traj_dir = Path(args.inputs[0]) if len(args.inputs) == 1 else None
-        if traj_dir is not None and (traj_dir / "trajectory.parquet").exists():
-            from ..quad.predict import predict_control
-
-            steps.step("predicting control performance from the latency")
-            control = predict_control(traj_dir, a)
-            a.extra_summary["control"] = control.summary()
         validation = None
-        want_validation = args.validate if args.validate is not None else (
-            a.timeline.n_rounds <= VALIDATE_AUTO_MAX_ROUNDS and a.clock is not None
-            and plant is not None and ctrl is not None)
-        if want_validation:
-            from ..fitting import fit_model
-            from ..fitting.observe import measurement_from_analysis
-            from ..fitting.validate import validate
+        with collect_warnings(a.warnings):  # doubts of the later stages go into the same summary
+            traj_dir = inp.directory
+            if traj_dir is not None and (traj_dir / "trajectory.parquet").exists():
+                from ..quad.predict import predict_control
 
-            steps.step("fitting the latency model and validating it")
-            m = measurement_from_analysis(a, source=str(args.inputs[0]))
-            validation = validate(m, fit_model(m).config)
-            a.extra_summary["validation"] = validation.to_dict()
+                steps.step("predicting control performance from the latency")
+                control = predict_control(traj_dir, a)
+                a.extra_summary["control"] = control.summary()
+            want_validation = args.validate if args.validate is not None else (
+                a.timeline.n_rounds <= VALIDATE_AUTO_MAX_ROUNDS and a.clock is not None
+                and plant is not None and ctrl is not None)
+            if want_validation:
+                from ..fitting import fit_model
+                from ..fitting.observe import measurement_from_analysis
+                from ..fitting.validate import validate
+
+                steps.step("fitting the latency model and validating it")
+                m = measurement_from_analysis(a, source=inp.source)
+                validation = validate(m, fit_model(m).config)
+                a.extra_summary["validation"] = validation.to_dict()
         if args.json:
             a.write_json(args.json)
         if args.rounds_out:
@@ -188,6 +158,7 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"control           {ctl['pulses']} roll pulses predicted from their latency: mean abs error "
                      f"rise time {'unknown' if r is None else f'{r * 1e3:.2f} ms'}, "
                      f"overshoot {'unknown' if o is None else f'{o:.1f} %'}")
+        lines += [f"note: control: {n}" for n in ctl.get("notes", [])]
     for n in s.get("notes", []):
         lines.append(f"note: {n}")
     return "\n".join(lines)

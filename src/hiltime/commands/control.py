@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
 from ..outdir import prepare_output_dir
 from ..rig import load_rig
 from ..units import NS_PER_S, parse_duration_ns
+from ._inputs import Inputs, add_input_args, default_output, resolve_inputs
 
 SIL_FILES = ("sil.csv", "sil_responses.png", "sil_latency.png")
 
@@ -62,12 +64,15 @@ def register(subparsers: Any) -> None:
             "round-trip latency during each roll pulse (with the analyzer), read the SIL curve "
             "(rise time and overshoot against latency, as `hiltime control sil`) at that latency, "
             "and compare with the rise time and overshoot measured on the run's trajectory "
-            "(thesis Fig. 4.11, 4.12). Writes DIR/predict.csv, predict.json, "
-            "predict_responses.png and predict_vs_measured.png."
+            "(thesis Fig. 4.11, 4.12). Give the run directory (captures, rig.toml, trajectory.parquet), "
+            "or the two captures with --rig and --trajectory. Writes predict.csv, predict.json, "
+            "predict_responses.png and predict_vs_measured.png into --out (default: the current "
+            "directory; never into the run directory)."
         ),
     )
-    pred.add_argument("run", metavar="RUN_DIR", help="a quadcopter rig run (captures, rig.toml, trajectory.parquet)")
-    pred.add_argument("--out", metavar="DIR", help="output directory (default: RUN_DIR)")
+    add_input_args(pred, scope=False)
+    pred.add_argument("--trajectory", metavar="FILE", help="the run's trajectory.parquet (default: DIR/trajectory.parquet)")
+    pred.add_argument("--out", metavar="DIR", help="output directory (default: the current directory)")
     pred.add_argument("--latency", default="1..12", metavar="LIST", help="SIL latencies to sweep (default 1..12)")
     pred.add_argument("--force", action="store_true", help="overwrite existing output files")
     pred.set_defaults(func=run_predict_command)
@@ -132,21 +137,68 @@ PREDICT_FILES = ("predict.csv", "predict.json", "predict_responses.png", "predic
 def run_predict_command(args: argparse.Namespace) -> int:
     import json
 
+    from ..analysis import analyze
+    from ..errors import InputFileError
     from ..outdir import prepare_output_dir
     from ..quad.plots import plot_prediction
     from ..quad.predict import predict_control
     from ..quad.sil import parse_latencies
+    from ..warnlog import collect_warnings
 
-    out = prepare_output_dir(args.out or args.run, PREDICT_FILES, args.force)
+    if args.trajectory:
+        traj = Path(args.trajectory)
+    elif len(args.inputs) == 1:
+        traj = Path(args.inputs[0]) / "trajectory.parquet"
+    else:
+        raise ParameterError("with two captures, give the run's trajectory with --trajectory FILE")
+    if not traj.is_file():  # before the captures: a run without one is not a quadcopter run
+        raise InputFileError(f"{traj}: no such file (a quadcopter run of `hiltime rig run --mode quadcopter` has one)")
+    inp = resolve_inputs(args)
+    if args.out:
+        out_dir = Path(args.out)
+    else:
+        default_output(Inputs(inp.plant, inp.controller, inp.rig, None, traj.parent), PREDICT_FILES[0])
+        out_dir = Path(".")
     try:
         lats = tuple(parse_latencies(args.latency))
     except ValueError as exc:
         raise ParameterError(f"--latency: {exc}") from None
-    pred = predict_control(args.run, latencies=lats)
+    out = prepare_output_dir(out_dir, PREDICT_FILES, args.force)
+    caught: list[str] = []
+    with collect_warnings(caught):
+        a = analyze(inp.plant, inp.controller, inp.rig, None)
+        pred = predict_control(inp.directory, a, trajectory=traj, latencies=lats)
     pred.to_pandas().to_csv(out / "predict.csv", index=False)
-    (out / "predict.json").write_text(json.dumps(pred.summary(), indent=2) + "\n")
+    (out / "predict.json").write_text(json.dumps({**pred.summary(), "warnings": caught}, indent=2) + "\n")
     plot_prediction(pred, out / "predict_responses.png", out / "predict_vs_measured.png")
-    print(pred.to_pandas().to_string(index=False))
-    e = pred.errors()
-    print(f"mean abs error: rise time {e['mae_rise_time_s']}, overshoot {e['mae_overshoot_pct']} %")
+    print(format_prediction(pred))
+    for f in PREDICT_FILES:
+        print(f"wrote {out / f}")
     return 0
+
+
+def format_prediction(pred: Any) -> str:
+    """The per-pulse table and the mean errors, each quantity with its unit."""
+    df = pred.to_pandas()
+    table = df.rename(columns={
+        "start_ns": "start [s]",
+        "latency_samples": "latency [samples]",
+        "predicted_rise_time_s": "pred. rise [ms]",
+        "predicted_overshoot_pct": "pred. overshoot [%]",
+        "measured_rise_time_s": "meas. rise [ms]",
+        "measured_overshoot_pct": "meas. overshoot [%]",
+    })
+    t0 = int(pred.trajectory["t_ns"].iloc[0]) if len(pred.trajectory) else 0
+    table = table.rename(columns={"start [s]": "start [s into the run]"})
+    table["start [s into the run]"] = (df["start_ns"] - t0) / NS_PER_S
+    for c in ("pred. rise [ms]", "meas. rise [ms]"):
+        table[c] = table[c] * 1e3
+    keep = [c for c in table.columns if "[" in c]
+    lines = [table[keep].to_string(index=False, float_format=lambda v: f"{v:.3f}")]
+    e = pred.errors()
+    r, o = e["mae_rise_time_s"], e["mae_overshoot_pct"]
+    lines.append("mean abs error: rise time " + ("unknown" if r is None else f"{r * 1e3:.3f} ms")
+                 + ", overshoot " + ("unknown" if o is None else f"{o:.2f} percentage points"))
+    for n in getattr(pred, "notes", []):
+        lines.append(f"note: {n}")
+    return "\n".join(lines)

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
-from ..errors import InputFileError
 from ..outdir import check_output_file
+from ..warnlog import collect_warnings
+from ._inputs import add_input_args, measure, resolve_inputs
 
 HELP = """\
-Start from a base model, compare its simulation with the captures in DIR, and look
+Start from a base model, compare its simulation with the captures (a capture directory
+DIR, or PLANT CONTROLLER --rig RIG.toml [--scope CSV]), and look
 for the effects that explain the difference: try every effect of the catalog
 (clock-drift, clock-step, drift-change, buffer-depth, delivery-tail, wire-loss,
 exec-overrun, tick-jitter, read-policy, reordering), fit its parameters, keep the
@@ -30,7 +31,7 @@ a model file (JSON, e.g. from `hiltime fit`).
 def register(sub: Any) -> None:
     p = sub.add_parser("diagnose", help="name the effects the latency model misses (ledger)",
                        description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("dir", metavar="DIR", help="capture directory")
+    add_input_args(p)
     p.add_argument("--base", default="thesis", metavar="MODEL",
                    help="base model: thesis (default), no-drift, or a model file")
     p.add_argument("--json", metavar="FILE", help="write the ledger as JSON")
@@ -41,18 +42,19 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..fitting import diagnose, load_measurement, load_model
+    from ..fitting import diagnose, load_model
     from ..fitting.fit import BASES
 
-    d = Path(args.dir)
-    if not d.exists():
-        raise InputFileError(f"{d}: no such directory")
+    inp = resolve_inputs(args)
     if args.json:
         check_output_file(args.json, args.force)
     base: Any = args.base
     if base not in BASES:
         base = load_model(base)
-    led = diagnose(load_measurement(d), base=base, seed=args.seed)
+    caught: list[str] = []
+    with collect_warnings(caught):
+        led = diagnose(measure(inp, "diagnosis"), base=base, seed=args.seed)
+    led.warnings = caught
     if isinstance(base, str):
         led.base = base
     else:

@@ -9,14 +9,16 @@ from typing import Any
 from ..errors import InputFileError, ParameterError
 from ..outdir import prepare_output_dir
 from ..units import parse_duration_ns
+from ._inputs import add_input_args, measure, resolve_inputs
 
 HELP = """\
-With the model fitted to the captures in DIR (or --model FILE), predict how the
+With the model fitted to the captures (a capture directory DIR, or PLANT CONTROLLER
+--rig RIG.toml [--scope CSV]; or --model FILE), predict how the
 latency would change under the two remedies of thesis ch. 5: another receive-buffer
 size, or another sample time.  Prints current against predicted T_r (median, p99),
 mean queuing delays D_q1 / D_q2, buffer drops and empty reads (both simulated with
 the same seed), and with --out writes whatif.json and whatif.png.  When DIR holds a
-quadcopter run (trajectory.parquet), also the roll pulses' rise time and overshoot at
+quadcopter run (trajectory.parquet, or --trajectory FILE), also the roll pulses' rise time and overshoot at
 the current and the predicted median latency, read off the SIL curve (thesis Fig. 4.2).
 Durations take a unit (ns, us, ms, s); a bare number is seconds.
 """
@@ -25,7 +27,9 @@ Durations take a unit (ns, us, ms, s); a bare number is seconds.
 def register(sub: Any) -> None:
     p = sub.add_parser("whatif", help="predict latency under another buffer size or sample time",
                        description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("dir", metavar="DIR", help="capture directory")
+    add_input_args(p)
+    p.add_argument("--trajectory", metavar="FILE",
+                   help="the quadcopter run's trajectory.parquet (default: DIR/trajectory.parquet if present)")
     p.add_argument("--model", metavar="FILE", help="use this model file instead of fitting one")
     p.add_argument("--controller-buffer", type=int, metavar="L", help="controller receive-buffer capacity")
     p.add_argument("--plant-buffer", type=int, metavar="L", help="plant receive-buffer capacity")
@@ -52,12 +56,14 @@ def _dur(text: str | None, option: str) -> int | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..fitting import fit_model, load_measurement, load_model
+    from ..fitting import fit_model, load_model
     from ..fitting.whatif import predict_control_change, whatif
 
-    d = Path(args.dir)
-    if not d.exists():
-        raise InputFileError(f"{d}: no such directory")
+    inp = resolve_inputs(args)
+    traj = Path(args.trajectory) if args.trajectory else (
+        inp.directory / "trajectory.parquet" if inp.directory is not None else None)
+    if args.trajectory and not Path(args.trajectory).is_file():
+        raise InputFileError(f"{args.trajectory}: no such file (--trajectory)")
     changes = {
         "controller_buffer": args.controller_buffer,
         "plant_buffer": args.plant_buffer,
@@ -76,14 +82,14 @@ def run(args: argparse.Namespace) -> int:
         cfg = load_model(args.model)
         n = args.rounds
         if n is None:
-            n = load_measurement(d).n_rounds
+            n = measure(inp, "what-if").n_rounds
     else:
-        m = load_measurement(d)
+        m = measure(inp, "what-if")
         cfg = fit_model(m, seed=args.seed).config
         n = args.rounds or m.n_rounds
     w = whatif(cfg, n, args.seed, **changes)
-    if (d / "trajectory.parquet").exists():
-        w.control = predict_control_change(w, d / "trajectory.parquet", cfg.plant_period_ns, changes["plant_period_ns"])
+    if traj is not None and traj.exists():
+        w.control = predict_control_change(w, traj, cfg.plant_period_ns, changes["plant_period_ns"])
     if out is not None:
         w.write(out)
     if not args.quiet:

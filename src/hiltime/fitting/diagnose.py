@@ -106,6 +106,8 @@ class Ledger:
     config: ModelConfig
     terms_initial: dict[str, float] = field(default_factory=dict)
     terms_final: dict[str, float] = field(default_factory=dict)
+    #: HiltimeWarnings raised while analysing and diagnosing (``hiltime diagnose`` fills it).
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def named(self) -> list[str]:
@@ -122,6 +124,7 @@ class Ledger:
             "terms_initial": _top(self.terms_initial, 8),
             "terms_final": _top(self.terms_final, 8),
             "model": self.config.to_dict(),
+            "warnings": list(self.warnings),
         }
 
     def to_pandas(self) -> pd.DataFrame:

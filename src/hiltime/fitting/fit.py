@@ -284,6 +284,8 @@ class FittedModel:
     gap: float
     source: str = ""
     t0_ns: int = 0
+    #: HiltimeWarnings raised while analysing and fitting (``hiltime fit`` fills it).
+    warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -295,6 +297,7 @@ class FittedModel:
             "effects": self.effects,
             "empirical": self.empirical,
             "gap": self.gap,
+            "warnings": list(self.warnings),
         }
 
     def save(self, path: str | Path) -> Path:

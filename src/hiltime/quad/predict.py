@@ -30,6 +30,9 @@ from .reference import PulseReference
 from .sil import SilCurve, sil_curve
 
 RISE_WINDOW_NS = 300_000_000
+#: A pulse's latency this close outside the SIL grid (in samples) is read at the grid's end:
+#: the SIL latencies are whole samples, and T_r / T_s = 0.9997 is latency 1 with timing noise.
+CLAMP_SAMPLES = 0.5
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,8 @@ class ControlPrediction:
     curve: SilCurve
     sample_time_ns: int
     trajectory: pd.DataFrame
+    #: What the prediction had to assume (latencies read at the grid's end, ...).
+    notes: tuple[str, ...] = ()
 
     def to_pandas(self) -> pd.DataFrame:
         return self.pulses.copy()
@@ -63,6 +68,7 @@ class ControlPrediction:
             "pulses": int(len(self.pulses)),
             "latency_samples": [None if not np.isfinite(v) else float(v) for v in self.pulses["latency_samples"]],
             **self.errors(),
+            "notes": list(self.notes),
         }
 
 
@@ -83,9 +89,10 @@ def pulse_latencies(traj_t_ns: npt.NDArray[np.int64], reference: npt.NDArray[np.
 
 
 def predict_control(
-    run_dir: str | Path,
+    run_dir: str | Path | None,
     analysis: Any | None = None,
     *,
+    trajectory: str | Path | None = None,
     params: QuadParams | None = None,
     latencies: tuple[int, ...] = tuple(range(1, 13)),
     curve: SilCurve | None = None,
@@ -97,14 +104,18 @@ def predict_control(
     run_dir
         A quadcopter run of the rig (``hiltime rig run --mode quadcopter``): captures,
         ``rig.toml`` and ``trajectory.parquet``.
+        May be None when ``analysis`` and ``trajectory`` are given.
     analysis
         The run's :class:`hiltime.analysis.Analysis`, if already computed.
+    trajectory
+        The run's trajectory (default: ``run_dir/trajectory.parquet``).
     curve
         The SIL curve to read (default: :func:`sil_curve` at ``latencies``, same gains,
         the rig's sample time).
     """
-    d = Path(run_dir)
-    tpath = d / "trajectory.parquet"
+    if trajectory is None and run_dir is None:
+        raise InputFileError("no trajectory: give the run directory or the trajectory file")
+    tpath = Path(trajectory) if trajectory is not None else Path(run_dir or ".") / "trajectory.parquet"
     if not tpath.exists():
         raise InputFileError(f"{tpath}: no trajectory (a quadcopter run of `hiltime rig run --mode quadcopter` has one)")
     traj = pd.read_parquet(tpath)
@@ -114,7 +125,9 @@ def predict_control(
     if analysis is None:
         from ..analysis import analyze, find_capture_dir
 
-        f = find_capture_dir(d)
+        if run_dir is None:
+            raise AnalysisError(f"{tpath}: no analysis and no run directory to analyse")
+        f = find_capture_dir(run_dir)
         rig = f["rig"]
         assert rig is not None  # find_capture_dir raises without one
         analysis = analyze(f["plant"], f["controller"], rig, None)
@@ -131,7 +144,9 @@ def predict_control(
     if curve is None:
         reference = PulseReference.roll(amplitude=amp if amp > 0 else 0.1)
         curve = sil_curve(p, latencies, reference=reference, keep_runs=True)
-    rise, over = curve.predict(np.asarray(lat, dtype=np.float64))
+    lat_arr = np.asarray(lat, dtype=np.float64)
+    read_at, notes = _onto_grid(lat_arr, curve)
+    rise, over = curve.predict(read_at)
     pulses = pd.DataFrame({
         "start_ns": [m.start_ns for m in measured],
         "latency_samples": lat,
@@ -140,4 +155,30 @@ def predict_control(
         "measured_rise_time_s": [m.rise_time_s for m in measured],
         "measured_overshoot_pct": [m.overshoot_pct for m in measured],
     })
-    return ControlPrediction(pulses=pulses, curve=curve, sample_time_ns=ts, trajectory=traj)
+    return ControlPrediction(pulses=pulses, curve=curve, sample_time_ns=ts, trajectory=traj, notes=tuple(notes))
+
+
+def _onto_grid(lat: npt.NDArray[np.float64], curve: SilCurve) -> tuple[npt.NDArray[np.float64], list[str]]:
+    """The latencies at which to read the curve: those just outside its stable grid clamped to its end."""
+    ok = curve.stable & np.isfinite(curve.rise_time_s)
+    if not np.any(ok):
+        return lat, ["the SIL curve has no stable latency: no prediction"]
+    x = curve.latency_samples[ok].astype(np.float64)
+    lo, hi = float(x.min()), float(x.max())
+    out = lat.copy()
+    notes = []
+    below = np.isfinite(lat) & (lat < lo) & (lat >= lo - CLAMP_SAMPLES)
+    above = np.isfinite(lat) & (lat > hi) & (lat <= hi + CLAMP_SAMPLES)
+    out[below], out[above] = lo, hi
+    for mask, end in ((below, lo), (above, hi)):
+        if mask.any():
+            vals = ", ".join(f"{v:.4f}" for v in lat[mask][:5]) + (", ..." if mask.sum() > 5 else "")
+            notes.append(f"{int(mask.sum())} pulse(s) with a latency just outside the SIL grid "
+                         f"({lo:g}..{hi:g} samples): {vals} samples, read at {end:g} sample(s)")
+    far = np.isfinite(lat) & ((lat < lo - CLAMP_SAMPLES) | (lat > hi + CLAMP_SAMPLES))
+    if far.any():
+        notes.append(f"{int(far.sum())} pulse(s) with a latency outside the SIL grid ({lo:g}..{hi:g} samples) "
+                     f"by more than {CLAMP_SAMPLES:g} sample: not predicted (sweep more latencies with --latency)")
+    if (~np.isfinite(lat)).any():
+        notes.append(f"{int((~np.isfinite(lat)).sum())} pulse(s) without a measured round-trip time: not predicted")
+    return out, notes
