@@ -51,7 +51,7 @@ def test_without_hysteresis_noise_chatters() -> None:
     tr, rise, _ = noisy_square(0, sigma=0.3)
     e = find_edges(tr, hysteresis=1.2)
     assert e.rising_ns.size == rise.size and np.abs(e.rising_ns - rise).max() < 5 * DT
-    assert find_edges(tr, hysteresis=0.0).rising_ns.size > rise.size
+    assert find_edges(tr, hysteresis=0.0, min_glitch_ns=0).rising_ns.size > rise.size
 
 
 def test_explicit_threshold_and_hysteresis() -> None:
@@ -61,7 +61,7 @@ def test_explicit_threshold_and_hysteresis() -> None:
     e = find_edges(tr, threshold=1.0, hysteresis=0.5)  # switches at 1.25 / 0.75
     # rising: last crossing of 1.0 before reaching 1.25 is between samples 3 and 4 (0.9 -> 1.1)
     assert e.t_ns.tolist() == [35, 65] and e.level.tolist() == [1, 0]
-    assert find_edges(tr, threshold=1.0, hysteresis=0.0).t_ns.tolist() == [15, 25, 35, 65]
+    assert find_edges(tr, threshold=1.0, hysteresis=0.0, min_glitch_ns=0).t_ns.tolist() == [15, 25, 35, 65]
     with pytest.raises(ParameterError):
         find_edges(tr, hysteresis=-1.0)
 

@@ -255,6 +255,9 @@ def analyze(
     scope_format: str | None = None,
     scope_semantics: str = "level",
     scope_channel: str | None = None,
+    scope_threshold: float | None = None,
+    scope_hysteresis: float | None = None,
+    scope_min_glitch_ns: int | None = None,
     backend: str = "native",
     progress: Progress | None = None,
 ) -> Analysis:
@@ -270,6 +273,8 @@ def analyze(
         The rig profile (path or :class:`~hiltime.rig.RigProfile`).
     scope
         Optional oscilloscope / logic-analyzer CSV of the controller's GPIO.
+    scope_format, scope_semantics, scope_channel, scope_threshold, scope_hysteresis, scope_min_glitch_ns
+        How to read it (see :func:`hiltime.io.scope.extract_pulses`; None = sniffed / from the signal).
 
     Returns
     -------
@@ -364,7 +369,8 @@ def _analyze(
     exec_at_bo: tuple[I64, I64] | None = None
     if scope is not None:
         with _step(progress, "aligning the scope"):
-            alignment, exec_ns, exec_at_bo = _scope(scope, scope_format, scope_semantics, scope_channel, bo, fit, notes)
+            pulse_opts = {"threshold": scope_threshold, "hysteresis": scope_hysteresis, "min_glitch_ns": scope_min_glitch_ns}
+            alignment, exec_ns, exec_at_bo = _scope(scope, scope_format, scope_semantics, scope_channel, bo, fit, notes, pulse_opts)
             sources["scope"] = str(scope)
 
     with _step(progress, "building the per-round timeline"):
@@ -465,7 +471,7 @@ def _without_steps(local_ns: I64, fit: Any | None) -> I64:
 
 def _scope(
     scope: str | Path, fmt: str | None, semantics: str, channel: str | None, bo: Direction, fit: Any | None,
-    notes: list[str],
+    notes: list[str], pulse_opts: dict[str, Any] | None = None,
 ) -> tuple[Any | None, I64 | None, tuple[I64, I64] | None]:
     from .io.scope import align_pulses, extract_pulses, read_scope
 
@@ -473,7 +479,7 @@ def _scope(
     if not p.exists():
         raise InputFileError(f"{p}: no such file")
     trace = read_scope(p, format=fmt)
-    pulses = extract_pulses(trace, channel=channel, semantics=semantics)
+    pulses = extract_pulses(trace, channel=channel, semantics=semantics, **(pulse_opts or {}))
     widths = (np.asarray(pulses.end_ns) - np.asarray(pulses.start_ns)).astype(np.int64)
     if bo.empty:
         notes.append(f"{p.name}: no controller capture to align the scope with: T_e measured but not attached to rounds")

@@ -105,8 +105,10 @@ def default_output(inputs: Inputs, name: str, option: str = "--out") -> Path:
     return out
 
 
-def measure(inputs: Inputs, purpose: str) -> Any:
-    """Analyse the inputs and prepare them for fitting (:class:`hiltime.fitting.observe.Measurement`)."""
+def measure(inputs: Inputs, purpose: str, **scope: Any) -> Any:
+    """Analyse the inputs and prepare them for fitting (:class:`hiltime.fitting.observe.Measurement`).
+
+    ``scope`` holds :func:`hiltime.analysis.analyze`'s ``scope_*`` options (see ``_scope_options``)."""
     from ..analysis import analyze
     from ..errors import AnalysisError
     from ..fitting.observe import measurement_from_analysis
@@ -115,5 +117,5 @@ def measure(inputs: Inputs, purpose: str) -> Any:
     if missing:
         raise AnalysisError(f"{inputs.source}: {purpose} needs both captures (plant and controller); "
                             f"the {' and '.join(missing)} capture is missing")
-    a = analyze(inputs.plant, inputs.controller, inputs.rig, inputs.scope)
+    a = analyze(inputs.plant, inputs.controller, inputs.rig, inputs.scope, **scope)
     return measurement_from_analysis(a, source=inputs.source)

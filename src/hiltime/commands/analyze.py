@@ -11,6 +11,7 @@ from ..errors import ParameterError
 from ..outdir import check_output_file
 from ..warnlog import collect_warnings
 from ._inputs import add_input_args, resolve_inputs
+from ._scope_options import add_scope_options, analyze_scope_kwargs
 
 #: Up to this many rounds, analyze also fits and validates the model unless told not to.
 VALIDATE_AUTO_MAX_ROUNDS = 100_000
@@ -39,10 +40,7 @@ def register(sub: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_input_args(p)
-    p.add_argument("--scope-format", metavar="FMT", help="the scope CSV's format, when sniffing is not enough (see `hiltime scopeinfo --help`)")
-    p.add_argument("--scope-semantics", choices=("level", "start-end"), default="level",
-                   help="'level': the pin is high while the step executes (default); 'start-end': one pulse marks the start, the next the end")
-    p.add_argument("--scope-channel", metavar="NAME", help="the scope channel with the GPIO (default: the first)")
+    add_scope_options(p, analyze_names=True)
     p.add_argument("--backend", choices=("native", "scapy", "pyshark"), default="native", help="capture reader (default: native)")
     p.add_argument("--json", metavar="FILE", help="write the JSON summary (times in seconds, unknown = null)")
     p.add_argument("--html", metavar="FILE", help="write a self-contained HTML timing report")
@@ -65,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
 
     inp = resolve_inputs(args)
     plant, ctrl, rig, scope = inp.plant, inp.controller, inp.rig, inp.scope
+    scope_kw = analyze_scope_kwargs(args)
     outputs = [o for o in (args.json, args.html, args.pdf, args.rounds_out) if o]
     for o in outputs:  # refuse before doing the work
         check_output_file(o, args.force)
@@ -72,8 +71,7 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError(f"{args.rounds_out}: --rounds-out must end in .parquet or .csv")
     steps = Steps(total=4 + bool(args.html) + bool(args.pdf), quiet=args.quiet)
     with steps:
-        a = analyze(plant, ctrl, rig, scope, scope_format=args.scope_format, scope_semantics=args.scope_semantics,
-                    scope_channel=args.scope_channel, backend=args.backend, progress=steps.step)
+        a = analyze(plant, ctrl, rig, scope, **scope_kw, backend=args.backend, progress=steps.step)
         control = None
         validation = None
         with collect_warnings(a.warnings):  # doubts of the later stages go into the same summary

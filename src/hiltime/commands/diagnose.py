@@ -8,6 +8,7 @@ from typing import Any
 from ..outdir import check_output_file
 from ..warnlog import collect_warnings
 from ._inputs import add_input_args, measure, resolve_inputs
+from ._scope_options import add_scope_options, analyze_scope_kwargs
 
 HELP = """\
 Start from a base model, compare its simulation with the captures (a capture directory
@@ -36,6 +37,7 @@ def register(sub: Any) -> None:
                    help="base model: thesis (default), no-drift, or a model file")
     p.add_argument("--json", metavar="FILE", help="write the ledger as JSON")
     p.add_argument("--seed", type=int, default=1, metavar="K", help="seed of the model simulations (default: 1)")
+    add_scope_options(p, analyze_names=True)
     p.add_argument("--force", action="store_true", help="overwrite an existing JSON file")
     p.add_argument("--quiet", "-q", action="store_true", help="do not print the ledger")
     p.set_defaults(func=run)
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         base = load_model(base)
     caught: list[str] = []
     with collect_warnings(caught):
-        led = diagnose(measure(inp, "diagnosis"), base=base, seed=args.seed)
+        led = diagnose(measure(inp, "diagnosis", **analyze_scope_kwargs(args)), base=base, seed=args.seed)
     led.warnings = caught
     if isinstance(base, str):
         led.base = base

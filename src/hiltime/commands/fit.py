@@ -12,6 +12,7 @@ from ..outdir import check_output_file
 from ..units import format_duration
 from ..warnlog import collect_warnings
 from ._inputs import add_input_args, default_output, measure, resolve_inputs
+from ._scope_options import add_scope_options, analyze_scope_kwargs
 
 HELP = """\
 Fit the latency model (thesis ch. 3) to a capture directory (plant.pcap[ng],
@@ -38,6 +39,7 @@ def register(sub: Any) -> None:
     add_input_args(p)
     p.add_argument("--out", metavar="FILE", help="model file to write (JSON; default: model.json in the current directory)")
     p.add_argument("--seed", type=int, default=1, metavar="K", help="seed of the model simulations (default: 1)")
+    add_scope_options(p, analyze_names=True)
     p.add_argument("--force", action="store_true", help="overwrite an existing model file")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
     p.set_defaults(func=run)
@@ -81,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_file(out, args.force)
     caught: list[str] = []
     with collect_warnings(caught):
-        m = measure(inp, "fitting")
+        m = measure(inp, "fitting", **analyze_scope_kwargs(args))
         fm = fit_model(m, seed=args.seed)
     fm.warnings = caught
     fm.save(out)

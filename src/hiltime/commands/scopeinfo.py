@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from ..units import ns_to_s, parse_duration_ns
+from ..units import ns_to_s
+from ._scope_options import add_scope_options, scope_settings
 
 
 def _help() -> str:
@@ -20,6 +21,10 @@ def _help() -> str:
         "--scope-format is given), channels, sample interval, edges per channel and statistics\n"
         "of the pulses (control steps, thesis §3.5.1) on the chosen channel: count, width T_e\n"
         "(min / median / mean / max) and the median period.\n\n"
+        "Analog channels: unless given, the threshold is midway between the channel's own two\n"
+        "levels (the two modes of its amplitude histogram), the hysteresis comes from its noise\n"
+        "and stretches shorter than 2.5 sample intervals are glitches; a channel without two\n"
+        "clear levels is refused (give --threshold).\n\n"
         f"Supported formats:\n{lines}\n"
     )
 
@@ -32,13 +37,7 @@ def register(sub: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", metavar="FILE", help="the scope / logic-analyzer CSV")
-    p.add_argument("--scope-format", metavar="FMT", help="the file's format (default: sniffed); see the list above")
-    p.add_argument("--channel", metavar="NAME", help="channel for the pulse statistics (default: the first)")
-    p.add_argument("--semantics", choices=("level", "start-end"), default="level",
-                   help="'level': high during the step (default); 'start-end': a pulse at the start, one at the end")
-    p.add_argument("--threshold", type=float, metavar="VOLTS", help="analog threshold (default: midway between the 5th and 95th percentile)")
-    p.add_argument("--hysteresis", type=float, metavar="VOLTS", help="analog hysteresis band (default: 10%% of the 5-95%% swing)")
-    p.add_argument("--min-glitch", default="0", metavar="DURATION", help="drop high/low stretches shorter than this, e.g. 1us (default: 0)")
+    add_scope_options(p)
     p.add_argument("--json", action="store_true", help="print JSON (times in seconds) instead of text")
     p.set_defaults(func=run)
 
@@ -51,30 +50,37 @@ def _stats(w: np.ndarray) -> dict[str, float | None]:
 
 
 def info(args: argparse.Namespace) -> dict[str, Any]:
-    from ..errors import ParameterError
+    from ..errors import AnalysisError
     from ..io.scope import extract_pulses, find_edges, read_scope
 
-    try:
-        glitch = parse_duration_ns(args.min_glitch)
-    except ValueError as exc:
-        raise ParameterError(f"--min-glitch: {exc}") from None
+    st = scope_settings(args)
     tr = read_scope(args.file, format=args.scope_format)
+    chosen = args.scope_channel or (tr.channels[0] if tr.channels else None)
     chans = []
     for name in tr.channels:
-        kw: dict[str, Any] = {}
-        if name == (args.channel or (tr.channels[0] if tr.channels else None)):
-            kw = {"threshold": args.threshold, "hysteresis": args.hysteresis}
-        e = find_edges(tr, name, min_glitch_ns=glitch, **kw)
         t = (tr.digital.get(name) or tr.analog[name])[0]
-        chans.append({
-            "name": name,
-            "kind": "digital" if name in tr.digital else "analog",
-            "rows": int(t.size),
+        c: dict[str, Any] = {"name": name, "kind": "digital" if name in tr.digital else "analog", "rows": int(t.size)}
+        try:
+            e = find_edges(tr, name, **(st if name == chosen else {"min_glitch_ns": st["min_glitch_ns"]}))
+        except AnalysisError as exc:
+            if name == chosen:
+                raise
+            c.update({"rising_edges": None, "falling_edges": None, "threshold_v": None, "problem": str(exc)})
+            chans.append(c)
+            continue
+        lv = e.levels
+        c.update({
             "rising_edges": int(e.rising_ns.size),
             "falling_edges": int(e.falling_ns.size),
             "threshold_v": e.threshold,
+            "hysteresis_v": e.hysteresis,
+            "levels_v": [lv.low, lv.high] if lv is not None else None,
+            "noise_v": lv.noise if lv is not None else None,
+            "min_glitch_s": ns_to_s(e.min_glitch_ns),
+            "glitches_removed": e.glitches,
         })
-    p = extract_pulses(tr, args.channel, args.semantics, args.threshold, args.hysteresis, glitch)
+        chans.append(c)
+    p = extract_pulses(tr, args.scope_channel, args.scope_semantics, **st)
     period = np.diff(p.start_ns)
     return {
         "file": tr.path,
@@ -116,8 +122,18 @@ def run(args: argparse.Namespace) -> int:
     rate = d["sample_rate_hz"]
     print(f"sample interval: {_fmt(d['sample_interval_s'])}" + (f" ({rate:.6g} Sa/s)" if rate else ""))
     for c in d["channels"]:
-        thr = f", threshold {c['threshold_v']:.3f} V" if c["threshold_v"] is not None else ""
-        print(f"channel {c['name']!r}: {c['kind']}, {c['rows']} rows, {c['rising_edges']} rising / {c['falling_edges']} falling edges{thr}")
+        head = f"channel {c['name']!r}: {c['kind']}, {c['rows']} rows"
+        if c["rising_edges"] is None:
+            print(f"{head}, no edges: {c['problem']}")
+            continue
+        extra = ""
+        if c.get("levels_v"):
+            extra += f", levels {c['levels_v'][0]:.3f} / {c['levels_v'][1]:.3f} V (noise {c['noise_v'] * 1e3:.1f} mV)"
+        if c["threshold_v"] is not None:
+            extra += f", threshold {c['threshold_v']:.3f} V, hysteresis {c['hysteresis_v']:.3f} V"
+        if c["min_glitch_s"]:
+            extra += f", {c['glitches_removed']} glitch(es) under {_fmt(c['min_glitch_s'])} removed"
+        print(f"{head}, {c['rising_edges']} rising / {c['falling_edges']} falling edges{extra}")
     p = d["pulses"]
     w = p["width"]
     print(f"pulses on {p['channel']!r} ({p['semantics']}): {p['count']}")

@@ -2,9 +2,12 @@
 
 Analog channels become edges through a Schmitt trigger (threshold with
 hysteresis; the edge time is where the signal crosses the threshold itself,
-interpolated between samples); digital channels already are edges.  Glitches
-(a high or low stretch shorter than ``min_glitch_ns``) are removed, then
-edges become pulses under one of two conventions:
+interpolated between samples); digital channels already are edges.  Unless
+given, an analog channel's threshold is the midpoint of its own two levels,
+the hysteresis comes from its noise and glitches are stretches shorter than
+2.5 sample intervals (:mod:`.levels`); a channel without two clear levels is
+refused.  Glitches (a high or low stretch shorter than ``min_glitch_ns``) are
+removed, then edges become pulses under one of two conventions:
 
 * ``"level"``: the pin is high during the control step: a pulse runs from a
   rising edge to the next falling edge; T_e is its width.
@@ -20,8 +23,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ...errors import ParameterError
-from ._trace import ScopeTrace
+from ...errors import AnalysisError, ParameterError
+from ._trace import ScopeTrace, uniform_interval
+from .levels import GLITCH_SAMPLES, Levels, measure_levels
 
 I64 = npt.NDArray[np.int64]
 U8 = npt.NDArray[np.uint8]
@@ -40,6 +44,9 @@ class Edges:
     initial: int  # level before the first edge
     threshold: float | None = None  # volts, analog channels only
     hysteresis: float | None = None
+    levels: Levels | None = None  # the channel's two levels (analog)
+    min_glitch_ns: int = 0  # stretches shorter than this were removed
+    glitches: int = 0  # how many
 
     @property
     def rising_ns(self) -> I64:
@@ -63,6 +70,7 @@ class Pulses:
     semantics: str = "level"
     threshold: float | None = None
     hysteresis: float | None = None
+    min_glitch_ns: int = 0
 
     @property
     def width_ns(self) -> I64:
@@ -154,17 +162,66 @@ def remove_glitches(t: I64, level: U8, min_glitch_ns: int) -> tuple[I64, U8]:
     return t[keep], level[keep]
 
 
+def _interval(tr: ScopeTrace, t: I64) -> int | None:
+    if tr.sample_interval_ns:
+        return int(tr.sample_interval_ns)
+    u = uniform_interval(t)
+    if u is None and t.size > 1:
+        d = np.diff(t)
+        d = d[d > 0]
+        u = int(np.median(d)) if d.size else None
+    return u
+
+
+def _analog_settings(
+    tr: ScopeTrace, name: str, t: I64, v: F64, threshold: float | None, hysteresis: float | None, min_glitch_ns: int | None,
+) -> tuple[float, float, int, Levels | None]:
+    """Threshold, hysteresis and glitch length of an analog channel: given, or from its levels."""
+    for what, x in (("threshold", threshold), ("hysteresis", hysteresis)):
+        if x is not None and not np.isfinite(x):
+            raise ParameterError(f"{what} must be a finite number of volts, got {x}")
+    if hysteresis is not None and hysteresis < 0:
+        raise ParameterError(f"hysteresis must be >= 0, got {hysteresis}")
+    lv = measure_levels(v)
+    clear = lv is not None and lv.problem() is None
+    if threshold is None:
+        if not clear:
+            why = "fewer than 4 samples" if lv is None else lv.problem()
+            raise AnalysisError(f"{tr.path}: channel {name!r}: no two clear signal levels ({why}): give the threshold (--threshold VOLTS)")
+        assert lv is not None
+        thr = lv.threshold
+    else:
+        thr = float(threshold)
+    if hysteresis is not None:
+        hys = float(hysteresis)
+    elif clear:
+        assert lv is not None
+        hys = lv.hysteresis
+    else:
+        fin = v[np.isfinite(v)]
+        p5, p95 = (float(x) for x in np.percentile(fin, [5, 95]))
+        hys = 0.1 * (p95 - p5)
+    if min_glitch_ns is None:
+        si = _interval(tr, t)
+        min_glitch_ns = int(round(GLITCH_SAMPLES * si)) if si else 0
+    return thr, hys, min_glitch_ns, lv
+
+
 def find_edges(
     tr: ScopeTrace,
     channel: str | None = None,
     threshold: float | None = None,
     hysteresis: float | None = None,
-    min_glitch_ns: int = 0,
+    min_glitch_ns: int | None = None,
 ) -> Edges:
     """Edges of one channel (the first when ``channel`` is None).
 
-    For an analog channel the default threshold is midway between the 5th and
-    95th percentile levels and the default hysteresis 10 % of that swing.
+    For an analog channel the default threshold is the midpoint of the
+    channel's two levels, the default hysteresis six times its noise (within
+    10-50 % of the swing) and the default ``min_glitch_ns`` 2.5 sample
+    intervals (see :mod:`hiltime.io.scope.levels`); without a threshold, a
+    channel with no two clear levels raises :class:`~hiltime.errors.AnalysisError`.
+    Digital channels keep every edge unless ``min_glitch_ns`` is given.
 
     Examples
     --------
@@ -174,32 +231,33 @@ def find_edges(
     ([5], [9])
     """
     name = _pick_channel(tr, channel)
+    if min_glitch_ns is not None and min_glitch_ns < 0:
+        raise ParameterError(f"min_glitch_ns must be >= 0, got {min_glitch_ns}")
+    lv: Levels | None = None
     if name in tr.digital:
-        t, lv = tr.digital[name]
+        t, lvl = tr.digital[name]
         t = np.asarray(t, np.int64)
-        lv = np.asarray(lv, np.uint8)
-        if lv.size == 0:
+        lvl = np.asarray(lvl, np.uint8)
+        if lvl.size == 0:
             return Edges(name, np.zeros(0, np.int64), np.zeros(0, np.uint8), 0)
-        change = np.flatnonzero(lv[1:] != lv[:-1]) + 1
-        et, el, initial = t[change], lv[change], int(lv[0])
+        change = np.flatnonzero(lvl[1:] != lvl[:-1]) + 1
+        et, el, initial = t[change], lvl[change], int(lvl[0])
         thr = hys = None
+        glitch = int(min_glitch_ns or 0)
     else:
         t, v = tr.analog[name]
-        fin = v[np.isfinite(v)]
-        if fin.size == 0:
+        t, v = np.asarray(t, np.int64), np.asarray(v, np.float64)
+        if not np.isfinite(v).any():
             return Edges(name, np.zeros(0, np.int64), np.zeros(0, np.uint8), 0, threshold, hysteresis)
-        p5, p95 = (float(x) for x in np.percentile(fin, [5, 95]))
-        thr = float(threshold) if threshold is not None else (p5 + p95) / 2
-        hys = float(hysteresis) if hysteresis is not None else 0.1 * (p95 - p5)
-        if hys < 0:
-            raise ParameterError(f"hysteresis must be >= 0, got {hys}")
-        et, el, initial = schmitt_edges(np.asarray(t, np.int64), np.asarray(v, np.float64), thr, hys)
-    if min_glitch_ns > 0 and et.size:
+        thr, hys, glitch, lv = _analog_settings(tr, name, t, v, threshold, hysteresis, min_glitch_ns)
+        et, el, initial = schmitt_edges(t, v, thr, hys)
+    n_before = int(et.size)
+    if glitch > 0 and et.size:
         # Include the initial level so that a glitch right after the start is caught too.
-        t0 = int(et[0]) - int(min_glitch_ns) - 1
-        tt, ll = remove_glitches(np.concatenate(([t0], et)), np.concatenate(([initial], el)).astype(np.uint8), int(min_glitch_ns))
+        t0 = int(et[0]) - glitch - 1
+        tt, ll = remove_glitches(np.concatenate(([t0], et)), np.concatenate(([initial], el)).astype(np.uint8), glitch)
         et, el = tt[1:], ll[1:]  # the virtual first edge at t0 is never a glitch
-    return Edges(name, et.astype(np.int64), el.astype(np.uint8), initial, thr, hys)
+    return Edges(name, et.astype(np.int64), el.astype(np.uint8), initial, thr, hys, lv, glitch, (n_before - int(et.size)) // 2)
 
 
 def extract_pulses(
@@ -208,7 +266,7 @@ def extract_pulses(
     semantics: str = "level",
     threshold: float | None = None,
     hysteresis: float | None = None,
-    min_glitch_ns: int = 0,
+    min_glitch_ns: int | None = None,
 ) -> Pulses:
     """Pulses (control steps) on one channel of a scope trace.
 
@@ -222,9 +280,11 @@ def extract_pulses(
         ``"level"`` (high during the step) or ``"start-end"`` (one pulse at the
         start, one at the end; the step runs between their rising edges).
     threshold, hysteresis
-        Volts, analog channels only (defaults: see :func:`find_edges`).
+        Volts, analog channels only (defaults: from the channel's two levels,
+        see :func:`find_edges`).
     min_glitch_ns
-        High or low stretches shorter than this are removed first.
+        High or low stretches shorter than this are removed first (default:
+        2.5 sample intervals on analog channels, none on digital ones).
 
     Returns
     -------
@@ -242,14 +302,12 @@ def extract_pulses(
     """
     if semantics not in SEMANTICS:
         raise ParameterError(f"pulse semantics must be one of {', '.join(SEMANTICS)}, got {semantics!r}")
-    if min_glitch_ns < 0:
-        raise ParameterError(f"min_glitch_ns must be >= 0, got {min_glitch_ns}")
     e = find_edges(tr, channel, threshold, hysteresis, min_glitch_ns)
     if semantics == "level":
         s, en = _level_pulses(e.t_ns, e.level)
     else:
         s, en = _start_end_pulses(e.rising_ns)
-    return Pulses(s, en, e.channel, semantics, e.threshold, e.hysteresis)
+    return Pulses(s, en, e.channel, semantics, e.threshold, e.hysteresis, e.min_glitch_ns)
 
 
 def _level_pulses(t: I64, level: U8) -> tuple[I64, I64]:

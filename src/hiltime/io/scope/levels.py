@@ -1,0 +1,148 @@
+"""The two levels of an analog GPIO trace, and the threshold, hysteresis and glitch length they imply.
+
+A scope export of a GPIO pin is a two-level signal seen through noise, a finite
+rise time and ringing.  Its amplitude histogram has two modes, one per level,
+whatever the duty cycle (a 27 µs step every 5 ms is high for 0.5 % of the
+samples, so percentiles of the whole trace both land on the low level).  The
+levels are found by splitting the samples in two (Otsu's split of the
+histogram, then moving the split to the midpoint of the two classes' medians
+until it stays put) and are accepted only when they are *clear*: each class
+holds samples, the levels are apart by many times the noise (estimated from
+each class's median absolute deviation) and few samples sit in between.  A
+sine, a triangle, noise alone or a flat line has no two clear levels and is
+refused rather than turned into pulses.
+
+Examples
+--------
+>>> import numpy as np
+>>> v = np.r_[np.zeros(990), np.full(10, 3.3)] + 0.01 * np.sin(np.arange(1000))
+>>> lv = find_levels(v)
+>>> round(lv.low, 2), round(lv.high, 2), round(lv.threshold, 2)
+(0.0, 3.3, 1.65)
+>>> find_levels(np.sin(np.arange(1000) / 10)) is None
+True
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+F64 = npt.NDArray[np.float64]
+
+#: The levels must be apart by at least this many noise standard deviations.
+MIN_SEPARATION_SIGMA = 8.0
+#: At most this fraction of the samples may sit in the middle half between the levels.
+MAX_MIDDLE_FRACTION = 0.2
+#: Hysteresis band: this many noise standard deviations, within [10 %, 50 %] of the swing.
+HYSTERESIS_SIGMA = 6.0
+#: Default glitch length in sample intervals: high or low stretches shorter than this are removed.
+GLITCH_SAMPLES = 2.5
+
+_MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class Levels:
+    """The two levels of a trace (volts), their noise, and why they are (not) clear.
+
+    Attributes
+    ----------
+    low, high : float
+        Median of the samples below and above the split.
+    noise : float
+        Standard deviation of the samples about their level (the larger of the two, robust).
+    middle_fraction : float
+        Fraction of samples in the middle half between the levels (edges, ringing).
+    counts : tuple of int
+        Samples in the low and the high class.
+    """
+
+    low: float
+    high: float
+    noise: float
+    middle_fraction: float
+    counts: tuple[int, int]
+
+    @property
+    def swing(self) -> float:
+        return self.high - self.low
+
+    @property
+    def threshold(self) -> float:
+        """The 50 % level, where edges are timed."""
+        return (self.low + self.high) / 2
+
+    @property
+    def hysteresis(self) -> float:
+        """A band well above the noise, never more than half the swing."""
+        return float(np.clip(HYSTERESIS_SIGMA * self.noise, 0.1 * self.swing, 0.5 * self.swing))
+
+    def problem(self) -> str | None:
+        """Why these are not two clear levels, or None when they are."""
+        if min(self.counts) < 2 or self.swing <= 0:
+            return "the samples sit at one level only"
+        if self.swing < MIN_SEPARATION_SIGMA * self.noise:
+            return (f"levels {self.low:.3g} V and {self.high:.3g} V are only {self.swing / self.noise:.1f} noise "
+                    f"deviations ({self.noise:.3g} V) apart (need {MIN_SEPARATION_SIGMA:g})")
+        if self.middle_fraction > MAX_MIDDLE_FRACTION:
+            return f"{100 * self.middle_fraction:.0f} % of the samples lie between the levels {self.low:.3g} V and {self.high:.3g} V"
+        return None
+
+
+def _otsu(v: F64) -> float:
+    lo, hi = (float(x) for x in np.percentile(v, [0.01, 99.99]))
+    if not hi > lo:
+        lo, hi = float(v.min()), float(v.max())
+    if not hi > lo:
+        return lo
+    hist, edges = np.histogram(np.clip(v, lo, hi), bins=1024, range=(lo, hi))
+    c = (edges[:-1] + edges[1:]) / 2
+    w0 = np.cumsum(hist, dtype=np.float64)
+    s0 = np.cumsum(hist * c)
+    n, s = w0[-1], s0[-1]
+    w1 = n - w0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        between = w0 * w1 * (s0 / w0 - (s - s0) / w1) ** 2
+    between[~np.isfinite(between)] = -1.0
+    return float(edges[int(np.argmax(between)) + 1])
+
+
+def _sigma(x: F64, m: float) -> float:
+    return float(_MAD_TO_SIGMA * np.median(np.abs(x - m))) if x.size else 0.0
+
+
+def measure_levels(v: npt.ArrayLike) -> Levels | None:
+    """The two levels of the finite samples of ``v`` (clear or not); None for fewer than 4 samples."""
+    x = np.asarray(v, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if x.size < 4:
+        return None
+    split = _otsu(x)
+    lo = hi = split
+    for _ in range(20):  # midpoint of the class medians: robust to a small class and its noise
+        a, b = x[x < split], x[x >= split]
+        if a.size == 0 or b.size == 0:
+            break
+        lo, hi = float(np.median(a)), float(np.median(b))
+        new = (lo + hi) / 2
+        if new == split:
+            break
+        split = new
+    a, b = x[x < split], x[x >= split]
+    if a.size == 0 or b.size == 0:
+        m = float(np.median(x))
+        return Levels(m, m, _sigma(x, m), 0.0, (int(a.size), int(b.size)))
+    lo, hi = float(np.median(a)), float(np.median(b))
+    noise = max(_sigma(a, lo), _sigma(b, hi))
+    q = (hi - lo) / 4
+    middle = float(np.count_nonzero((x > lo + q) & (x < hi - q))) / x.size
+    return Levels(lo, hi, noise, middle, (int(a.size), int(b.size)))
+
+
+def find_levels(v: npt.ArrayLike) -> Levels | None:
+    """The two clear levels of a trace, or None when it has none (see :meth:`Levels.problem`)."""
+    lv = measure_levels(v)
+    return lv if lv is not None and lv.problem() is None else None
