@@ -285,7 +285,8 @@ def analyze(
     caught: list[str] = []
     with collect_warnings(caught):
         a = _analyze(plant, controller, rig, scope, scope_format=scope_format, scope_semantics=scope_semantics,
-                     scope_channel=scope_channel, backend=backend, progress=progress)
+                     scope_channel=scope_channel, backend=backend, progress=progress,
+                     scope_pulses={"threshold": scope_threshold, "hysteresis": scope_hysteresis, "min_glitch_ns": scope_min_glitch_ns})
     a.warnings.extend(w for w in caught if w not in a.warnings)
     return a
 
@@ -301,6 +302,7 @@ def _analyze(
     scope_channel: str | None,
     backend: str,
     progress: Progress | None,
+    scope_pulses: dict[str, Any] | None = None,
 ) -> Analysis:
     profile = rig if isinstance(rig, RigProfile) else load_rig(rig)
     sources: dict[str, str] = {"rig": profile.source}
@@ -369,8 +371,7 @@ def _analyze(
     exec_at_bo: tuple[I64, I64] | None = None
     if scope is not None:
         with _step(progress, "aligning the scope"):
-            pulse_opts = {"threshold": scope_threshold, "hysteresis": scope_hysteresis, "min_glitch_ns": scope_min_glitch_ns}
-            alignment, exec_ns, exec_at_bo = _scope(scope, scope_format, scope_semantics, scope_channel, bo, fit, notes, pulse_opts)
+            alignment, exec_ns, exec_at_bo = _scope(scope, scope_format, scope_semantics, scope_channel, bo, fit, notes, scope_pulses)
             sources["scope"] = str(scope)
 
     with _step(progress, "building the per-round timeline"):
