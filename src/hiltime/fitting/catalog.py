@@ -8,7 +8,7 @@ Adding an effect = one class here + one entry in :data:`CATALOG`.
 
 Names (kept stable): ``clock-drift``, ``clock-step``, ``drift-change``, ``buffer-depth``,
 ``delivery-tail``, ``wire-loss``, ``exec-overrun``, ``tick-jitter``, ``read-policy``,
-``reordering``.
+``reordering``, ``stall``.
 
 Examples
 --------
@@ -30,11 +30,13 @@ from ..model.effects import (
     ExecOverrun,
     ReadPolicy,
     Reordering,
+    Stall,
     TickJitter,
 )
 from .fit import Basics, bunched, plant_lateness, tick_residuals, with_phase
 from .gap import tail_threshold
 from .observe import Measurement
+from .stalls import controller_stalls, plant_stalls
 
 
 @dataclass
@@ -45,6 +47,9 @@ class Proposal:
     params: dict[str, Any]
     config: ModelConfig
     evidence: str
+    #: the evidence is something the current model cannot produce at all (e.g. a tick a whole
+    #: period late without a stall): named even when the events are too few to move the gap
+    decisive: bool = False
 
 
 @dataclass
@@ -69,6 +74,8 @@ class Candidate:
     name: ClassVar[str] = ""
     #: parameters found by simulating alternatives (refitted after each later step)
     searched: ClassVar[bool] = False
+    #: may be named again for another host (``present`` says when it is complete)
+    repeatable: ClassVar[bool] = False
 
     def present(self, cfg: ModelConfig) -> bool:
         return _has(cfg, self.name)
@@ -224,6 +231,56 @@ class ExecOverrunC(Candidate):
                          f"{k} of {te.size} controller steps longer than {thr / 1e3:.0f} us (max {te.max() / 1e3:.0f} us)")]
 
 
+class StallC(Candidate):
+    """The plant's or the controller's process stopped now and then: a tick more than half
+    a period late, then the missed ticks back to back (catch-up) or dropped (skip)."""
+
+    name = "stall"
+    repeatable = True
+
+    @staticmethod
+    def _hosts(cfg: ModelConfig) -> set[str]:
+        return {getattr(e, "host", "") for e in cfg.effects if e.name == "stall"}
+
+    def present(self, cfg: ModelConfig) -> bool:
+        h = self._hosts(cfg)
+        return "both" in h or {"plant", "controller"} <= h
+
+    def propose(self, ctx: Context, cfg: ModelConfig) -> list[Proposal]:
+        m = ctx.m
+        span_s = m.n_rounds * m.plant_period_ns / 1e9
+        found: list[tuple[Stall, dict[str, Any], str]] = []
+        have = self._hosts(cfg)
+        for host, st, period in (("plant", plant_stalls(m)[0], m.plant_period_ns),
+                                 ("controller", controller_stalls(m), m.controller_period_ns)):
+            if not st.events or host in have:
+                continue
+            policy = "catch-up" if st.policy == "either" else st.policy
+            spacing = (Distribution.empirical(np.maximum(st.spacing_ns, 1)) if st.spacing_ns.size
+                       else Distribution.constant(100_000))
+            eff = Stall(host=host, policy=policy, spacing=spacing, events=tuple(st.events))
+            summ = st.summary(period, span_s)
+            params = {"host": host, "policy": policy, **summ}
+            lens = sorted((n for _, n in st.events), reverse=True)
+            shown = ", ".join(f"{n / 1e6:.1f} ms" for n in lens[:4]) + (" ..." if len(lens) > 4 else "")
+            how = {"catch-up": f"then ran {st.missed} missed ticks back to back "
+                               f"({(summ['catch_up_spacing_median_ns'] or 0) / 1e3:.0f} us apart)",
+                   "skip": f"then dropped {st.missed} missed ticks"}.get(
+                       st.policy, "(no tick was missed, so catch-up and skip behave alike)")
+            ev = (f"the {host} ran {len(st.events)} ticks more than half a sample time late "
+                  f"(by {shown}), {how}")
+            found.append((eff, params, ev))
+        # no other component makes a tick late by more than half a period (tick jitter stays below)
+        out = [Proposal(self.name, p, cfg.replace(effects=(*cfg.effects, e)), ev, decisive=True)
+               for e, p, ev in found]
+        if len(found) == 2:
+            (e1, p1, ev1), (e2, p2, ev2) = found
+            pol = p1["policy"] if p1["policy"] == p2["policy"] else "mixed"
+            out.append(Proposal(self.name, {"host": "both", "policy": pol, "plant": p1, "controller": p2},
+                                cfg.replace(effects=(*cfg.effects, e1, e2)), f"{ev1}; {ev2}", decisive=True))
+        return out
+
+
 class TickJitterC(Candidate):
     """Ticks late by a random amount: controller tick times off the oscillator's grid
     (needs the scope), plant sends far later than usual after the nominal tick grid."""
@@ -235,6 +292,7 @@ class TickJitterC(Candidate):
         found: list[tuple[TickJitter, dict[str, Any], str]] = []
         if m.has_scope:  # without T_e, controller jitter and execution time cannot be told apart
             _, res = tick_residuals(m)
+            res = res[~controller_stalls(m).affected]  # stalled ticks are the stall's
             spread = float(np.percentile(res, 99) - np.percentile(res, 1))
             if spread >= 5_000:
                 jit = Distribution.empirical(np.maximum(np.rint(res), 0).astype(np.int64))
@@ -242,7 +300,8 @@ class TickJitterC(Candidate):
                               {"host": "controller", "median_ns": float(np.median(res)),
                                "p99_ns": float(np.percentile(res, 99))},
                               f"controller ticks scatter {spread / 1e3:.0f} us (p1-p99) around the oscillator's grid"))
-        late = plant_lateness(m)
+        _, stalled, shift = plant_stalls(m)
+        late = plant_lateness(m, grid_shift=shift)[~stalled]
         k = int((late > 0).sum())
         if k:
             found.append((TickJitter(jitter=Distribution.empirical(late), host="plant"),
@@ -326,5 +385,5 @@ class ReorderingC(Candidate):
 
 CATALOG: tuple[Candidate, ...] = (
     ClockDriftC(), ClockStepC(), DriftChangeC(), WireLossC(), DeliveryTailC(), ExecOverrunC(), TickJitterC(),
-    BufferDepthC(), ReadPolicyC(), ReorderingC(),
+    BufferDepthC(), ReadPolicyC(), ReorderingC(), StallC(),
 )

@@ -56,6 +56,8 @@ class LedgerStep:
     tried: list[dict[str, Any]] = field(default_factory=list)
     consistent: list[dict[str, Any]] = field(default_factory=list)
     refit: list[dict[str, Any]] = field(default_factory=list)
+    #: named on decisive evidence although the gap does not resolve it (too few events)
+    on_evidence: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -68,6 +70,7 @@ class LedgerStep:
             "worst_terms_after": _top(self.terms_after),
             "tried": self.tried,
             "refit": self.refit,
+            "named_on_evidence": self.on_evidence,
         }
 
 
@@ -186,7 +189,7 @@ def _refit(ctx: Context, cfg: ModelConfig, gap: Gap, steps: list[LedgerStep], ca
 
 
 def _present(c: Candidate, cfg: ModelConfig, named: list[str]) -> bool:
-    return c.present(cfg) or c.name in named
+    return c.present(cfg) or (c.name in named and not c.repeatable)
 
 
 def diagnose(
@@ -246,14 +249,25 @@ def diagnose(
             break
         prop, _ = best
         after = evaluate(prop.config, m, seed + 1000)
+        on_evidence = False
         if gap_judge.value - after.value <= max(PENALTY_ABS, PENALTY_REL * gap_judge.value):
-            break
+            # no proposal lowers the gap enough; one whose evidence the model cannot produce
+            # at all (too few events for the gap to resolve) is named if it does not raise it
+            decisive = sorted((s for s in scored if s[0].decisive), key=lambda s: s[1].value)
+            if not decisive:
+                break
+            prop = decisive[0][0]
+            after = evaluate(prop.config, m, seed + 1000)
+            if after.value > gap_judge.value + PENALTY_ABS:
+                break
+            on_evidence = True
         consistent = [s[0].params for s in scored
                       if s[0].effect == prop.effect and s[1].value <= best[1].value + PENALTY_ABS]
         steps.append(LedgerStep(effect=prop.effect, params=prop.params, evidence=prop.evidence,
                                 gap_before=gap_judge.value, gap_after=after.value,
                                 terms_before=gap_judge.terms, terms_after=after.terms,
-                                tried=sorted(tried, key=lambda t: t["gap"])[:5], consistent=consistent))
+                                tried=sorted(tried, key=lambda t: t["gap"])[:5], consistent=consistent,
+                                on_evidence=on_evidence))
         named.append(prop.effect)
         cfg = prop.config
         gap_judge = after

@@ -110,13 +110,16 @@ def tick_residuals(m: Measurement) -> tuple[int, F64]:
     return osc0, (raw - osc0).astype(np.float64)
 
 
-def plant_lateness(m: Measurement, cap: bool = True) -> npt.NDArray[np.int64]:
+def plant_lateness(m: Measurement, cap: bool = True, grid_shift: npt.ArrayLike | None = None) -> npt.NDArray[np.int64]:
     """Per round, how late the plant's tick was, read from its send: the excess of
     ``t_PO - (t0 + k Tp)`` over its median where it exceeds the median by more than
     5 sigma (MAD, >= 5 us), else 0; with ``cap`` below half a period (what the model's
-    tick jitter can represent; a stalled process catching up is later).  Unknown sends: 0."""
+    tick jitter can represent; a stalled process catching up is later).  Unknown sends: 0.
+    ``grid_shift``: per round, plant ticks skipped before it (a stalled plant that skips)."""
     po = m.cols["t_PO"]
     k = np.arange(po.size, dtype=np.int64)
+    if grid_shift is not None:
+        k = k + np.asarray(grid_shift, dtype=np.int64)
     ok = po >= 0
     out = np.zeros(po.size, np.int64)
     if not ok.any():
@@ -175,8 +178,10 @@ def estimate_basics(m: Measurement) -> Basics:
     drev, se_r = delivery_body(m.obs.values["d_rev"], rng)
     unc["delivery_fwd"] = se_f
     unc["delivery_rev"] = se_r
-    # plant execution: tick (t0 + k Tp) to send
-    k = np.arange(len(po), dtype=np.int64)
+    # plant execution: tick (t0 + k Tp, k past any ticks a stalled plant skipped) to send
+    from .stalls import plant_stalls
+
+    k = np.arange(len(po), dtype=np.int64) + plant_stalls(m)[2]
     pe = (po[po >= 0] - m.t0_ns - k[po >= 0] * m.plant_period_ns).astype(np.float64)
     pe = pe[pe >= 0]
     ep, _ = exec_body(pe)  # the body: late ticks are the plant's tick jitter

@@ -175,6 +175,8 @@ def generate_trace(config: ModelConfig, n_rounds: int, seed: int) -> Trace:
     n = int(n_rounds)
     comps = config.components()
     by_stage = {s: [(i, c) for i, c in enumerate(comps) if c.stage == s] for s in STAGES}
+    # a stall holds a tick that is already due (jittered or not): stalls run last in their stage
+    by_stage["ticks"].sort(key=lambda ic: ic[1].name == "stall")
     tp, tc = int(config.plant_period_ns), int(config.controller_period_ns)
     bounded = [d.max_ns() for d in (config.delivery_fwd, config.delivery_rev, config.exec_plant)]
     extra = int(sum(b for b in bounded if np.isfinite(b)))

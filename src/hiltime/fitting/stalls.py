@@ -1,0 +1,193 @@
+"""Process stalls read from the captures: ticks far later than their deadline.
+
+A process that is stopped (preempted, a busy host) runs its due tick late, when it
+resumes.  What it does next tells the policy: a loop on absolute deadlines runs the
+missed ticks back to back (``catch-up``: a burst of sends a fraction of a period apart,
+after which the ticks are back on their grid); a loop that skips drops them (``skip``:
+from then on every tick is a whole number of periods later on the grid).  A tick that
+is late by less than half a period is left to tick jitter.
+
+:func:`find_stalls` works on one host's ticks (the plant's sends, the controller's
+tick times) and returns the stalls as the model's :class:`~hiltime.model.effects.Stall`
+wants them: ``(grid tick index, length ns)``.
+
+Examples
+--------
+>>> import numpy as np
+>>> k = np.arange(20)
+>>> t = k * 5_000_000
+>>> t[8:11] = [62_000_000, 62_100_000, 62_200_000]   # stalled at tick 8, caught up
+>>> s = find_stalls(k, t, 5_000_000)
+>>> s.policy, s.events
+('catch-up', [(8, 22000000)])
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+I64 = npt.NDArray[np.int64]
+#: a tick of a catch-up burst is at least this late (a tick on its deadline is not)
+BURST_LATE_NS = 20_000
+
+
+@dataclass
+class Stalls:
+    """Stalls of one host.
+
+    Attributes
+    ----------
+    policy : str
+        ``"catch-up"``, ``"skip"``, or ``"either"`` when no stall missed a tick (then
+        the policies behave alike).
+    events : list of (grid index, length ns)
+        Where each stall starts (the host's tick grid, skipped ticks counted) and how long
+        it holds the tick that was due.
+    items : list of int
+        Position (in the input arrays) of the first late tick of each stall.
+    affected : bool array
+        Input ticks that belong to a stall (the late tick and its catch-up burst).
+    spacing_ns : int64 array
+        Tick-to-tick times inside the catch-up bursts.
+    missed : int
+        Ticks that were due while the process was stopped, beyond the first.
+    grid_shift : int64 array
+        Per input tick, the ticks skipped before it (its grid index = index + shift).
+    """
+
+    policy: str
+    events: list[tuple[int, int]]
+    items: list[int]
+    affected: npt.NDArray[np.bool_]
+    spacing_ns: I64 = field(default_factory=lambda: np.empty(0, np.int64))
+    missed: int = 0
+    grid_shift: I64 = field(default_factory=lambda: np.empty(0, np.int64))
+
+    def summary(self, period_ns: int, span_s: float) -> dict[str, Any]:
+        """Count, rate, lengths (ns) and missed ticks, for the ledger."""
+        lens = np.array([n for _, n in self.events], dtype=np.float64)
+        return {
+            "stalls": len(self.events),
+            "per_minute": round(len(self.events) / max(span_s, 1e-9) * 60.0, 3),
+            "length_median_ns": float(np.median(lens)) if lens.size else 0.0,
+            "length_max_ns": float(lens.max()) if lens.size else 0.0,
+            "missed_ticks": int(self.missed),
+            "catch_up_spacing_median_ns": float(np.median(self.spacing_ns)) if self.spacing_ns.size else None,
+        }
+
+
+def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, base_ns: float | None = None) -> Stalls:
+    """The stalls in one host's tick times.
+
+    Parameters
+    ----------
+    index : int array
+        The ticks' numbers in order (plant rounds, controller seqs; gaps = unseen ticks).
+    tick_ns : int array
+        Their times (send times are fine: the execution time is part of ``base_ns``).
+    period_ns : int
+        The host's sample time.
+    base_ns : float, optional
+        ``tick - index * period`` of a tick on time (default: the median of those within
+        half a period of the smallest; a skipping loop's later ticks are all later).
+
+    Returns
+    -------
+    Stalls
+    """
+    idx = np.asarray(index, dtype=np.int64)
+    t = np.asarray(tick_ns, dtype=np.int64)
+    n = idx.size
+    affected = np.zeros(n, bool)
+    if n < 3:
+        return Stalls("either", [], [], affected, grid_shift=np.zeros(n, np.int64))
+    tp = int(period_ns)
+    r = (t - idx * tp).astype(np.float64)
+    if base_ns is None:
+        low = r[r <= r.min() + tp / 2.0]
+        base = float(np.median(low))
+    else:
+        base = float(base_ns)
+    r -= base
+    thr = tp / 2.0
+    shift = 0.0  # periods skipped so far (ns): a skipping loop's later ticks sit on a later grid tick
+    skipped = 0
+    events: list[tuple[int, int]] = []
+    items: list[int] = []
+    spacing: list[int] = []
+    missed = 0
+    shift_at = np.zeros(n, np.int64)
+    policies: set[str] = set()
+    i = 0
+    while i < n:
+        late = np.flatnonzero(r[i:] - shift > thr)
+        if late.size == 0:
+            break
+        j = i + int(late[0])
+        grid = int(idx[j]) + skipped
+        length = float(r[j] - shift)
+        m = int(length // tp)  # ticks due before the resume, beyond the late one
+        # what follows tells the policy: a catch-up loop is back on its grid once it has run the
+        # m missed ticks; a skipping loop sits m periods later on the grid from now on
+        later = np.flatnonzero(idx[j + 1:] > idx[j] + m)[:7] + j + 1
+        jump = float(np.median(r[later] - shift)) if later.size else 0.0
+        k = int(round(jump / tp))
+        policy = "either"
+        q = j + 1
+        if m >= 1 and k >= 1 and abs(jump - k * tp) < thr:
+            policy = "skip"
+            shift += k * tp
+            skipped += k
+            missed += k
+            shift_at[j + 1:] = skipped
+        else:
+            # the catch-up burst: consecutive ticks less than half a period apart, still late
+            # (the first tick back on its deadline may also come soon after the last late one)
+            while q < n and idx[q] == idx[q - 1] + 1 and t[q] - t[q - 1] < thr and r[q] - shift > BURST_LATE_NS:
+                spacing.append(int(t[q] - t[q - 1]))
+                q += 1
+            if m >= 1:
+                policy = "catch-up"
+                missed += q - j - 1
+        policies.add(policy)
+        events.append((grid, int(round(length))))
+        items.append(j)
+        affected[j:q] = True
+        i = q
+    chosen = "skip" if "skip" in policies and "catch-up" not in policies else (
+        "catch-up" if "catch-up" in policies else "either")
+    return Stalls(chosen, events, items, affected, np.asarray(spacing, dtype=np.int64), missed, shift_at)
+
+
+def plant_stalls(m: Any) -> tuple[Stalls, npt.NDArray[np.bool_], I64]:
+    """The plant's stalls (from its send times of a :class:`~hiltime.fitting.observe.Measurement`),
+    the rounds they cover and per round the plant ticks skipped before it; cached on ``m``."""
+    key = "_plant_stalls"
+    if key not in m.__dict__:
+        po = m.cols["t_PO"]
+        k = np.flatnonzero(po >= 0)
+        st = find_stalls(k, po[k] - m.t0_ns, m.plant_period_ns)
+        rounds = np.zeros(po.size, bool)
+        rounds[k[st.affected]] = True
+        shift = np.zeros(po.size, np.int64)
+        if k.size:
+            shift[k] = st.grid_shift
+            shift = np.maximum.accumulate(shift)  # unknown sends: the shift so far
+        m.__dict__[key] = (st, rounds, shift)
+    return m.__dict__[key]  # type: ignore[no-any-return]
+
+
+def controller_stalls(m: Any) -> Stalls:
+    """The controller's stalls (from its tick times, without clock steps); cached on ``m``."""
+    from .fit import step_free_local, tick_residuals
+
+    key = "_ctrl_stalls"
+    if key not in m.__dict__:
+        osc0, _ = tick_residuals(m)
+        osc = step_free_local(m, m.ctrl_tick_local)
+        m.__dict__[key] = find_stalls(m.ctrl_seq, osc, m.controller_period_ns, base_ns=float(osc0))
+    return m.__dict__[key]  # type: ignore[no-any-return]
