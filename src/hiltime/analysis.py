@@ -23,6 +23,7 @@ import pandas as pd
 
 from .errors import AnalysisError, InputFileError
 from .rig import RigProfile, load_rig
+from .timeline.outliers import round_range, set_aside_outliers
 from .timeline.rounds import (
     FATES,
     Timeline,
@@ -317,6 +318,7 @@ def _analyze(
     # One capture at a time: read it, take the rig's two directions out, let the table go.
     # (A one-hour capture's table is ~130 MB besides the file itself.)
     sides: dict[str, _Side | None] = {}
+    kept_rounds: tuple[int, int] | None = None
     with _step(progress, "reading captures and matching packets to rounds"):
         for role, source in (("plant", plant), ("controller", controller)):
             if source is None:
@@ -330,6 +332,11 @@ def _analyze(
             out_, in_ = ("plant out", "plant in") if role == "plant" else ("controller in", "controller out")
             fwd = select_direction(cap, out_, p, c, profile.plant_to_controller, dedupe_window_ns=win, replies=False)
             rev = select_direction(cap, in_, c, p, profile.controller_to_plant, dedupe_window_ns=win, replies=True)
+            # a stray round or timestamp must not size the arrays or the clock windows;
+            # every direction keeps the part of the run the first plant direction kept
+            fwd = set_aside_outliers(fwd, ts, str(cap.path), prefer=kept_rounds)
+            kept_rounds = kept_rounds or round_range(fwd)
+            rev = set_aside_outliers(rev, ts, str(cap.path), prefer=kept_rounds)
             if fwd.empty and rev.empty:
                 raise AnalysisError(
                     f"{cap.path}: no UDP datagram between the rig's endpoints "

@@ -42,14 +42,17 @@ def window_series(dirs: list[Direction], res: list[F64], window_s: float,
     ``steps`` are dropped: their two minima may come from either side.
     """
     x0 = min(float(d.x[0]) for d in dirs if len(d.x))
-    x1 = max(float(d.x[-1]) for d in dirs if len(d.x))
-    nw = int(np.floor((x1 - x0) / window_s)) + 1
+    # Only the windows that hold packets exist: a record years off must not ask for an
+    # array of every window in between (memory grows with the packets, not the time span).
+    wins = [np.floor((d.x - x0) / window_s).astype(np.int64) for d in dirs]
+    occupied = np.unique(np.concatenate(wins)) if wins else np.empty(0, np.int64)
+    nw = int(occupied.size)
     mins, where = [], []
-    for d, e in zip(dirs, res, strict=True):
+    for d, e, wabs in zip(dirs, res, wins, strict=True):
         m = np.full(nw, np.inf)
         at = np.full(nw, np.nan)
         if len(d.x):
-            w = np.floor((d.x - x0) / window_s).astype(np.int64)
+            w = np.searchsorted(occupied, wabs)
             # x is sorted, so each window is a run; the first point at its run's minimum.
             starts = np.flatnonzero(np.concatenate([[True], w[1:] != w[:-1]]))
             run_min = np.minimum.reduceat(e, starts)
@@ -65,9 +68,10 @@ def window_series(dirs: list[Direction], res: list[F64], window_s: float,
         where.append(at)
     for st in steps:
         k = int(np.floor((st - x0) / window_s))
-        if 0 <= k < nw:
+        j = int(np.searchsorted(occupied, k))
+        if j < nw and occupied[j] == k:
             for m in mins:
-                m[k] = np.inf
+                m[j] = np.inf
     have = [np.isfinite(m) for m in mins]
     both = have[0] & have[1] if len(dirs) == 2 else have[0]
     if len(dirs) == 2 and both.sum() >= 0.5 * max(h.sum() for h in have):

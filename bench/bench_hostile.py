@@ -1,0 +1,123 @@
+"""Benchmark: hostile captures against the clean one (issue 9 §1).
+
+Each hostile class is a copy of a bundled capture directory edited the way a bit flip or a
+stray packet would (:mod:`hiltime.synth.hostile`): one extra plant packet whose round
+counter reads 2e6, 1e8 or 1e12; one plant record timestamped three years late; the plant's
+counter jumping by 1e9 halfway and counting on from there.  Each runs `hiltime analyze`
+(JSON summary) and `hiltime fit` in a fresh process under an address-space limit (so that a
+run asking for terabytes fails instead of taking the machine) and a timeout; the table gives
+exit code, peak RSS (from the kernel, wait4) and wall seconds, and the ratio to the clean
+capture measured in the same run.  Target: peak memory <= 1.5x and time <= 2x the clean's.
+
+Usage: .venv/bin/python bench/bench_hostile.py [--capture captures/sim-slow] [--limit-gb 6]
+       [--timeout 300] [--commands analyze,fit]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from hiltime.synth.hostile import counter_jump, extra_round, timestamp_off  # noqa: E402
+
+HILTIME = [sys.executable, "-m", "hiltime.cli"]
+
+
+def run(cmd: list[str], limit_bytes: int, timeout: float) -> tuple[int | str, float, float, str]:
+    """Exit code (or 'timeout'), peak RSS (MB), wall seconds and the last stderr line of one child."""
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err, preexec_fn=limit)
+        deadline = t0 + timeout
+        status = None
+        while status is None:
+            pid, st, usage = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                status = st
+                break
+            if time.perf_counter() > deadline:
+                proc.kill()
+                _, st, usage = os.wait4(proc.pid, 0)
+                status = -1
+                break
+            time.sleep(0.02)
+        dt = time.perf_counter() - t0
+        err.seek(0)
+        lines = [ln for ln in err.read().decode(errors="replace").splitlines() if ln.strip()]
+    code: int | str = "timeout" if status == -1 else os.waitstatus_to_exitcode(status)
+    return code, usage.ru_maxrss / 1024.0, dt, (lines[-1][:110] if lines else "")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--capture", default="captures/sim-slow")
+    ap.add_argument("--limit-gb", type=float, default=6.0, help="address-space limit per run (GiB)")
+    ap.add_argument("--timeout", type=float, default=300.0, help="seconds per run")
+    ap.add_argument("--commands", default="analyze,fit")
+    args = ap.parse_args()
+    src = ROOT / args.capture
+    limit = int(args.limit_gb * 2**30)
+    with tempfile.TemporaryDirectory(prefix="hiltime-hostile-") as tmp:
+        w = Path(tmp)
+        cases = {
+            "clean": _copy(src, w / "clean"),
+            "round 2e6": extra_round(src, w / "r2e6", 2_000_000),
+            "round 1e8": extra_round(src, w / "r1e8", 10**8),
+            "round 1e12": extra_round(src, w / "r1e12", 10**12),
+            "timestamp +3 years": timestamp_off(src, w / "ts", 3.0),
+            "counter jump 1e9": counter_jump(src, w / "jump", 10**9),
+        }
+        cmds = args.commands.split(",")
+        # warm the numba cache so that the runs measure hiltime, not the compiler
+        for c in cmds:
+            run(_cmd(c, cases["clean"], w), limit, args.timeout)
+        print(f"capture {args.capture}, RLIMIT_AS {args.limit_gb:g} GiB, timeout {args.timeout:g} s")
+        print(f"{'case':20s} {'command':8s} {'exit':>7s} {'peak MB':>8s} {'x clean':>7s} {'s':>7s} {'x clean':>7s}  last stderr line")
+        base: dict[str, tuple[float, float]] = {}
+        ok = True
+        for name, d in cases.items():
+            for c in cmds:
+                code, mb, dt, last = run(_cmd(c, d, w), limit, args.timeout)
+                if name == "clean":
+                    base[c] = (mb, dt)
+                bm, bt = base[c]
+                rm, rt = mb / bm, dt / bt
+                if name != "clean" and (code not in (0, 2) or rm > 1.5 or rt > 2.0):
+                    ok = False
+                print(f"{name:20s} {c:8s} {code!s:>7s} {mb:8.0f} {rm:7.2f} {dt:7.2f} {rt:7.2f}  {last}")
+        print("target (peak <= 1.5x, time <= 2x, exit 0 or 2):", "met" if ok else "NOT met")
+    return 0 if ok else 1
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    dst.mkdir(parents=True)
+    for f in src.iterdir():
+        if f.is_file():
+            (dst / f.name).write_bytes(f.read_bytes())
+    return dst
+
+
+def _cmd(command: str, d: Path, w: Path) -> list[str]:
+    out = w / f"{d.name}-{command}.json"
+    if command == "analyze":
+        return [*HILTIME, "analyze", str(d), "--json", str(out), "--force", "--quiet"]
+    if command == "fit":
+        return [*HILTIME, "fit", str(d), "--out", str(out), "--force", "--quiet"]
+    raise SystemExit(f"unknown command {command!r}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

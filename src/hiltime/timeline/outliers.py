@@ -1,0 +1,194 @@
+"""Setting aside the packets whose counter or timestamp cannot belong to the run.
+
+A bit flip in a round counter, a stray packet from another rig, a record whose
+timestamp is years off, a counter that jumps: one such packet must not define
+the size of the per-round arrays (sized by the span of the rounds) or of the
+clock fit's time windows (sized by the span of the times).  Memory and time
+must grow with the packets, never with the values inside them.
+
+In time order, a direction's round counter advances with its timestamps: by
+one per plant tick, less where packets are missing or the sender stalled.  A
+*break* between two consecutive packets is a step the clock cannot explain:
+
+- the counter outruns the time by more than :data:`JUMP_S` worth of rounds
+  (``Δr - Δt / T_s > tol``), or goes back by more than that (``Δr < -tol``);
+- the time advances by more than :data:`STALL_MAX_S` while the counter does
+  not follow (a record years off sorts to one end of the capture).
+
+Breaks cut the direction into runs.  The run with the most packets is the
+reference; walking outwards from it, a run is kept when it continues the last
+kept one without a break (a single bad packet between two good runs is set
+aside, the two runs are kept), and set aside otherwise.  Packets with no
+round ("none yet") are kept when they lie in the kept time span.  Every packet
+set aside is counted and named in a :class:`~hiltime.errors.HiltimeWarning`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import HiltimeWarning
+from .select import Direction
+
+I64 = npt.NDArray[np.int64]
+B = npt.NDArray[np.bool_]
+
+#: The counter may run ahead of (or back against) the time by this much (s) between two packets.
+JUMP_S = 10.0
+#: ... but never by fewer than this many rounds, nor need more than this many.
+JUMP_MIN_ROUNDS = 100
+JUMP_MAX_ROUNDS = 10_000
+#: The longest pause (s) of a sender within one run.
+STALL_MAX_S = 3600.0
+
+
+def jump_tolerance(sample_time_ns: int) -> int:
+    """Rounds by which a counter may step against the time between two packets.
+
+    Examples
+    --------
+    >>> jump_tolerance(5_000_000), jump_tolerance(1_000), jump_tolerance(10**9)
+    (2000, 10000, 100)
+    """
+    st = max(int(sample_time_ns), 1)
+    return int(min(max(round(JUMP_S * 1e9 / st), JUMP_MIN_ROUNDS), JUMP_MAX_ROUNDS))
+
+
+def _breaks(r: I64, t: I64, sample_time_ns: int, tol: int) -> B:
+    """``out[i]``: no continuity between valid packets ``i`` and ``i + 1``."""
+    dr = np.diff(r).astype(np.float64)
+    dt = np.diff(t).astype(np.float64)
+    ahead = dr - dt / float(max(sample_time_ns, 1))
+    return (ahead > tol) | (dr < -tol) | ((dt > STALL_MAX_S * 1e9) & (dr < dt / max(sample_time_ns, 1) / 2))
+
+
+def _continues(r_a: int, t_a: int, r_b: int, t_b: int, sample_time_ns: int, tol: int) -> bool:
+    """Does the packet ``(r_b, t_b)`` continue the packet ``(r_a, t_a)`` (``t_b >= t_a``)?"""
+    return not bool(_breaks(np.array([r_a, r_b], np.int64), np.array([t_a, t_b], np.int64), sample_time_ns, tol)[0])
+
+
+def consistent_mask(r: I64, t: I64, sample_time_ns: int, prefer: tuple[int, int] | None = None) -> B:
+    """Which of the packets (round ``r``, time ``t``, sorted by time, all with a round) to keep.
+
+    ``prefer``: a round range already kept in another direction (the plant's packets, when
+    these are the replies or the controller's view): the reference run is then the one with
+    the most rounds in it, so that all directions keep the same part of a jumping counter.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> r = np.array([10, 11, 10**8, 12, 13]); t = np.array([0, 5, 7, 10, 15]) * 10**6
+    >>> consistent_mask(r, t, 5_000_000).tolist()
+    [True, True, False, True, True]
+    """
+    n = r.size
+    keep = np.ones(n, dtype=bool)
+    if n < 2:
+        return keep
+    tol = jump_tolerance(sample_time_ns)
+    br = _breaks(r, t, sample_time_ns, tol)
+    if not br.any():
+        return keep
+    starts = np.concatenate([[0], np.flatnonzero(br) + 1])
+    ends = np.concatenate([starts[1:], [n]])
+    score = (ends - starts).astype(np.float64)
+    if prefer is not None:
+        inside = ((r >= prefer[0] - tol) & (r <= prefer[1] + tol)).astype(np.int64)
+        c = np.concatenate([[0], np.cumsum(inside)])
+        hits = c[ends] - c[starts]
+        if hits.max() > 0:
+            score = hits + score / (n + 1.0)  # most rounds inside, then the longest
+    main = int(np.argmax(score))
+    keep[:] = False
+    keep[starts[main]:ends[main]] = True
+    # outwards from the main run: forwards, each run against the last kept packet before it
+    last = int(ends[main]) - 1
+    for k in range(main + 1, starts.size):
+        a = int(starts[k])
+        if _continues(int(r[last]), int(t[last]), int(r[a]), int(t[a]), sample_time_ns, tol):
+            keep[a:ends[k]] = True
+            last = int(ends[k]) - 1
+    first = int(starts[main])
+    for k in range(main - 1, -1, -1):
+        b = int(ends[k]) - 1
+        if _continues(int(r[b]), int(t[b]), int(r[first]), int(t[first]), sample_time_ns, tol):
+            keep[starts[k]:ends[k]] = True
+            first = int(starts[k])
+    return keep
+
+
+def round_range(d: Direction) -> tuple[int, int] | None:
+    """The (min, max) of the rounds of ``d`` (None when it carries none)."""
+    r = d.round[d.round >= 0]
+    return (int(r.min()), int(r.max())) if r.size else None
+
+
+def set_aside_outliers(d: Direction, sample_time_ns: int, source: str,
+                       prefer: tuple[int, int] | None = None) -> Direction:
+    """``d`` without the packets whose round or time cannot belong to the run (see module doc).
+
+    Warns (:class:`~hiltime.errors.HiltimeWarning`) naming how many were set aside and the
+    most extreme of them; returns ``d`` itself when every packet fits.  ``prefer``: see
+    :func:`consistent_mask`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> d = Direction("plant out", np.arange(6) * 5_000_000, np.array([0, 1, 2, 10**12, 4, 5]))
+    >>> import warnings
+    >>> with warnings.catch_warnings(record=True) as w:
+    ...     warnings.simplefilter("always")
+    ...     kept = set_aside_outliers(d, 5_000_000, "plant.pcap")
+    >>> kept.round.tolist()
+    [0, 1, 2, 4, 5]
+    """
+    n = len(d)
+    if n < 2:
+        return d
+    valid = d.round >= 0
+    keep = np.ones(n, dtype=bool)
+    iv = np.flatnonzero(valid)
+    if iv.size >= 2:
+        keep[iv] = consistent_mask(d.round[iv], d.ts_ns[iv], sample_time_ns, prefer)
+    kv = iv[keep[iv]]
+    if kv.size and (~valid).any():
+        lo = int(d.ts_ns[kv[0]]) - int(STALL_MAX_S * 1e9)
+        hi = int(d.ts_ns[kv[-1]]) + int(STALL_MAX_S * 1e9)
+        inv = ~valid
+        keep[inv] = (d.ts_ns[inv] >= lo) & (d.ts_ns[inv] <= hi)
+    n_out = int((~keep).sum())
+    if n_out == 0:
+        return d
+    out_r = d.round[~keep & valid]
+    out_t = d.ts_ns[~keep]
+    kept_r = d.round[keep & valid]
+    what = []
+    if out_r.size and kept_r.size:
+        lo_r, hi_r = int(kept_r.min()), int(kept_r.max())
+        far = out_r[np.argmax(np.maximum(out_r - hi_r, lo_r - out_r))]
+        what.append(f"rounds {lo_r}..{hi_r} kept, e.g. round {int(far)} set aside")
+    kt = d.ts_ns[keep]
+    if kt.size:
+        lo_t, hi_t = int(kt.min()), int(kt.max())
+        off = np.maximum(out_t - hi_t, lo_t - out_t)
+        if off.size and int(off.max()) > int(STALL_MAX_S * 1e9):
+            what.append(f"the farthest timestamped {int(off.max()) / 1e9 / 86400:.4g} days outside the run")
+    msg = (f"{source}: {d.name}: {n_out} of {n} datagram(s) set aside: their round counter or timestamp "
+           f"does not follow the others (a bit flip, a stray packet or a counter that jumps)"
+           + (f"; {'; '.join(what)}" if what else ""))
+    warnings.warn(msg, HiltimeWarning, stacklevel=2)
+    return replace(
+        d,
+        ts_ns=d.ts_ns[keep],
+        round=d.round[keep],
+        seq=d.seq[keep] if d.seq is not None else None,
+        consumed=d.consumed[keep] if d.consumed is not None else None,
+        notes=[*d.notes],
+    )
+
+
+__all__ = ["JUMP_S", "STALL_MAX_S", "consistent_mask", "jump_tolerance", "round_range", "set_aside_outliers"]

@@ -1,0 +1,177 @@
+"""Outliers set aside (issue 9 §1): a round far from its neighbours, a timestamp far outside
+the run, a counter that jumps.  Hostile copies of a bundled capture are made by editing its
+records (:mod:`hiltime.synth.hostile`); the analysis of the clean capture is the truth."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hiltime.analysis import analyze
+from hiltime.clock.detect import window_series
+from hiltime.clock.envelope import Direction as ClockDirection
+from hiltime.errors import HiltimeWarning
+from hiltime.synth.hostile import counter_jump, extra_round, timestamp_off
+from hiltime.timeline.outliers import consistent_mask, jump_tolerance
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "captures/sim-slow"
+TS = 5_000_000
+
+
+def _analyze(d: Path) -> tuple[object, list[str]]:
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        a = analyze(d / "plant.pcap", d / "controller.pcap", d / "rig.toml")
+    return a, [str(x.message) for x in w if issubclass(x.category, HiltimeWarning)]
+
+
+@pytest.fixture(scope="module")
+def clean() -> object:
+    return _analyze(SRC)[0]
+
+
+# --- the rule, on counters whose truth is known --------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(50, 400),
+    lost=st.lists(st.integers(0, 399), max_size=30),
+    stall=st.integers(0, 3000),  # a sender pausing (ticks): the counter does not jump
+    bad=st.lists(st.tuples(st.integers(0, 399), st.sampled_from([-1, 1]), st.integers(3, 15)), max_size=5),
+    seed=st.integers(0, 2**16),
+)
+def test_consistent_mask_sets_aside_exactly_the_strays(n: int, lost: list[int], stall: int,
+                                                       bad: list[tuple[int, int, int]], seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    r = np.array([k for k in range(n) if k not in set(lost)], dtype=np.int64)
+    t = r * TS + rng.integers(0, TS // 10, r.size)
+    t[r.size // 2:] += stall * TS  # time goes on, rounds wait
+    r += 10**15  # room below for strays that read less
+    truth = np.ones(r.size, dtype=bool)
+    tol = jump_tolerance(TS)
+    rr, tt = list(r), list(t)
+    for pos, sign, exp in bad:  # a stray packet: its round far from every neighbour's
+        p = min(pos, len(rr))
+        g = min(int(truth[:p].sum()), r.size - 1)  # the good packet at or after the spot
+        rr.insert(p, int(r[g]) + sign * (4 * tol + 10**exp))
+        tt.insert(p, int(tt[max(p - 1, 0)]))
+        truth = np.insert(truth, p, False)
+    ra, ta = np.array(rr, np.int64), np.array(tt, np.int64)
+    np.testing.assert_array_equal(consistent_mask(ra, ta, TS), truth)
+
+
+def test_consistent_mask_keeps_the_larger_side_of_a_jump() -> None:
+    r = np.concatenate([np.arange(300), np.arange(300, 1000) + 10**9])
+    t = np.arange(1000, dtype=np.int64) * TS
+    m = consistent_mask(r, t, TS)
+    assert m[:300].sum() == 0 and m[300:].all()
+    # a preferred range (kept in another direction) wins over the length
+    m = consistent_mask(r, t, TS, prefer=(0, 299))
+    assert m[:300].all() and m[300:].sum() == 0
+
+
+def test_consistent_mask_record_years_off_sorts_to_an_end() -> None:
+    r = np.arange(1000, dtype=np.int64)
+    t = r * TS
+    t[-1] += 3 * 365 * 86400 * 10**9  # the last round, 3 years late
+    assert np.flatnonzero(~consistent_mask(r, t, TS)).tolist() == [999]
+    t = r * TS + 10**18
+    t[0] = 0  # the first one at the epoch (a cleared high bit)
+    assert np.flatnonzero(~consistent_mask(r, t, TS)).tolist() == [0]
+
+
+# --- the clock windows: only occupied windows exist -----------------------------------------
+
+
+def _window_series_dense(dirs: list[ClockDirection], res: list[np.ndarray], window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The windows over the whole time span, as before: the reference for small spans."""
+    x0 = min(float(d.x[0]) for d in dirs)
+    x1 = max(float(d.x[-1]) for d in dirs)
+    nw = int(np.floor((x1 - x0) / window_s)) + 1
+    mins, where = [], []
+    for d, e in zip(dirs, res, strict=True):
+        m = np.full(nw, np.inf)
+        at = np.full(nw, np.nan)
+        w = np.floor((d.x - x0) / window_s).astype(np.int64)
+        for k in np.unique(w):
+            idx = np.flatnonzero(w == k)
+            j = idx[np.argmin(e[idx])]
+            m[k], at[k] = e[j], d.x[j]
+        cnt = np.bincount(w, minlength=nw)
+        m[cnt < 0.5 * np.median(cnt[cnt > 0])] = np.inf
+        mins.append(d.sign * m)
+        where.append(at)
+    have = [np.isfinite(m) for m in mins]
+    both = have[0] & have[1]
+    if both.sum() >= 0.5 * max(h.sum() for h in have):
+        with np.errstate(invalid="ignore"):
+            return ((where[0] + where[1]) / 2.0)[both], ((mins[0] + mins[1]) / 2.0)[both]
+    i = int(np.argmax([h.sum() for h in have]))
+    return where[i][have[i]], mins[i][have[i]]
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**20), gap=st.floats(0.0, 50.0))
+def test_window_series_agrees_with_the_dense_windows(seed: int, gap: float) -> None:
+    rng = np.random.default_rng(seed)
+    dirs, res = [], []
+    for sign in (1, -1):
+        x = np.sort(rng.uniform(0, 10, rng.integers(200, 600)))
+        x[x > 5] += gap  # a pause with no packets
+        dirs.append(ClockDirection(x, np.zeros_like(x), sign))
+        res.append(rng.exponential(10.0, x.size))
+    t, z = window_series(dirs, res, 0.1)
+    td, zd = _window_series_dense(dirs, res, 0.1)
+    np.testing.assert_allclose(t, td)
+    np.testing.assert_allclose(z, zd)
+
+
+def test_window_series_record_years_off_costs_nothing() -> None:
+    x = np.arange(2000) * 0.005
+    x = np.append(x, 3 * 365 * 86400.0)  # 1.9e10 windows of 5 ms if the span sized them
+    d = ClockDirection(x, np.zeros_like(x), 1)
+    t, z = window_series([d], [np.ones_like(x)], 0.005)
+    assert t.size <= x.size
+
+
+# --- the analyzer on hostile copies of a bundled capture ------------------------------------
+
+
+@pytest.mark.parametrize("value", [2_000_000, 10**12])
+def test_extra_round_is_set_aside_and_changes_nothing(tmp_path: Path, clean: object, value: int) -> None:
+    a, warns = _analyze(extra_round(SRC, tmp_path / "h", value))
+    assert any("plant out: 1 of" in w and f"round {value} set aside" in w for w in warns), warns
+    assert a.timeline.n_rounds == clean.timeline.n_rounds  # type: ignore[attr-defined]
+    assert a.summary()["delivery_s"] == clean.summary()["delivery_s"]  # type: ignore[attr-defined]
+    assert a.summary()["counts"] == clean.summary()["counts"]  # type: ignore[attr-defined]
+
+
+def test_timestamp_years_off_is_set_aside(tmp_path: Path, clean: object) -> None:
+    a, warns = _analyze(timestamp_off(SRC, tmp_path / "h", years=3.0))
+    assert any("plant out: 1 of" in w and "days outside the run" in w for w in warns), warns
+    df, cf = a.to_pandas(), clean.to_pandas()  # type: ignore[attr-defined]
+    assert len(df) == len(cf)
+    # exactly one round lost its plant send time; the clock and the rest are as in the clean
+    assert int(df.t_PO.isna().sum()) == int(cf.t_PO.isna().sum()) + 1
+    assert abs(a.clock.drift_ppm - clean.clock.drift_ppm) < 0.01  # type: ignore[attr-defined]
+    both = df.T_d.notna() & cf.T_d.notna()
+    assert both.sum() == cf.T_d.notna().sum() - 1
+    assert (df.T_d[both] - cf.T_d[both]).abs().max() < 2_000  # ns
+
+
+def test_counter_jump_keeps_one_side_in_every_direction(tmp_path: Path, clean: object) -> None:
+    a, warns = _analyze(counter_jump(SRC, tmp_path / "h", 10**9))
+    assert sum("set aside" in w for w in warns) == 4  # each direction of each capture
+    df, cf = a.to_pandas(), clean.to_pandas()  # type: ignore[attr-defined]
+    half = cf[cf["round"] < df["round"].max() + 1]
+    assert df["round"].min() == cf["round"].min() and len(df) == len(half)
+    # the kept half measures what the clean capture measured there
+    assert abs(float(df.T_d.median()) - float(half.T_d.median())) < 2_000
+    assert (df.fate == "applied").sum() >= (half.fate == "applied").sum() - 3
