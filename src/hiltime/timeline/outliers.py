@@ -19,7 +19,9 @@ Breaks cut the direction into runs.  The run with the most packets is the
 reference; walking outwards from it, a run is kept when it continues the last
 kept one without a break (a single bad packet between two good runs is set
 aside, the two runs are kept), and set aside otherwise.  Packets with no
-round ("none yet") are kept when they lie in the kept time span.  Every packet
+round ("none yet") are kept when they lie in the kept time span.  When fewer than
+:data:`MIN_KEPT` of the packets follow one another, the field is no counter at all
+(a wrong payload layout): that is an error, not outliers.  Every packet
 set aside is counted and named in a :class:`~hiltime.errors.HiltimeWarning`.
 """
 
@@ -31,7 +33,7 @@ from dataclasses import replace
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import HiltimeWarning
+from ..errors import AnalysisError, HiltimeWarning
 from .select import Direction
 
 I64 = npt.NDArray[np.int64]
@@ -44,6 +46,8 @@ JUMP_MIN_ROUNDS = 100
 JUMP_MAX_ROUNDS = 10_000
 #: The longest pause (s) of a sender within one run.
 STALL_MAX_S = 3600.0
+#: Fewer packets than this fraction following one another: not a counter (wrong layout).
+MIN_KEPT = 0.25
 
 
 def jump_tolerance(sample_time_ns: int) -> int:
@@ -155,6 +159,11 @@ def set_aside_outliers(d: Direction, sample_time_ns: int, source: str,
     if iv.size >= 2:
         keep[iv] = consistent_mask(d.round[iv], d.ts_ns[iv], sample_time_ns, prefer)
     kv = iv[keep[iv]]
+    if iv.size >= 8 and kv.size < MIN_KEPT * iv.size:
+        raise AnalysisError(
+            f"{source}: {d.name}: the round counter makes no sense: only {kv.size} of {iv.size} datagrams "
+            f"have rounds that follow one another with time; check the rig profile's payload layout"
+        )
     if kv.size and (~valid).any():
         lo = int(d.ts_ns[kv[0]]) - int(STALL_MAX_S * 1e9)
         hi = int(d.ts_ns[kv[-1]]) + int(STALL_MAX_S * 1e9)
