@@ -11,7 +11,6 @@ import pandas as pd
 import pytest
 
 from hiltime.cli import main
-from hiltime.errors import HiltimeWarning
 from hiltime.io.capture import read_capture
 from test_capture_frames import eth, ipv4, pcap_file, udp
 
@@ -93,10 +92,11 @@ def test_capinfo_damaged_file(tmp_path, capsys) -> None:
     p = tmp_path / "killed.pcap"
     p.write_bytes(data[:-7])  # the writer was killed inside the last record
     at = 24 + 3 * (16 + len(recs[0][1]))
-    with pytest.warns(HiltimeWarning, match=f"offset {at}: truncated record data"):
-        rc = main(["capinfo", "--json", str(p)])
+    rc = main(["capinfo", "--json", str(p)])  # the CLI prints its warnings itself, one line each
     assert rc == 0
-    doc = json.loads(capsys.readouterr().out)
+    out = capsys.readouterr()
+    assert out.err.startswith(f"hiltime: warning: {p}: offset {at}: truncated record data")
+    doc = json.loads(out.out)
     assert doc["records"] == 3 and doc["damage"][0]["offset"] == at and doc["damage"][0]["stopped"]
     # from a shell: the warning is one line on stderr, the exit code 0
     r = subprocess.run([sys.executable, "-c", "from hiltime.cli import console_main; console_main()",

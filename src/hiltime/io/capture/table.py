@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import ipaddress
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
 from ...units import NS_PER_S
+
+I64 = npt.NDArray[np.int64]
 
 _V4_MAPPED_PREFIX = b"\x00" * 10 + b"\xff\xff"
 
@@ -233,16 +236,12 @@ class CaptureTable:
         if sel.size == 0:
             return pd.DataFrame({c: pd.Series(dtype=object if c in ("src", "dst") else "int64")
                                  for c in cols}).astype({"rate_pps": "float64"})
-        keys = np.empty(sel.size, dtype=[("src", "S16"), ("sport", "i4"), ("dst", "S16"), ("dport", "i4")])
-        keys["src"] = self.src_ip[sel]
-        keys["sport"] = self.sport[sel]
-        keys["dst"] = self.dst_ip[sel]
-        keys["dport"] = self.dport[sel]
-        uniq, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-        inverse = inverse.ravel()
+        inverse, first_of = _group_flows(self.src_ip[sel], self.sport[sel], self.dst_ip[sel], self.dport[sel])
+        counts = np.bincount(inverse, minlength=first_of.size)
+        uniq_rows = sel[first_of]
         ts = self.ts_ns[sel]
-        first = np.full(uniq.size, np.iinfo(np.int64).max, dtype=np.int64)
-        last = np.full(uniq.size, np.iinfo(np.int64).min, dtype=np.int64)
+        first = np.full(first_of.size, np.iinfo(np.int64).max, dtype=np.int64)
+        last = np.full(first_of.size, np.iinfo(np.int64).min, dtype=np.int64)
         np.minimum.at(first, inverse, ts)
         np.maximum.at(last, inverse, ts)
         span = (last - first).astype(np.float64)
@@ -250,10 +249,10 @@ class CaptureTable:
             rate = np.where(span > 0, (counts - 1) * float(NS_PER_S) / span, np.nan)
         df = pd.DataFrame(
             {
-                "src": [bytes16_to_ip(u) for u in uniq["src"]],
-                "sport": uniq["sport"].astype(np.int64),
-                "dst": [bytes16_to_ip(u) for u in uniq["dst"]],
-                "dport": uniq["dport"].astype(np.int64),
+                "src": [bytes16_to_ip(u) for u in self.src_ip[uniq_rows]],
+                "sport": self.sport[uniq_rows].astype(np.int64),
+                "dst": [bytes16_to_ip(u) for u in self.dst_ip[uniq_rows]],
+                "dport": self.dport[uniq_rows].astype(np.int64),
                 "packets": counts.astype(np.int64),
                 "first_ns": first,
                 "last_ns": last,
@@ -261,3 +260,50 @@ class CaptureTable:
             }
         )
         return df.sort_values(["packets", "first_ns"], ascending=[False, True], ignore_index=True)
+
+
+def _group_flows(src: npt.NDArray[np.bytes_], sport: npt.NDArray[np.integer[Any]],
+                 dst: npt.NDArray[np.bytes_], dport: npt.NDArray[np.integer[Any]]) -> tuple[I64, I64]:
+    """Group rows by (src, sport, dst, dport) in O(n): hash, factorize, verify.
+
+    The four keys are mixed into one 64-bit hash per row (each 16-byte address
+    as two words), which pandas factorizes with its hash table in one pass.
+    Every row is then compared with its group's first row, so a hash collision
+    cannot merge two flows: if one is ever found, the rows are grouped exactly
+    by the (sorting) structured-array path instead.  Returns each row's group
+    number and the first row of every group, groups in order of first appearance.
+    """
+    n = len(sport)
+    a = np.ascontiguousarray(src).view(np.uint64).reshape(n, 2)
+    b = np.ascontiguousarray(dst).view(np.uint64).reshape(n, 2)
+    ports = (np.asarray(sport, np.uint64) << np.uint64(16)) | np.asarray(dport, np.uint64)
+    h = np.full(n, 0x9E3779B97F4A7C15, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        for word in (a[:, 0], a[:, 1], b[:, 0], b[:, 1], ports):
+            h ^= word
+            h *= np.uint64(0xBF58476D1CE4E5B9)
+            h ^= h >> np.uint64(31)
+    codes, _ = pd.factorize(h, sort=False)
+    codes = codes.astype(np.int64)
+    # factorize numbers groups in order of first appearance: a row opens a group
+    # exactly where its code exceeds every code before it
+    prev_max = np.maximum.accumulate(np.concatenate(([-1], codes[:-1])))
+    first_of = np.flatnonzero(codes > prev_max).astype(np.int64)
+    head = first_of[codes]
+    same = (a == a[head]).all(axis=1) & (b == b[head]).all(axis=1) & (ports == ports[head])
+    if bool(same.all()):
+        return codes, first_of
+    return _group_flows_exact(src, sport, dst, dport)
+
+
+def _group_flows_exact(src: npt.NDArray[np.bytes_], sport: npt.NDArray[np.integer[Any]],
+                       dst: npt.NDArray[np.bytes_], dport: npt.NDArray[np.integer[Any]]) -> tuple[I64, I64]:
+    """:func:`_group_flows` by sorting structured rows: slower, and no hash at all."""
+    n = len(sport)
+    keys = np.empty(n, dtype=[("src", "S16"), ("sport", "i4"), ("dst", "S16"), ("dport", "i4")])
+    keys["src"], keys["sport"], keys["dst"], keys["dport"] = src, sport, dst, dport
+    _, first_sorted, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(first_sorted, kind="stable")  # renumber by first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return rank[inverse.ravel()].astype(np.int64), first_sorted[order].astype(np.int64)
