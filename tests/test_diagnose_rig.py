@@ -2,9 +2,14 @@
 delivery-tail and clock-step also with the real rig).
 
 Each case runs `hiltime rig run` (two real-time processes, namespaces, tcpdump) with the effect
-present, then diagnoses from the thesis base model, which lacks it.  A real rig also has real
-scheduling jitter, so `tick-jitter` may be named beside the hidden effect; the hidden effect
-must be named and the gap must shrink at least fivefold."""
+present, then diagnoses from the thesis base model, which lacks it.  A real rig also has its
+own noise -- scheduling jitter, process stalls on a loaded machine, the kernel's delivery
+regimes -- which no bound fixed in advance can know.  So each test measures it: the same run
+(same length, options, engine) without the hidden effect, diagnosed the same way, leaves a
+gap: the rig's noise.  The hidden effect must be named, and the part of the gap above that
+noise must shrink at least fivefold.  Where the noise itself is above ``NOISE_GAP_MAX`` the
+machine is too loaded for the test to mean anything: it skips with the figures (and the
+session fails if more than one rig test skips, see conftest.py)."""
 
 from __future__ import annotations
 
@@ -15,66 +20,120 @@ import pytest
 
 from hiltime.cli import main
 from hiltime.fitting import diagnose, load_measurement
+from hiltime.fitting.diagnose import Ledger
 from test_rigrun_run import LOOPBACK, rig_lock  # one rig run at a time across workers
 
 pytestmark = [pytest.mark.slow, pytest.mark.rig]
 
 
-#: A run whose impairment bridge itself stalled longer than this is not the experiment asked
-#: for (a process stall is not a catalog effect): it is repeated, at most twice.
-BRIDGE_STALL_NS = 20_000_000
+#: A run in which a process (an endpoint, or the impairment bridge) stalled longer than this
+#: is not the experiment asked for: a stall of 4 sample times is an effect of its own, and on
+#: a shared machine it comes and goes between one run and its clean twin.  Such a run is
+#: repeated, at most twice; then the test skips, giving the stalls measured.
+STALL_NS = 20_000_000
+#: The rig's own noise (gap left on the clean twin run) above which a test skips.
+NOISE_GAP_MAX = 0.15
+#: The hidden effect's gap must stand at least this many times above the noise.
+SIGNAL_TO_NOISE_MIN = 3.0
 
 
-def _run(tmp: Path, factory: pytest.TempPathFactory, *args: str, rig: Path = LOOPBACK, duration: str = "15") -> Path:
+def _stalls_ms(out: Path) -> dict[str, float]:
+    """The longest stall of each process in the run (ms): tick lateness, bridge release lateness."""
+    m = json.loads((out / "manifest.json").read_text())
+    worst = {role: ep["tick"]["lateness_max_ns"] / 1e6 for role, ep in m["endpoints"].items()}
+    bridge = m["impairment"].get("bridge")
+    if bridge:
+        worst["bridge"] = bridge["release_lateness_max_ns"] / 1e6
+    return worst
+
+
+def _run(tmp: Path, factory: pytest.TempPathFactory, name: str, *args: str, rig: Path = LOOPBACK,
+         duration: str = "15") -> Path:
+    seen = []
     for attempt in range(3):
-        out = tmp / f"run{attempt}"
+        out = tmp / f"{name}{attempt}"
         with rig_lock(factory):
             assert main(["rig", "run", str(rig), "--out", str(out), "--duration", duration, *args]) == 0
-        bridge = json.loads((out / "manifest.json").read_text())["impairment"].get("bridge")
-        if not bridge or bridge["release_lateness_max_ns"] < BRIDGE_STALL_NS:
+        worst = _stalls_ms(out)
+        if max(worst.values()) < STALL_NS / 1e6:
             return out
-    pytest.fail(f"the impairment bridge stalled in 3 runs (last: {bridge['release_lateness_max_ns'] / 1e6:.0f} ms)")
+        seen.append(", ".join(f"{k} {v:.0f}" for k, v in worst.items()))
+    pytest.skip(f"machine too loaded: a process stalled longer than {STALL_NS / 1e6:.0f} ms in 3 runs "
+                f"(longest stall per process, ms: {'; '.join(seen)})")
 
 
-def _named(out: Path) -> tuple[list[str], float, float]:
+def _diagnose(out: Path, what: str) -> Ledger:
     led = diagnose(load_measurement(out))
-    print(led.text())  # the ledger, shown when the test fails
-    return [s.effect for s in led.steps], led.gap_initial, led.gap_final
+    print(f"--- {what}: {out}\n{led.text()}")  # the ledgers, shown when the test fails
+    return led
+
+
+def _lateness_ms(out: Path) -> str:
+    return "/".join(f"{v:.1f}" for v in _stalls_ms(out).values())
+
+
+def _noise(clean: Ledger, hidden: Ledger, clean_out: Path, hidden_out: Path,
+           snr_min: float = SIGNAL_TO_NOISE_MIN) -> float:
+    """The rig's own noise (the clean twin's remaining gap); skip where it swamps the test."""
+    noise, before = clean.gap_final, hidden.gap_initial
+    figures = (f"clean twin gap {noise:.3f}, hidden-effect gap {before:.3f}; max tick lateness "
+               f"plant/controller[/bridge] {_lateness_ms(clean_out)} ms and {_lateness_ms(hidden_out)} ms")
+    if noise > NOISE_GAP_MAX:
+        pytest.skip(f"machine too loaded: the rig's own noise is above {NOISE_GAP_MAX} ({figures})")
+    if before < snr_min * noise:
+        pytest.skip(f"machine too loaded: the hidden effect stands less than {snr_min}x "
+                    f"above the rig's own noise ({figures})")
+    return noise
+
+
+def _assert_explained(hidden: Ledger, noise: float, factor: float) -> None:
+    excess_before, excess_after = hidden.gap_initial - noise, hidden.gap_final - noise
+    assert excess_after <= excess_before / factor, (
+        f"gap {hidden.gap_initial:.3f} -> {hidden.gap_final:.3f} against the rig's own noise {noise:.3f}: "
+        f"the excess shrank {excess_before / max(excess_after, 1e-9):.1f}x, not {factor:g}x")
 
 
 def test_hidden_buffer_depth(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
     # the rig's plant buffer really holds 2; its profile, as the user wrote it, says 8.  The
-    # controller clock runs 0.5 % fast, so the plant's buffer fills within seconds.
+    # controller clock runs 0.5 % fast, so the plant's buffer fills within seconds.  The clean
+    # twin: the same rig with its profile telling the truth.
     real = tmp_path / "real.toml"
     real.write_text(LOOPBACK.read_text().replace("receive_buffer = 8", "receive_buffer = 2"))
-    out = _run(tmp_path, tmp_path_factory, "--drift-ppm", "5000", rig=real)
+    clean_out = _run(tmp_path, tmp_path_factory, "clean", "--drift-ppm", "5000", rig=real)
+    out = _run(tmp_path, tmp_path_factory, "hidden", "--drift-ppm", "5000", rig=real)
     rig = out / "rig.toml"
     rig.write_text(rig.read_text().replace("receive_buffer = 2", "receive_buffer = 8"))
-    named, before, after = _named(out)
-    assert "buffer-depth" in named, named
-    assert after <= before / 5, (before, after)
+    clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, "hidden buffer depth")
+    assert "buffer-depth" in [s.effect for s in hidden.steps]
+    _assert_explained(hidden, _noise(clean, hidden, clean_out, out), 5)
 
 
 def test_hidden_delivery_tail(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
-    # 30 s: the rig's own scheduling noise, which remains after the tail is explained, weighs
-    # less against 6,000 rounds than against 3,000 (seen: 16x in 30 s runs, 3.9-11x in 15 s)
-    out = _run(tmp_path, tmp_path_factory, "--drift-ppm=-300",
-               "--impair", "delay=0.1ms,jitter=0.02ms,spikes=2%@3ms,seed=4", duration="30")
-    named, before, after = _named(out)
-    assert "delivery-tail" in named, named
-    assert after <= before / 5, (before, after)
+    # 30 s: the rig's own scheduling noise weighs less against 6,000 rounds than 3,000.  The
+    # clean twin goes through the same userspace bridge, with the same delay and jitter.
+    base = "delay=0.1ms,jitter=0.02ms,seed=4"
+    clean_out = _run(tmp_path, tmp_path_factory, "clean", "--drift-ppm=-300", "--impair", base,
+                     "--impair-engine", "bridge", duration="30")
+    out = _run(tmp_path, tmp_path_factory, "hidden", "--drift-ppm=-300", "--impair", base + ",spikes=2%@3ms",
+               "--impair-engine", "bridge", duration="30")
+    clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, "hidden delivery tail")
+    assert "delivery-tail" in [s.effect for s in hidden.steps]
+    _assert_explained(hidden, _noise(clean, hidden, clean_out, out), 5)
 
 
 def test_hidden_clock_step(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
     """A clock step moves only the controller clock's readings, so of all the compared terms
-    it shows in the offset series alone, and the whole gap it leaves is small; what is left
-    after it on a real rig is the OS's scheduling jitter (0.02 on a quiet machine, more under
-    load).  So: the step is named, the term it explains shrinks fivefold, the gap halves."""
-    out = _run(tmp_path, tmp_path_factory, "--drift-ppm", "120", "--clock-step", "7s:+2ms")
-    led = diagnose(load_measurement(out))
-    named = [s.effect for s in led.steps]
+    it shows in the offset series alone, and the whole gap it leaves is small beside the rig's
+    own noise.  So: the step is named, the offset term's excess over the clean twin's shrinks
+    fivefold, and the whole gap's excess over the twin's at least halves."""
+    clean_out = _run(tmp_path, tmp_path_factory, "clean", "--drift-ppm", "120")
+    out = _run(tmp_path, tmp_path_factory, "hidden", "--drift-ppm", "120", "--clock-step", "7s:+2ms")
+    clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, "hidden clock step")
+    named = [s.effect for s in hidden.steps]
     assert "clock-step" in named, named
-    step = led.steps[named.index("clock-step")]
+    step = hidden.steps[named.index("clock-step")]
     term = "series:offset"
-    assert step.terms_after.get(term, 0.0) <= step.terms_before[term] / 5, (step.terms_before, step.terms_after)
-    assert led.gap_final <= led.gap_initial / 2, (led.gap_initial, led.gap_final)
+    floor = clean.terms_final.get(term, 0.0)
+    assert step.terms_after.get(term, 0.0) - floor <= (step.terms_before[term] - floor) / 5, (
+        floor, step.terms_before, step.terms_after)
+    _assert_explained(hidden, _noise(clean, hidden, clean_out, out, snr_min=1.5), 2)

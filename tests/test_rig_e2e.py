@@ -11,9 +11,14 @@ import pytest
 
 from hiltime.analysis import analyze
 from hiltime.cli import main
+from rig_noise import drift_resolution_ppm
 from test_rigrun_run import Run, shared_run  # the runs are shared with the rig's own tests
 
 pytestmark = pytest.mark.rig
+
+#: Above this, the kernel's delivery time moved so much within the 4 s run that its drift is
+#: not determined well enough to check the analyzer: skip (counted) with the figure.
+DRIFT_RESOLUTION_MAX_PPM = 10.0
 
 
 @pytest.fixture(scope="session")
@@ -48,8 +53,19 @@ def _check_against_manifest(run: Run) -> dict:
 
 
 def test_drift_and_conservation_on_the_real_rig(drift_run: Run, tmp_path: Path) -> None:
+    """The emulated clock is exact (``test_explicit_loopback_run``); what limits a drift
+    estimate on veth is the kernel's delivery time, which switches between regimes
+    (~1.5 us and ~17 us, more under load) for seconds at a time: the lower envelope the
+    clock fit rests on moves by that shift, so over the run's duration D the drift is
+    determined to shift / D (seen: 3.4-4 ppm with one core busy, error 0.3-2.4 ppm).  The
+    shift is measured in this run (true delays, through the declared clock)."""
     s = _check_against_manifest(drift_run)
-    assert abs(s["clock"]["drift_ppm"] - 300.0) < 1.0
+    resolution, shifts = drift_resolution_ppm(drift_run, "min")
+    if resolution > DRIFT_RESOLUTION_MAX_PPM:
+        pytest.skip(f"delivery-time envelope moved {shifts} us in a 4 s run "
+                    f"(drift resolution {resolution:.1f} ppm > {DRIFT_RESOLUTION_MAX_PPM} ppm): machine too loaded")
+    err = s["clock"]["drift_ppm"] - 300.0
+    assert abs(err) <= resolution + 0.5, (s["clock"]["drift_ppm"], resolution, shifts)
     assert abs(s["clock"]["offset_s"] - (-1.5e-3)) < 50e-6
     assert s["exec_s"]["median"] is not None and s["scope"]["matched_fraction"] > 0.95
     # and the report renders from it

@@ -30,8 +30,10 @@ from scipy.stats import theilslopes
 
 from hiltime.cli import main
 from hiltime.rig import load_rig
-from hiltime.rigrun import RigRunConfig, run_rig
+from hiltime.rigrun import EmulatedClock, RigRunConfig, run_rig
 from hiltime.rigrun.netns import netem_available
+from hiltime.rigrun.pcaptime import pcap_timestamps
+from rig_noise import drift_resolution_ppm
 
 pytestmark = [pytest.mark.rig, pytest.mark.xdist_group("rigrun")]
 
@@ -243,6 +245,11 @@ def test_tcpdump_drops_zero_and_manifest(drift_run: Run):
 
 
 def test_controller_capture_follows_emulated_drift(drift_run: Run):
+    """Independent of the analyzer: Theil-Sen slopes of matched timestamps.  The rig's clock
+    is exact (``test_explicit_loopback_run``); on veth the slopes also carry the change of the
+    kernel's delivery time over the run (regimes ~1.5 us and ~17 us that last seconds, more
+    under load: 5.9 ppm was seen with one core busy), so they are checked to the drift
+    resolution that change allows: the range of per-window median delays over the duration."""
     # matched packets, controller timestamp against plant timestamp, in both directions
     # (the mean of the two slopes cancels slow changes of the real delivery time, as NTP does)
     plant_t = {r: t for t, r, _ in drift_run.p_sent}
@@ -255,8 +262,13 @@ def test_controller_capture_follows_emulated_drift(drift_run: Run):
     # Theil-Sen: robust to the delivery outliers a loaded machine produces
     slope, intercept = theilslopes(y, x)[:2]
     slope_back = theilslopes((back[:, 1] - back[0, 0]).astype(np.float64), (back[:, 0] - back[0, 0]).astype(np.float64))[0]
-    assert abs((slope - 1) * 1e6 - 300.0) < 3.0 and abs((slope_back - 1) * 1e6 - 300.0) < 3.0
-    assert abs(((slope + slope_back) / 2 - 1) * 1e6 - 300.0) < 1.0
+    resolution, shifts = drift_resolution_ppm(drift_run, "median")
+    if resolution > 10.0:
+        pytest.skip(f"median delivery time moved {shifts} us in a 4 s run "
+                    f"(drift resolution {resolution:.1f} ppm > 10 ppm): machine too loaded")
+    tol = resolution + 0.5
+    for sl in (slope, slope_back, (slope + slope_back) / 2):
+        assert abs((sl - 1) * 1e6 - 300.0) <= tol, ((slope - 1) * 1e6, (slope_back - 1) * 1e6, shifts)
     # offset -1.5 ms at the controller's first deadline, plus a delivery of some microseconds
     t_ref = drift_run.manifest["controller_clock"]["t_ref_ns"]
     offset_at_ref = intercept + (slope - 1) * (t_ref - pairs[0, 0])
@@ -334,7 +346,8 @@ def test_explicit_loopback_run(tmp_path: Path, tmp_path_factory: pytest.TempPath
     rig = replace(rig, plant=replace(rig.plant, address=a), controller=replace(rig.controller, address=b))
     (tmp_path / "lo.toml").write_text(rig.to_toml())
     out = tmp_path / "lo"
-    cfg = RigRunConfig(rig_path=tmp_path / "lo.toml", out=out, duration_ns=2_000_000_000, network="loopback")
+    cfg = RigRunConfig(rig_path=tmp_path / "lo.toml", out=out, duration_ns=2_000_000_000, network="loopback",
+                       drift_ppm=300.0, clock_offset_ns=-1_500_000)
     with rig_lock(tmp_path_factory):
         result = run_rig(cfg, verbose=False)
     assert (result.network_kind, result.impairment_engine) == ("loopback", "none")
@@ -347,8 +360,21 @@ def test_explicit_loopback_run(tmp_path: Path, tmp_path_factory: pytest.TempPath
     assert run.manifest["network"]["kind"] == "loopback"
     assert (run.rig.plant.address, run.rig.controller.address) == (a, b)
     assert abs(len(run.p_sent) - 400) <= 3 and [r for _, r, _ in run.p_sent] == list(range(len(run.p_sent)))
-    # both captures are on lo: the same frames, the controller's in its (undrifted) clock
-    assert len(run.plant) == len(run.ctrl)
+    # both captures are on lo: the same frames with the same kernel timestamps, so the
+    # controller's capture must be exactly the declared clock of the plant's -- whatever the
+    # load did to the endpoints' ticks (the emulated clock is exact by construction)
+    assert len(run.plant) == len(run.ctrl) and [p for *_, p in run.plant] == [p for *_, p in run.ctrl]
+    cc = run.manifest["controller_clock"]
+    clock = EmulatedClock(cc["offset_ns"], cc["drift_ppm"], cc["t_ref_ns"])
+    t_plant = pcap_timestamps((out / "plant.pcap").read_bytes())
+    t_ctrl = pcap_timestamps((out / "controller.pcap").read_bytes())
+    assert np.abs(t_ctrl - clock.to_local(t_plant)).max() <= 1  # ns (rounding of the mapping)
+    assert t_ctrl[-1] - t_ctrl[0] - (t_plant[-1] - t_plant[0]) == pytest.approx(300e-6 * (t_plant[-1] - t_plant[0]), abs=2)
+    # and with a delivery time that does not move, the analyzer's clock fit is exact too
+    from hiltime.analysis import analyze
+
+    clock_fit = analyze(out / "plant.pcap", out / "controller.pcap", out / "rig.toml").summary()["clock"]
+    assert abs(clock_fit["drift_ppm"] - 300.0) < 0.05 and abs(clock_fit["offset_s"] + 1.5e-3) < 5e-6, clock_fit
     assert run.manifest["tcpdump"]["plant"]["dropped_by_kernel"] == 0
     # refuses to overwrite without --force: one line, exit 2
     assert main(["rig", "run", str(tmp_path / "lo.toml"), "--duration", "1", "--network", "loopback",

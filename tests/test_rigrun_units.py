@@ -15,16 +15,19 @@ from hiltime.errors import CaptureFormatError, ParameterError
 from hiltime.rig import FieldSpec, PayloadLayout
 from hiltime.rigrun import (
     EmulatedClock,
+    StallSpec,
     parse_clock_step,
     parse_impairment,
+    parse_stall,
     pcap_timestamps,
     rewrite_pcap_times,
     scope_csv_text,
     sleep_until,
+    stall_ticks,
     tick_stats,
 )
 from hiltime.rigrun.behave import Codec, EchoController, EchoPlant, counter
-from hiltime.rigrun.endpoint import ReceiveBuffer
+from hiltime.rigrun.endpoint import ReceiveBuffer, run_endpoint
 from hiltime.rigrun.pcaptime import pcap_bytes
 from hiltime.rigrun.tcpdump import parse_tcpdump_stats
 
@@ -164,6 +167,56 @@ def test_tcpdump_stats_parse():
     text = "tcpdump: listening on veth0\n1601 packets captured\n1602 packets received by filter\n3 packets dropped by kernel\n"
     assert parse_tcpdump_stats(text) == {"captured": 1601, "received_by_filter": 1602, "dropped_by_kernel": 3}
     assert parse_tcpdump_stats("")["dropped_by_kernel"] is None
+
+
+# -- injected stalls ----------------------------------------------------------------------------
+
+
+def test_parse_stall():
+    assert parse_stall("plant:0.002:20ms") == StallSpec("plant", 0.002, 20_000_000)
+    assert parse_stall(" controller : 0.5% : 8ms ") == StallSpec("controller", 0.005, 8_000_000)
+
+
+@pytest.mark.parametrize("bad", ["plant", "plant:0.1", "board:0.1:1ms", "plant:x:1ms", "plant:0:1ms",
+                                 "plant:1:1ms", "plant:-0.1:1ms", "plant:nan:1ms", "plant:0.1:0ms",
+                                 "plant:0.1:inf", "plant:0.1:11s", "plant:0.1:abc", "plant:0.1:1ms:2"])
+def test_parse_stall_rejects(bad):
+    with pytest.raises(ParameterError, match="--stall"):
+        parse_stall(bad)
+
+
+def test_stall_ticks_binomial_and_reproducible():
+    spec = StallSpec("plant", 0.01, 1_000_000)
+    counts = [stall_ticks(spec, 20_000, seed).size for seed in range(20)]
+    # Binomial(20000, 0.01): mean 200, sd 14.1; the mean of 20 seeds within 4 standard errors
+    assert abs(np.mean(counts) - 200) < 4 * 14.07 / np.sqrt(20)
+    assert np.array_equal(stall_ticks(spec, 500, 3), stall_ticks(spec, 500, 3))
+    other = stall_ticks(StallSpec("controller", 0.01, 1_000_000), 20_000, 0)
+    assert not np.array_equal(stall_ticks(spec, 20_000, 0), other)  # the hosts stall independently
+
+
+def test_endpoint_stall_stops_the_loop_then_catches_up(tmp_path):
+    """A stall at tick 10 of 40 ms (8 periods of 5 ms): nothing happens during it (no tick
+    starts before it ends), then the missed ticks run at once, and it is logged as measured."""
+    p2c = PayloadLayout({"round": FieldSpec(0, "u32"), "consumed": FieldSpec(4, "u32")}, 48)
+    c2p = PayloadLayout({"round": FieldSpec(0, "u32"), "seq": FieldSpec(4, "u32")}, 40)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    cfg = {"role": "plant", "fifo_capacity": 8, "peer": ["127.0.0.1", 9], "bind": ["127.0.0.1", sock.getsockname()[1]],
+           "period_ns": 5_000_000, "spin_ns": 100_000, "arrays": str(tmp_path / "a.npz"),
+           "stall_ticks": [10], "stall_length_ns": 40_000_000}
+    t0 = time.monotonic_ns() + 20_000_000
+    res = run_endpoint(cfg, t0, 24, sock, EchoPlant(p2c, c2p))
+    sock.close()
+    arr = np.load(tmp_path / "a.npz")
+    (k, start, end), = arr["stalls"].tolist()
+    assert k == 10 and start >= arr["deadline"][10] and end - start >= 40_000_000
+    assert arr["wake"][10] >= end  # the tick's work came after the stall
+    # ticks 11..17 (deadlines within the stall) could not start before it ended: catch-up
+    late = arr["deadline"][11:18] < end
+    assert late.all() and (arr["wake"][11:18] >= end).all()
+    assert res["tick"]["lateness_max_ns"] >= 40_000_000 and res["ticks"] == 24
 
 
 # -- receive buffer and echo behaviour (real sockets) -------------------------------------------

@@ -81,6 +81,10 @@ def register(subparsers: Any) -> None:
                    help="SO_RCVBUF of each endpoint's socket, in front of the app FIFO (default 16384)")
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="seed of the quadcopter plant's IMU noise (default 0)")
+    p.add_argument("--stall", action="append", default=[], metavar="HOST:PROB:LENGTH",
+                   help="stop HOST (plant or controller) for LENGTH at a tick with probability PROB, "
+                        "e.g. plant:0.2%%:20ms (repeatable, once per host); it then catches up on the "
+                        "ticks it missed; every stall's time and length go into the manifest")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.set_defaults(func=run)
     rig.set_defaults(func=lambda args: (rig.print_help(), 2)[1])
@@ -97,6 +101,7 @@ def _command_line(args: argparse.Namespace) -> tuple[str, ...]:
 
 def run(args: argparse.Namespace) -> int:
     from ..rigrun import RigRunConfig, parse_clock_step, parse_impairment, run_rig
+    from ..rigrun.stall import parse_stall
 
     if args.socket_buffer < 1:
         raise ParameterError(f"--socket-buffer {args.socket_buffer}: must be >= 1")
@@ -116,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         rt_priority=args.rt_priority,
         socket_buffer=args.socket_buffer,
         seed=args.seed,
+        stalls=tuple(parse_stall(s) for s in args.stall),
         force=args.force,
         command_line=_command_line(args),
     )

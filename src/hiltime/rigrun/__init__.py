@@ -4,7 +4,8 @@ Two OS processes (plant, controller) exchange real UDP datagrams laid out as
 the rig profile says, each on absolute CLOCK_MONOTONIC deadlines, over
 loopback or network namespaces joined by veth (optionally through netem or
 a userspace impairment bridge), captured by tcpdump at both ends.  The
-controller's clock is emulated (offset, drift, steps).  See README.md.
+controller's clock is emulated (offset, drift, steps); either process can be
+stalled (``--stall``).  See README.md.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from .pcaptime import pcap_timestamps, rewrite_pcap_file, rewrite_pcap_times
 from .rt import SchedInfo, TickStats, set_realtime, sleep_until, tick_stats
 from .run import RigRunConfig, RigRunResult, run_rig, summary_text
 from .scope import scope_csv_text, write_scope_csv
+from .stall import StallSpec, parse_stall, stall_ticks
 
 __all__ = [
     "EmulatedClock",
@@ -22,9 +24,11 @@ __all__ = [
     "RigRunConfig",
     "RigRunResult",
     "SchedInfo",
+    "StallSpec",
     "TickStats",
     "parse_clock_step",
     "parse_impairment",
+    "parse_stall",
     "pcap_timestamps",
     "rewrite_pcap_file",
     "rewrite_pcap_times",
@@ -32,6 +36,7 @@ __all__ = [
     "scope_csv_text",
     "set_realtime",
     "sleep_until",
+    "stall_ticks",
     "summary_text",
     "tick_stats",
     "write_scope_csv",

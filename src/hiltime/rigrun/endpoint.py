@@ -13,6 +13,11 @@ and a datagram that finds the FIFO full is dropped and counted (drop-tail, as
 a Simulink / BBB UDP receive block of that depth does).  Kernel drops are
 read from the ``SO_RXQ_OVFL`` ancillary counter and from ``/proc/net/udp``.
 
+An injected stall (``--stall``, :mod:`hiltime.rigrun.stall`) stops the loop for its length
+right after the wake-up of each tick the config's ``stall_ticks`` lists: the endpoint
+blocks without draining its socket, then catches up on the deadlines it missed.  Each
+stall's measured start and end go into the arrays.
+
 On SIGTERM/SIGINT the loop stops at the next tick; the statistics and the
 per-tick times are written to the config's ``result`` (JSON) and ``arrays``
 (``.npz``) paths in every case.
@@ -39,7 +44,7 @@ import numpy as np
 
 from ..rig import load_rig
 from .behave import Behaviour, EchoController, EchoPlant, QuadControllerSide, QuadPlantSide
-from .rt import set_realtime, tick_stats
+from .rt import set_realtime, sleep_until, tick_stats
 
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux value; Python does not export it
 
@@ -137,6 +142,9 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
     wake = np.zeros(n_ticks, dtype=np.int64)
     end = np.zeros(n_ticks, dtype=np.int64)
     popped = np.zeros(n_ticks, dtype=bool)
+    stall_at = {int(k) for k in cfg.get("stall_ticks", [])}
+    stall_ns = int(cfg.get("stall_length_ns", 0))
+    stalls: list[tuple[int, int, int]] = []  # (tick, start, end), CLOCK_MONOTONIC ns
     sent = 0
     send_errors = 0
     n = 0  # ticks run
@@ -147,6 +155,10 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
             break
         d = t0_ns + int(round(k * period))
         buf.wait_until(d, spin)
+        if k in stall_at:  # stopped at the deadline, as a preempted process is: no drain, no work
+            s0 = time.monotonic_ns()
+            sleep_until(s0 + stall_ns)
+            stalls.append((k, s0, time.monotonic_ns()))
         w = time.monotonic_ns()
         buf.drain()
         packet = buf.pop()
@@ -167,7 +179,8 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     stats = tick_stats(deadline[:n], wake[:n], end[:n])
-    arrays: dict[str, Any] = {"deadline": deadline[:n], "wake": wake[:n], "end": end[:n], "popped": popped[:n]}
+    arrays: dict[str, Any] = {"deadline": deadline[:n], "wake": wake[:n], "end": end[:n], "popped": popped[:n],
+                              "stalls": np.array(stalls, dtype=np.int64).reshape(-1, 3)}
     arrays.update(behaviour.arrays(n))
     np.savez(cfg["arrays"], **arrays)
     return {

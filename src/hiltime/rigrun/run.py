@@ -59,6 +59,8 @@ from .netns import (
 from .pcaptime import pcap_timestamps, rewrite_pcap_file
 from .rt import parent_death_signal
 from .scope import write_scope_csv
+from .stall import POLICY as STALL_POLICY
+from .stall import StallSpec, stall_ticks
 from .tcpdump import Capture, require_tcpdump, tcpdump_version
 
 MODES = ("echo", "quadcopter")
@@ -87,7 +89,8 @@ class RigRunConfig:
     spin_ns : busy-wait before each deadline.
     rt_priority : SCHED_FIFO priority to ask for (0: none).
     socket_buffer : SO_RCVBUF requested for each endpoint's socket (bytes).
-    seed : seed of the quadcopter plant's IMU noise.
+    seed : seed of the quadcopter plant's IMU noise and of the stall ticks.
+    stalls : process stalls to inject (at most one spec per host), see :mod:`hiltime.rigrun.stall`.
     force : overwrite existing output files.
     command_line : recorded in the manifest.
     """
@@ -107,6 +110,7 @@ class RigRunConfig:
     rt_priority: int = 50
     socket_buffer: int = 16384
     seed: int = 0
+    stalls: tuple[StallSpec, ...] = ()
     force: bool = False
     command_line: tuple[str, ...] = ()
 
@@ -310,6 +314,13 @@ def _validate(cfg: RigRunConfig, rig: RigProfile) -> None:
         raise ParameterError(f"{rig.source}: the rig runner needs one sample time for both hosts")
     if cfg.mode == "quadcopter":
         check_quad_layouts(rig.plant_to_controller, rig.controller_to_plant, rig.source)
+    hosts = [s.host for s in cfg.stalls]
+    for host in set(hosts):
+        if hosts.count(host) > 1:
+            raise ParameterError(f"--stall: give at most one stall spec per host ({host} has {hosts.count(host)})")
+    for spec in cfg.stalls:
+        if spec.length_ns >= cfg.duration_ns:
+            raise ParameterError(f"--stall {spec.host}: LENGTH {spec.length_ns} ns must be shorter than the run")
 
 
 def _choose_network(cfg: RigRunConfig, notes: list[str]) -> tuple[str, str]:
@@ -406,6 +417,10 @@ def _endpoint_config(role: str, cfg: RigRunConfig, eff: RigProfile, work: Path, 
         "result": str(work / f"{role}.json"),
         "arrays": str(work / f"{role}.npz"),
     }
+    for spec in cfg.stalls:
+        if spec.host == role:
+            doc["stall_ticks"] = stall_ticks(spec, n_ticks, cfg.seed).tolist()
+            doc["stall_length_ns"] = spec.length_ns
     path = work / f"{role}-config.json"
     path.write_text(json.dumps(doc))
     return path
@@ -517,6 +532,7 @@ def _run(
 
     if cfg.mode == "quadcopter":
         _write_trajectory(out / "trajectory.parquet", arrays["plant"], rt_off)
+    stalls = _stall_record(cfg, arrays, rt_off, clock)
 
     tcp_drops = {r: s.get("dropped_by_kernel") for r, s in tcpdump.items()}
     if any(d != 0 for d in tcp_drops.values()):
@@ -536,6 +552,7 @@ def _run(
                   "realtime_minus_monotonic_ns": int(rt_off)},
         "scope": {"zero_local_ns": scope_zero, "pretrigger_ns": SCOPE_PRETRIGGER_NS, "edges": int(2 * starts.size)},
         "endpoints": endpoints,
+        "stalls": stalls,
         "tcpdump": tcpdump,
         "pcap_records": {"plant": n_plant_records, "controller": n_ctrl_records},
         "spin_ns": cfg.spin_ns,
@@ -620,6 +637,24 @@ def _write_trajectory(path: Path, arr: Any, rt_off: int) -> None:
     pd.DataFrame(cols).to_parquet(path, index=False)
 
 
+def _stall_record(cfg: RigRunConfig, arrays: dict[str, Any], rt_off: int, clock: EmulatedClock) -> dict[str, Any]:
+    """The manifest's ``stalls``: what was asked, and every stall as it happened, in the
+    time base of that host's capture (the controller's: its emulated clock)."""
+    injected = []
+    for role in ("plant", "controller"):
+        st = arrays[role]["stalls"] if "stalls" in arrays[role] else np.empty((0, 3), dtype=np.int64)
+        if not st.size:
+            continue
+        start, end = st[:, 1] + rt_off, st[:, 2] + rt_off
+        if role == "controller":
+            start, end = clock.to_local(start), clock.to_local(end)
+        injected += [{"host": role, "tick": int(k), "start_ns": int(a), "end_ns": int(b), "length_ns": int(b - a)}
+                     for k, a, b in zip(st[:, 0].tolist(), start.tolist(), end.tolist(), strict=True)]
+    return {"policy": STALL_POLICY, "requested": [s.to_dict() for s in cfg.stalls],
+            "time_base": "each host's capture clock (the controller's: its emulated clock)",
+            "injected": sorted(injected, key=lambda d: (d["start_ns"], d["host"]))}
+
+
 def summary_text(result: RigRunResult) -> str:
     """The printed summary: one line per endpoint, then drops and notes."""
     lines = [f"hiltime rig: wrote {result.out_dir} ({', '.join(result.files)})"]
@@ -633,5 +668,10 @@ def summary_text(result: RigRunResult) -> str:
         )
     lines.append("  tcpdump dropped by kernel: " + ", ".join(
         f"{r} {s.get('dropped_by_kernel')}" for r, s in result.tcpdump.items()))
+    injected = result.manifest.get("stalls", {}).get("injected", [])
+    if injected:
+        per = {h: [d["length_ns"] for d in injected if d["host"] == h] for h in ("plant", "controller")}
+        lines.append("  stalls injected: " + ", ".join(
+            f"{h} {len(v)} ({sum(v) / len(v) / 1e6:.1f} ms mean)" for h, v in per.items() if v))
     lines += [f"  note: {n}" for n in result.notes]
     return "\n".join(lines)

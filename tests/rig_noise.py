@@ -1,0 +1,71 @@
+"""The real rig's own noise, measured in the run a test checks (helpers, not tests).
+
+A real-time test cannot use a bound that the OS's scheduling decides.  These helpers measure,
+from a run's captures and manifest, how much the machine disturbed that run, so a test can
+assert relative to it, or skip -- with the figure -- where the machine was too loaded.
+
+* :func:`true_delays`: each direction's one-way delivery time in system time.  The captures
+  are mapped back through the controller clock the manifest declares; that clock is exact by
+  construction (``test_rigrun_run.py::test_explicit_loopback_run`` checks it to the
+  nanosecond on loopback, where both captures hold the same kernel timestamps).
+* :func:`delivery_shift_ns`: how far the kernel's delivery time moved during the run (the
+  range of per-window minima or medians).  On veth it switches between regimes ~1.5 us and
+  ~17 us for seconds at a time, more on a loaded machine; no drift estimate from one-way
+  delays can tell such a shift from drift better than ``shift / duration``.
+* :func:`worst_lateness_ns`: the largest tick lateness of either endpoint (a process stall).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+I64 = npt.NDArray[np.int64]
+F64 = npt.NDArray[np.float64]
+
+
+def _to_system(manifest: dict[str, Any], local: I64) -> F64:
+    """Controller-clock capture times back to system (plant) time; steps undone too."""
+    cc = manifest["controller_clock"]
+    d, tref, off = cc["drift_ppm"] * 1e-6, cc["t_ref_ns"], cc["offset_ns"]
+    t = np.asarray(local, dtype=np.float64) - off
+    for st in cc.get("steps", []):
+        # a step at system time tref + at shows at local time tref + off + at (1 + d) + step
+        t = np.where(t - tref >= st["at_ns"] * (1 + d) + st["step_ns"], t - st["step_ns"], t)
+    return (t + d * tref) / (1 + d)
+
+
+def true_delays(run: Any) -> dict[str, tuple[F64, F64]]:
+    """``{"fwd": (t_s, delay_ns), "rev": (t_s, delay_ns)}``: send time (s from the first
+    plant send) and one-way delay of every packet seen in both captures."""
+    plant_sent = {r: t for t, r, _ in run.p_sent}
+    ctrl_sent = {s: t for t, _, s in run.c_sent}
+    t0 = run.p_sent[0][0]
+    fwd = np.array([(plant_sent[r], t) for t, r, _ in run.c_recv if r in plant_sent], dtype=np.int64)
+    rev = np.array([(ctrl_sent[s], t) for t, _, s in run.p_recv if s in ctrl_sent], dtype=np.int64)
+    f_d = _to_system(run.manifest, fwd[:, 1]) - fwd[:, 0]
+    r_tx = _to_system(run.manifest, rev[:, 0])
+    r_d = rev[:, 1] - r_tx
+    return {"fwd": ((fwd[:, 0] - t0) / 1e9, f_d), "rev": ((r_tx - t0) / 1e9, r_d)}
+
+
+def delivery_shift_ns(t_s: F64, d_ns: F64, stat: str = "min", window_s: float = 0.5) -> float:
+    """Range over ``window_s`` windows of the per-window minimum (or median) delay."""
+    w = np.floor(np.asarray(t_s) / window_s).astype(np.int64)
+    vals = [float(np.min(d_ns[w == i]) if stat == "min" else np.median(d_ns[w == i]))
+            for i in np.unique(w) if np.count_nonzero(w == i) >= 20]
+    return max(vals) - min(vals) if vals else 0.0
+
+
+def drift_resolution_ppm(run: Any, stat: str = "min") -> tuple[float, dict[str, float]]:
+    """``max shift / duration`` (us/s = ppm) over both directions, and each direction's shift (us)."""
+    shifts = {k: delivery_shift_ns(t, d, stat) / 1e3 for k, (t, d) in true_delays(run).items()}
+    duration_s = run.manifest["duration_ns"] / 1e9
+    return max(shifts.values()) / duration_s, shifts
+
+
+def worst_lateness_ns(manifest: dict[str, Any]) -> int:
+    """The largest tick lateness of either endpoint in the run (ns)."""
+    return max(int(ep["tick"]["lateness_max_ns"]) for ep in manifest["endpoints"].values())
