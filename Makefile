@@ -27,7 +27,7 @@ test: $(STAMP) lint
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not rig" tests --doctest-modules src/hiltime
 	# the real-time rig's tests alone, one at a time: their timing is part of what they check
 	# (each measures its own precondition and may skip with the figure; more than one skip fails: conftest.py)
-	$(BIN)/python -m pytest -q -rs -m rig tests
+	$(BIN)/python -m pytest -q -m rig tests
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
