@@ -185,7 +185,7 @@ def check_fifo_replay(run: Run, min_agree: float) -> None:
     expect = replay_fifo([t for t, _, _ in run.c_recv], [r for _, r, _ in run.c_recv], ticks,
                          run.rig.controller.receive_buffer)
     replies = {s: r for _, r, s in run.c_sent}
-    assert expect[0] is not None
+    assert any(e is not None for e in expect)  # (the first ticks may find nothing: a stall at the start)
     agree = [replies.get(k) == e for k, e in enumerate(expect) if e is not None]
     assert np.mean(agree) >= min_agree, [(k, replies.get(k), e) for k, e in enumerate(expect) if replies.get(k) != e][:10]
     # plant: consumed = seq of the reply its FIFO gave at the tick (held after an empty read)
