@@ -29,6 +29,8 @@ COMMANDS: tuple[str, ...] = (
     "fit",
     "diagnose",
     "whatif",
+    "batch",
+    "sweep",
 )
 
 
