@@ -59,7 +59,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     3
     """
     check_workers(workers)
-    from distributed import Client, LocalCluster  # imported here: `hiltime analyze` need not load Dask
+    # imported here, not at the top: `hiltime analyze` need not load Dask
+    from distributed import Client, LocalCluster
 
     cluster: Any = None
     client: Any = None

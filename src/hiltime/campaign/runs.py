@@ -183,7 +183,11 @@ def process_run(path: str | Path, name: str | None = None, diagnose: bool = Fals
             a = analyze(f["plant"], f["controller"], f["rig"], f["scope"])
             summary = a.summary()
             quantiles = _fill_analysis(row, a, summary)
-            if diagnose:
+            missing = [r for r in ("plant", "controller") if f[r] is None]
+            if diagnose and missing:  # the analysis stands; the diagnosis is unknown, and says why
+                warnings.warn(f"{p}: diagnosis needs both captures (plant and controller); the "
+                              f"{' and '.join(missing)} capture is missing", HiltimeWarning, stacklevel=1)
+            elif diagnose:
                 from ..fitting import diagnose as run_diagnose
                 from ..fitting import measurement_from_analysis
 
