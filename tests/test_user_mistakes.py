@@ -90,3 +90,189 @@ def test_fit_and_diagnose_take_explicit_files_and_write_their_warnings(
     assert main(["fit", str(wd / "bbb-eth0.pcapng"), "-", "--rig", str(pair / "rig.toml"), "--out", "x.json"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "controller capture is missing" in err
+
+
+CAPTURES = ROOT / "captures"
+
+
+def _one_error(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err
+    lines = [x for x in err.splitlines() if x.startswith("hiltime: error:")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_captures_the_other_way_round_are_named(pair: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["analyze", str(pair / "controller.pcap"), str(pair / "plant.pcap"), "--rig", str(pair / "rig.toml"),
+                 "--quiet"]) == 2
+    err = _one_error(capsys)
+    assert "the other way round" in err and "give the plant's capture first" in err
+    # a real rig run too (10 us of delivery: the swap is seen in every round)
+    d = CAPTURES / "rig-echo-fast"
+    assert main(["analyze", str(d / "controller.pcap"), str(d / "plant.pcap"), "--rig", str(d / "rig.toml"),
+                 "--no-validate", "--quiet"]) == 2
+    assert "the other way round" in _one_error(capsys)
+
+
+def test_one_capture_given_as_both_is_named(pair: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rig = str(pair / "rig.toml")
+    assert main(["analyze", str(pair / "plant.pcap"), str(pair / "plant.pcap"), "--rig", rig, "--quiet"]) == 2
+    assert "given as both" in _one_error(capsys)
+    # a copy under another name: the timestamps give it away
+    shutil.copy(pair / "plant.pcap", tmp_path / "controller.pcap")
+    assert main(["analyze", str(pair / "plant.pcap"), str(tmp_path / "controller.pcap"), "--rig", rig, "--quiet"]) == 2
+    assert "same timestamp in both captures" in _one_error(capsys)
+    # a capture directory whose two captures are one merged capture of both hosts (mergecap)
+    merged = tmp_path / "merged"
+    merged.mkdir()
+    both = _merge(pair / "plant.pcap", pair / "controller.pcap")
+    for name in ("plant.pcap", "controller.pcap"):
+        (merged / name).write_bytes(both)
+    shutil.copy(pair / "rig.toml", merged / "rig.toml")
+    assert main(["analyze", str(merged), "--quiet"]) == 2
+    assert "same timestamp in both captures" in _one_error(capsys)
+    # ... and given alone: analysed as one capture, with a warning that names the merge
+    js = tmp_path / "m.json"
+    assert main(["analyze", str(merged / "plant.pcap"), "-", "--rig", rig, "--json", str(js), "--quiet"]) == 0
+    w = json.loads(js.read_text())["warnings"]
+    assert len(w) == 1 and "appear twice" in w[0] and "merged from both hosts" in w[0]
+
+
+def _merge(a: Path, b: Path) -> bytes:
+    """Both pcap files' records in time order, under the first one's header (what mergecap writes)."""
+    import struct
+
+    recs = []
+    for f in (a, b):
+        data = f.read_bytes()
+        head, off = data[:24], 24
+        while off + 16 <= len(data):
+            sec, frac, incl, _orig = struct.unpack_from("<IIII", data, off)
+            recs.append(((sec, frac), data[off:off + 16 + incl]))
+            off += 16 + incl
+    recs.sort(key=lambda r: r[0])
+    return head + b"".join(r for _, r in recs)
+
+
+def test_captures_of_two_different_runs_are_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    a, b = CAPTURES / "rig-echo-impaired", CAPTURES / "rig-echo-matched"  # same rig profile, 40 min apart
+    assert (a / "rig.toml").read_text() == (b / "rig.toml").read_text()
+    assert main(["analyze", str(a / "plant.pcap"), str(b / "controller.pcap"), "--rig", str(a / "rig.toml"),
+                 "--no-validate", "--quiet"]) == 2
+    assert "two different runs" in _one_error(capsys)
+    assert main(["analyze", str(b / "plant.pcap"), str(a / "controller.pcap"), "--rig", str(a / "rig.toml"),
+                 "--no-validate", "--quiet"]) == 2
+    assert "two different runs" in _one_error(capsys)
+
+
+def test_runs_apart_in_time_but_plausible_give_a_warning(pair: Path, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """No overlap in time alone may be a controller clock far off: exit 0, with a warning naming both."""
+    other = tmp_path / "later"
+    assert main(["simulate", str(ROOT / "rigs/loopback.toml"), "--rounds", "600", "--drift-ppm", "-40", "--seed", "3",
+                 "--offset", "600", "--out", str(other), "--quiet"]) == 0
+    js = tmp_path / "s.json"
+    assert main(["analyze", str(other), "--json", str(js), "--no-validate", "--quiet"]) == 0
+    s = json.loads(js.read_text())
+    assert len(s["warnings"]) == 1 and "do not overlap in time" in s["warnings"][0]
+    assert "+600.0 s" in s["warnings"][0]
+    assert abs(s["clock"]["offset_s"] - 600) < 1e-3  # and the numbers are still right for a far-off clock
+    assert _warnings(capsys.readouterr().err) == s["warnings"]
+
+
+def _rig_with(pair: Path, tmp_path: Path, old: str, new: str) -> Path:
+    text = (pair / "rig.toml").read_text()
+    assert old in text
+    p = tmp_path / "rig.toml"
+    p.write_text(text.replace(old, new))
+    return p
+
+
+def test_a_field_beyond_the_payload_is_named_not_sent_to_the_addresses(
+        pair: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text = (pair / "rig.toml").read_text()
+    # the profile says 64-byte payloads with 'consumed' at byte 56; the datagrams carry 48
+    rig = _rig_with(pair, tmp_path, "size = 48\n", "size = 64\n")
+    rig.write_text(rig.read_text().replace("consumed = { offset = 4,", "consumed = { offset = 56,"))
+    assert "offset = 56" in rig.read_text() and text != rig.read_text()
+    assert main(["analyze", str(pair / "plant.pcap"), str(pair / "controller.pcap"), "--rig", str(rig), "--quiet"]) == 2
+    err = _one_error(capsys)
+    assert "'consumed' field at offset 56" in err and "beyond the end of the payload" in err and "48 bytes" in err
+    assert "no UDP datagram" not in err
+
+
+def test_a_payload_size_other_than_the_profiles_warns(pair: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    rig = _rig_with(pair, tmp_path, "size = 40\n", "size = 44\n")
+    js = tmp_path / "s.json"
+    assert main(["analyze", str(pair / "plant.pcap"), str(pair / "controller.pcap"), "--rig", str(rig),
+                 "--json", str(js), "--no-validate", "--quiet"]) == 0
+    w = json.loads(js.read_text())["warnings"]
+    assert len(w) == 2 and all("payloads (port 25001 -> 25000) are 40 bytes long" in x and "size = 44" in x for x in w)
+    assert _warnings(capsys.readouterr().err) == w
+
+
+def test_fewer_than_a_handful_of_rounds_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    d = tmp_path / "short"
+    assert main(["simulate", str(ROOT / "rigs/loopback.toml"), "--rounds", "6", "--out", str(d), "--quiet"]) == 0
+    assert main(["analyze", str(d), "--quiet"]) == 2
+    err = _one_error(capsys)
+    assert "only 6 round(s) seen in both captures" in err and "need at least 10" in err
+    assert main(["analyze", str(d / "plant.pcap"), "-", "--rig", str(d / "rig.toml"), "--quiet"]) == 2
+    assert "need at least 10" in _one_error(capsys)
+
+
+def test_plant_only_gives_dt_p_as_the_truth_and_claims_no_one_way_delay(
+        pair: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import numpy as np
+    import pandas as pd
+
+    truth = pd.read_parquet(pair / "truth.parquet")
+    got = truth[truth.t_BD >= 0]
+    dtp = (got.t_BD - got.t_PO).to_numpy(np.int64)
+    js = tmp_path / "p.json"
+    assert main(["analyze", str(pair / "plant.pcap"), "-", "--rig", str(pair / "rig.toml"), "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    s = json.loads(js.read_text())
+    assert s["warnings"] == [] and s["captures"] == ["plant"]
+    # dt_P within the capture's timestamp precision (1 us) of the simulation's truth
+    assert abs(s["dt_P_s"]["median"] - np.median(dtp) / 1e9) < 1.5e-6
+    assert abs(s["dt_P_s"]["p99"] - np.percentile(dtp, 99) / 1e9) < 1.5e-6
+    assert abs(s["dt_P_s"]["max"] - dtp.max() / 1e9) < 1.5e-6
+    assert "plant dt_P" in out and "ms" in out.split("plant dt_P")[1].splitlines()[0]
+    # no one-way delay, delivery time or clock claimed; the notes say why, and are true for one capture
+    assert s["clock"]["drift_ppm"] is None and s["delivery_s"]["median"] is None
+    assert all(v is None for d in s["one_way_s"].values() for v in d.values())
+    assert s["dt_B_s"]["median"] is None
+    notes = " ".join(s["notes"])
+    assert "one capture, the plant's" in notes and "no one-way delay" in notes
+    assert "matched across the two captures" not in notes
+
+
+def test_controller_only_gives_dt_b(pair: Path, tmp_path: Path) -> None:
+    import numpy as np
+    import pandas as pd
+
+    truth = pd.read_parquet(pair / "truth.parquet")
+    js = tmp_path / "c.json"
+    assert main(["analyze", "-", str(pair / "controller.pcap"), "--rig", str(pair / "rig.toml"), "--json", str(js),
+                 "--quiet"]) == 0
+    s = json.loads(js.read_text())
+    assert s["warnings"] == [] and s["captures"] == ["controller"]
+    # dt_B on the controller's own clock: t_BO - t_PD of the truth, scaled by the clock's rate (-40 ppm)
+    ok = (truth.t_BO >= 0) & (truth.t_PD >= 0) & (truth.ctrl_dropped == 0)
+    dtb = (truth.t_BO - truth.t_PD)[ok].to_numpy(np.int64) * (1 - 40e-6)
+    assert s["dt_B_s"]["median"] == pytest.approx(np.median(dtb) / 1e9, abs=2e-6)
+    assert s["dt_P_s"]["median"] is None and s["roundtrip_s"]["median"] is None
+    notes = " ".join(s["notes"])
+    assert "one capture, the controller's" in notes and "matched across the two captures" not in notes
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(p.name for p in CAPTURES.iterdir() if p.is_dir()))
+def test_every_bundled_capture_gives_no_warning(name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """No false alarms: analyze as a user runs it (validation, control prediction) warns of nothing."""
+    js = tmp_path / "s.json"
+    assert main(["analyze", str(CAPTURES / name), "--json", str(js), "--quiet"]) == 0
+    assert json.loads(js.read_text())["warnings"] == []
+    assert "warning" not in capsys.readouterr().err

@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from . import checks
 from .errors import AnalysisError, InputFileError
 from .rig import RigProfile, load_rig
 from .timeline.outliers import round_range, set_aside_outliers
@@ -70,6 +71,9 @@ class Analysis:
             "rounds": self.timeline.n_rounds,
             "sample_time_s": ns_to_s(self.rig.sample_time_ns),
             "clock": self._clock_summary(),
+            "captures": [r for r in ("plant", "controller") if r in self.sources],
+            "dt_P_s": _stats(c["dt_P"], ("median", "p99", "max")),
+            "dt_B_s": _stats(c["dt_B"], ("median", "p99", "max")),
             "delivery_s": _stats(c["T_d"], ("median", "p99", "max")),
             "roundtrip_s": _stats(c["T_r"], ("median", "p99", "max")),
             "queue_s": {
@@ -315,6 +319,7 @@ def _analyze(
     empty = Direction(name="", ts_ns=np.empty(0, np.int64), round=np.empty(0, np.int64))
     if plant is None and controller is None:
         raise InputFileError("no capture given: need the plant's or the controller's capture (or both)")
+    checks.same_file(plant, controller)
     # One capture at a time: read it, take the rig's two directions out, let the table go.
     # (A one-hour capture's table is ~130 MB besides the file itself.)
     sides: dict[str, _Side | None] = {}
@@ -330,6 +335,8 @@ def _analyze(
             notes += [f"{name}: {n}" for n in getattr(cap, "notes", [])]
             notes += [f"{name}: damage at byte {d.offset}: {d.message}" for d in getattr(cap, "damage", [])]
             out_, in_ = ("plant out", "plant in") if role == "plant" else ("controller in", "controller out")
+            checks.payload_fits(cap, "plant->controller", p, c, profile.plant_to_controller, str(cap.path))
+            checks.payload_fits(cap, "controller->plant", c, p, profile.controller_to_plant, str(cap.path))
             fwd = select_direction(cap, out_, p, c, profile.plant_to_controller, dedupe_window_ns=win, replies=False)
             rev = select_direction(cap, in_, c, p, profile.controller_to_plant, dedupe_window_ns=win, replies=True)
             # a stray round or timestamp must not size the arrays or the clock windows;
@@ -345,6 +352,10 @@ def _analyze(
             sides[role] = _Side(path=str(cap.path), fwd=fwd, rev=rev, coverage=_coverage(cap))
             del cap
     ps, cs = sides["plant"], sides["controller"]
+    single = "plant" if cs is None else "controller" if ps is None else None
+    for one in (ps, cs):
+        if single is not None and one is not None:
+            checks.merged_single(one, one.path)
     po, bd = (ps.fwd, ps.rev) if ps is not None else (empty, empty)
     pd_, bo = (cs.fwd, cs.rev) if cs is not None else (empty, empty)
     for d in (po, bd, pd_, bo):
@@ -368,9 +379,11 @@ def _analyze(
                 f"(plant rounds {int(po.round.min())}..{int(po.round.max())}, "
                 f"controller rounds {int(pd_.round.min())}..{int(pd_.round.max())})"
             )
+        checks.same_timestamps(po, pd_, str(sources.get("plant")), str(sources.get("controller")))
+        checks.matched_rounds(int(common.size), "seen in both captures", f"{sources.get('plant')} and {sources.get('controller')}")
 
     with _step(progress, "fitting the controller clock"):
-        fit = _fit_clock(po, pd_, bo, bd, ts, profile, notes)
+        fit = _fit_clock(po, pd_, bo, bd, ts, profile, notes if single is None else [])
         to_ref = fit.to_ref if fit is not None else None
 
     alignment = None
@@ -403,7 +416,25 @@ def _analyze(
             exec_at_bo=exec_at_bo,
             has_consumed=has_consumed,
         )
+    if single is None:
+        checks.plausible_pair(tl.cols, ts, float(fit.drift_ppm) if fit is not None else None, (cov_p, cov_c),
+                              str(sources.get("plant")), str(sources.get("controller")))
+    else:
+        col = "dt_P" if single == "plant" else "dt_B"
+        checks.matched_rounds(int((tl.cols[col] >= 0).sum()), f"with {col} (a packet and the reply to it) in the capture",
+                              str(sources.get(single)))
+        notes.append(_single_note(single))
     return Analysis(rig=profile, timeline=tl, clock=fit, alignment=alignment, exec_ns=exec_ns, sources=sources, notes=notes)
+
+
+def _single_note(side: str) -> str:
+    if side == "plant":
+        return ("one capture, the plant's (one clock): dt_P = t_BD - t_PO measured, the plant's queuing and counts "
+                "as the replies show them; no one-way delay, delivery time T_d or controller clock is claimed "
+                "(they need the controller's capture too)")
+    return ("one capture, the controller's (one clock): dt_B = t_BO - t_PD measured (uncorrected: the controller's "
+            "clock), the controller's drops and empty reads; no one-way delay, delivery time T_d, round-trip time or "
+            "plant clock is claimed (they need the plant's capture too)")
 
 
 def _field_desc(spec: Any) -> str:

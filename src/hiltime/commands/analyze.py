@@ -121,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _fmt(v: float | None, unit: str = "ms") -> str:
+    """Seconds as text in ``unit``, or ``unknown``."""
     if v is None:
         return "unknown"
     scale = {"ms": 1e3, "us": 1e6}[unit]
@@ -137,6 +138,10 @@ def format_summary(s: dict[str, Any]) -> str:
     if c.get("steps"):
         lines.append("clock steps       " + ", ".join(f"round {st['round']}: {st['size_s'] * 1e3:+.3f} ms" for st in c["steps"]))
     d, r, q, e = s["delivery_s"], s["roundtrip_s"], s["queue_s"], s["exec_s"]
+    for key, label in (("dt_P_s", "plant dt_P       "), ("dt_B_s", "controller dt_B  ")):
+        v = s.get(key)
+        if v and v.get("median") is not None:
+            lines.append(f"{label} median {_fmt(v['median'])}, p99 {_fmt(v['p99'])}, max {_fmt(v['max'])}")
     lines += [
         f"delivery time     median {_fmt(d['median'])}, p99 {_fmt(d['p99'])}, max {_fmt(d['max'])}",
         f"round-trip time   median {_fmt(r['median'])}, p99 {_fmt(r['p99'])}, max {_fmt(r['max'])}",
@@ -148,8 +153,15 @@ def format_summary(s: dict[str, Any]) -> str:
     v = s.get("validation")
     if v:
         agree = (v.get("replay") or {}).get("agreement", {}).get("T_r")
-        lines.append(f"model validation  gap {v['gap']:.3f} (0 = the fitted model is indistinguishable)"
-                     + (f", replay agrees on T_r for {100 * agree:.1f} % of rounds" if agree is not None else ""))
+        ks = ((v.get("distances") or {}).get("T_r") or {}).get("ks")
+        lines.append(f"model validation  gap {v['gap']:.3f} (0 = a simulation of the fitted model is indistinguishable "
+                     f"from the captures, 1 = nothing alike)")
+        if agree is not None:
+            lines.append(f"  replay           the measured arrivals replayed through the fitted queues give the measured "
+                         f"T_r in {100 * agree:.1f} % of rounds (the queue model, given the real timing)")
+        if ks is not None:
+            lines.append(f"  simulation       a fresh simulation's T_r distribution is at KS distance {ks:.2f} from the "
+                         f"measured one (0 = same, 1 = disjoint; the timing model as a whole)")
     ctl = s.get("control")
     if ctl:
         r, o = ctl.get("mae_rise_time_s"), ctl.get("mae_overshoot_pct")

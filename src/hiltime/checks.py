@@ -1,0 +1,201 @@
+"""Naming the mistakes people make with capture files, instead of turning them into numbers.
+
+Each check looks for the fingerprint a mistake leaves in physically meaningful quantities and
+either raises an :class:`~hiltime.errors.AnalysisError` (one line: the mistake and the fix)
+when no result can be right, or issues a :class:`~hiltime.errors.HiltimeWarning` when the
+result may still be meaningful.  The fingerprints (issue 8 §2):
+
+- the same capture given twice (or one merged capture of both hosts given as both): every
+  datagram has the same timestamp in both files, so the "delivery" is exactly 0;
+- plant and controller captures the other way round: every round's delivery time
+  ``T_d = dt_P - dt_B`` -- the sum of the two one-way delays, which no clock offset can
+  change -- is negative, since each packet is "received" before it is "sent";
+- captures of two different runs: ``T_d`` negative for many rounds, one-way delays
+  below zero, a delivery time beyond the sample time, no overlap in time;
+- a payload layout that does not fit the datagrams (a field beyond the payload's end, a
+  ``size`` other than the datagrams');
+- too few matched rounds for a clock fit or statistics.
+
+No check fires on correct input: the thresholds sit far from every bundled capture
+(tests/test_user_mistakes.py runs them all).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from .errors import AnalysisError, HiltimeWarning
+from .units import format_duration
+
+I64 = npt.NDArray[np.int64]
+
+#: Fewer matched rounds than this: no clock fit or statistic means anything.
+MIN_MATCHED_ROUNDS = 10
+#: A one-way delay below -this (after the clock fit) is a packet received before it was sent.
+NEGATIVE_TOLERANCE_NS = 50_000
+#: Fraction of rounds with such impossible delays that names the captures as not belonging together.
+IMPOSSIBLE_FRACTION = 0.01
+#: |drift| above this is no crystal oscillator (typical: < 100 ppm; the worst boards ~ 300 ppm).
+MAX_PLAUSIBLE_DRIFT_PPM = 1000.0
+#: Datagrams seen twice in this fraction of a one-host capture: a merge of two hosts' captures.
+MERGED_DUPLICATE_FRACTION = 0.4
+
+
+def same_file(plant: Any, controller: Any) -> None:
+    """Refuse one file given as both captures."""
+    if plant is None or controller is None or hasattr(plant, "ts_ns") or hasattr(controller, "ts_ns"):
+        return
+    p, c = Path(plant), Path(controller)
+    try:
+        same = os.path.samefile(p, c)
+    except OSError:
+        return
+    if same:
+        raise AnalysisError(
+            f"{p}: given as both the plant's and the controller's capture: give each host's own capture "
+            f"(or '-' for the missing one, to analyse one capture)"
+        )
+
+
+def payload_fits(cap: Any, direction: str, src: Any, dst: Any, layout: Any, path: str) -> None:
+    """Refuse a layout whose fields lie beyond the datagrams' payload; warn on another ``size``.
+
+    Looks at the datagrams between the rig's ports in this direction (the ones the profile
+    is about); nothing to say when there are none.
+    """
+    sel = (np.asarray(cap.sport) == src.port) & (np.asarray(cap.dport) == dst.port)
+    lens = np.asarray(cap.payload_len)[sel]
+    lens = lens[lens > 0]
+    if lens.size == 0:
+        return
+    sizes, counts = np.unique(lens, return_counts=True)
+    common = int(sizes[np.argmax(counts)])
+    longest = int(sizes.max())
+    for name in ("round", "seq", "consumed"):
+        spec = layout.get(name)
+        if spec is None:
+            continue
+        end = int(spec.offset) + int(spec.size)
+        if end > longest:
+            raise AnalysisError(
+                f"{path}: {direction} payloads (port {src.port} -> {dst.port}) are {_sizes(sizes, counts)} long, "
+                f"but the rig profile's '{name}' field at offset {spec.offset} ({spec.type}) ends at byte {end}: "
+                f"a field beyond the end of the payload; fix the payload layout in the rig profile"
+            )
+    if common != int(layout.size):
+        warnings.warn(
+            f"{path}: {direction} payloads (port {src.port} -> {dst.port}) are {_sizes(sizes, counts)} long, "
+            f"the rig profile says size = {layout.size}: check the payload layout (offsets and types) in the rig profile",
+            HiltimeWarning, stacklevel=2,
+        )
+
+
+def _sizes(sizes: npt.NDArray[Any], counts: npt.NDArray[Any]) -> str:
+    order = np.argsort(-counts)[:3]
+    parts = [f"{int(sizes[i])} bytes" + (f" ({int(counts[i])})" if sizes.size > 1 else "") for i in order]
+    return ", ".join(parts) + (", ..." if sizes.size > 3 else "")
+
+
+def same_timestamps(po: Any, pd_: Any, plant: str, controller: str) -> None:
+    """Refuse two captures whose rig datagrams carry the very same timestamps (one capture twice)."""
+    if po.empty or pd_.empty:
+        return
+    a = po.round >= 0
+    b = pd_.round >= 0
+    r, ia, ib = np.intersect1d(po.round[a], pd_.round[b], return_indices=True)
+    if r.size < MIN_MATCHED_ROUNDS:
+        return
+    equal = float(np.mean(po.ts_ns[a][ia] == pd_.ts_ns[b][ib]))
+    if equal >= 0.5:
+        raise AnalysisError(
+            f"{plant} and {controller}: {100 * equal:.0f} % of the plant's packets have the same timestamp in both "
+            f"captures: one capture given as both (or one capture holding both hosts' traffic); give the plant's "
+            f"capture and the controller's capture, each taken on its own host"
+        )
+
+
+def merged_single(side: Any, path: str) -> None:
+    """Warn when one capture shows most rig datagrams twice in both directions (a merge of two hosts)."""
+    fr = [d.duplicates / max(len(d) + d.duplicates, 1) for d in (side.fwd, side.rev)]
+    if min(fr) >= MERGED_DUPLICATE_FRACTION:
+        warnings.warn(
+            f"{path}: {100 * fr[0]:.0f} % of the plant->controller and {100 * fr[1]:.0f} % of the controller->plant "
+            f"datagrams appear twice: a capture merged from both hosts mixes two clocks; give each host's own capture",
+            HiltimeWarning, stacklevel=2,
+        )
+
+
+def matched_rounds(n: int, what: str, sources: str) -> None:
+    """Refuse fewer than :data:`MIN_MATCHED_ROUNDS` usable rounds."""
+    if n < MIN_MATCHED_ROUNDS:
+        raise AnalysisError(
+            f"{sources}: only {n} round(s) {what} (need at least {MIN_MATCHED_ROUNDS}): the capture(s) are too short "
+            f"or do not overlap; capture at least a few seconds of the running rig"
+        )
+
+
+def plausible_pair(cols: dict[str, npt.NDArray[Any]], sample_time_ns: int, drift_ppm: float | None,
+                   coverage: tuple[tuple[int, int] | None, tuple[int, int] | None],
+                   plant: str, controller: str) -> None:
+    """Name captures given the other way round, or of two different runs (after the clock fit).
+
+    ``T_d = dt_P - dt_B`` is the sum of the one-way delays: no clock offset changes it, and it
+    cannot be negative.
+    """
+    known = (cols["dt_P"] >= 0) & (cols["dt_B"] >= 0)
+    td = cols["T_d"][known]
+    if td.size < MIN_MATCHED_ROUNDS:
+        return
+    med = float(np.median(td))
+    neg = float(np.mean(td < 0))
+    both = f"{plant} (as plant) and {controller} (as controller)"
+    if neg >= 0.99:  # every round: a swap (two runs leave some rounds positive)
+        raise AnalysisError(
+            f"{both}: packets arrive before they are sent in {100 * neg:.0f} % of the rounds (median delivery time "
+            f"{format_duration(med)}, whatever the clocks): the captures are given the other way round; "
+            f"give the plant's capture first"
+        )
+    d_f, d_r = cols["d_fwd"][known], cols["d_rev"][known]
+    impossible = float(np.mean((d_f < -NEGATIVE_TOLERANCE_NS) | (d_r < -NEGATIVE_TOLERANCE_NS) | (td < -NEGATIVE_TOLERANCE_NS)))
+    if med < 0 or impossible >= IMPOSSIBLE_FRACTION:
+        raise AnalysisError(
+            f"{both}: in {100 * impossible:.0f} % of the rounds a packet arrives before it is sent, whatever the "
+            f"clocks' offset and drift (median delivery time {format_duration(med)}): the captures come from two "
+            f"different runs; give two captures of the same run"
+        )
+    slow = med > sample_time_ns / 2
+    cp, cc = coverage
+    apart = None
+    if cp is not None and cc is not None and (cc[0] > cp[1] or cp[0] > cc[1]):
+        apart = (cc[0] - cp[0]) / 1e9
+    if slow and apart is not None:
+        raise AnalysisError(
+            f"{both}: the captures do not overlap in time (the controller's starts {apart:+.1f} s after the plant's) "
+            f"and the median delivery time would be {format_duration(med)}, more than half the sample time "
+            f"({format_duration(sample_time_ns)}): the captures come from two different runs; give two captures of the same run"
+        )
+    if slow:
+        warnings.warn(
+            f"{both}: the median delivery time (both ways) is {format_duration(med)}, more than half the sample time "
+            f"({format_duration(sample_time_ns)}): unusual for a network; check that both captures are of the same run",
+            HiltimeWarning, stacklevel=2,
+        )
+    if apart is not None:
+        warnings.warn(
+            f"{both}: the captures do not overlap in time (the controller's starts {apart:+.1f} s after the plant's): "
+            f"if they are of two different runs the results mean nothing; if the controller's clock is that far off, "
+            f"the results hold",
+            HiltimeWarning, stacklevel=2,
+        )
+    if drift_ppm is not None and abs(drift_ppm) > MAX_PLAUSIBLE_DRIFT_PPM:
+        warnings.warn(
+            f"{both}: the controller clock's drift {drift_ppm:+.0f} ppm is beyond any crystal oscillator "
+            f"(|drift| > {MAX_PLAUSIBLE_DRIFT_PPM:g} ppm): check that both captures are of the same run",
+            HiltimeWarning, stacklevel=2,
+        )
