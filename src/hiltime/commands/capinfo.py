@@ -7,8 +7,9 @@ import json
 import sys
 from typing import Any
 
-from ..io.capture import BACKENDS, read_capture
-from ..io.capture.summary import summarize
+#: The capture readers (= ``hiltime.io.capture.BACKENDS``, which a test checks); spelled out
+#: here so that building the parser does not import the readers (pandas, numba): ``--help`` stays fast.
+BACKENDS = ("native", "scapy", "pyshark")
 
 HELP = """\
 For each pcap/pcapng FILE: the format, link types, record count, first and
@@ -33,6 +34,9 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..io.capture import read_capture  # the readers load pandas and numba: only when used
+    from ..io.capture.summary import summarize
+
     infos = []
     for path in args.files:
         # damage warnings reach stderr through the CLI's warning format; they are in the output too
