@@ -76,3 +76,48 @@ def test_quadcopter_rig_names_the_plant_stall() -> None:
     meas_tr = float(np.nanmedian(m.obs.values["T_r"]))
     assert abs(meas_tr - 9_980_000) < 50_000
     assert abs(float(np.nanmedian(sim.values["T_r"])) - meas_tr) < 500_000
+
+
+def test_whatif_stall_changes_and_refusals() -> None:
+    from hiltime.errors import ParameterError
+    from hiltime.fitting.whatif import change_config, whatif
+
+    st = Stall(prob=0.01, length="uniform:low=8ms,high=25ms", host="plant", events=((100, 20_000_000),))
+    cfg = true_model(effects=(st,))
+    new = change_config(cfg, stall_max_ns=3_000_000, stall_policy="skip")
+    e = new.effects[0]
+    assert e.policy == "skip" and e.events == ((100, 3_000_000),)
+    assert max(e.length.values) == 3_000_000  # random stalls capped too
+    with pytest.raises(ParameterError, match="no process stall on controller"):
+        change_config(cfg, stall_max_ns=1, stall_host="controller")
+    with pytest.raises(ParameterError, match="no process stall"):
+        change_config(true_model(), stall_policy="skip")
+    # no stalls at all = the model without the effect, draw for draw (same seed)
+    w = whatif(cfg, 4000, seed=3, stall_max_ns=0)
+    plain = whatif(true_model(), 4000, seed=3)
+    assert w.predicted == plain.current
+    assert w.current["T_r_p99_ns"] > w.predicted["T_r_p99_ns"] + 5_000_000
+
+
+def test_whatif_on_the_quadcopter_rig(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Without the controller's stalls the standing reply in the plant's buffer goes: the
+    median T_r drops from two sample times (measured 9.98 ms) to one; the fitted model's gap
+    is above the threshold and whatif says so, on stderr and in the JSON."""
+    import json
+
+    from hiltime.cli import main
+
+    out = tmp_path / "w"
+    rc = main(["whatif", str(REPO / "captures" / "rig-quadcopter"), "--stall-max", "0", "--stall-host", "controller",
+               "--out", str(out)])
+    assert rc == 0
+    cap = capsys.readouterr()
+    assert "round-trip time T_r, median (ms)" in cap.out and "measured" in cap.out
+    assert "process stalls (controller) last at most 0.000 ms" in cap.out
+    doc = json.loads((out / "whatif.json").read_text())
+    row = {r["quantity"]: r for r in doc["rows"]}["T_r_median_ns"]
+    assert row["unit"] == "ms" and abs(row["measured"] - 9.98) < 0.05
+    assert abs(row["model"] - row["measured"]) < 0.5
+    assert abs(row["predicted"] - 5.0) < 0.2
+    if doc["model_gap"] > doc["gap_threshold"]:
+        assert "hiltime: warning: the fitted model leaves a gap" in cap.err

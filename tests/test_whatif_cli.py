@@ -31,7 +31,7 @@ def test_larger_buffer_turns_drops_into_queuing_delay() -> None:
     assert w.current["D_q1_mean_ns"] < 5_000_000
     assert w.predicted["D_q1_mean_ns"] > 1.5 * 5_000_000  # the buffer stays nearly full
     assert w.predicted["T_r_median_ns"] > w.current["T_r_median_ns"] + 5_000_000
-    assert w.to_pandas().shape == (8, 3)
+    assert w.to_pandas().shape == (8, 6)  # quantity, label, unit, measured, model (current), predicted
 
 
 def test_change_config_replaces_a_fitted_buffer_depth() -> None:
@@ -48,7 +48,7 @@ def test_whatif_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     out = tmp_path / "w"
     assert main(["whatif", str(cap), "--plant-sample-time", "0.0049", "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "T_r_median" in text and "predicted" in text
+    assert "round-trip time T_r, median (ms)" in text and "predicted" in text
     doc = json.loads((out / "whatif.json").read_text())
     assert doc["changes"] == {"plant_period_ns": 4_900_000}
     assert doc["predicted"]["ctrl_dropped"] > 30 > doc["current"]["ctrl_dropped"]

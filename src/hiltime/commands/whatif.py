@@ -1,4 +1,5 @@
-"""``hiltime whatif DIR``: predict the latency under another buffer size or sample time."""
+"""``hiltime whatif DIR``: predict the latency under another buffer size or sample time,
+shorter process stalls, or another policy after a stall."""
 
 from __future__ import annotations
 
@@ -15,9 +16,14 @@ HELP = """\
 With the model fitted to the captures (a capture directory DIR, or PLANT CONTROLLER
 --rig RIG.toml [--scope CSV]; or --model FILE), predict how the
 latency would change under the two remedies of thesis ch. 5: another receive-buffer
-size, or another sample time.  Prints current against predicted T_r (median, p99),
-mean queuing delays D_q1 / D_q2, buffer drops and empty reads (both simulated with
-the same seed), and with --out writes whatif.json and whatif.png.  When DIR holds a
+size, or another sample time; or, when the model has process stalls (diagnose names
+them `stall`), with stalls no longer than --stall-max or with the other policy after a
+stall (--stall-policy catch-up: the missed ticks run back to back; skip: they are
+dropped).  Prints, for T_r (median, p99), the mean queuing delays D_q1 / D_q2, buffer
+drops and empty reads: the measured value, the fitted model's and the predicted one
+(model and prediction simulated with the same seed), and warns when the fitted model
+leaves a gap above 0.02 against the captures; with --out writes whatif.json and
+whatif.png.  When DIR holds a
 quadcopter run (trajectory.parquet, or --trajectory FILE), also the roll pulses' rise time and overshoot at
 the current and the predicted median latency, read off the SIL curve (thesis Fig. 4.2).
 Durations take a unit (ns, us, ms, s); a bare number is seconds.
@@ -35,6 +41,11 @@ def register(sub: Any) -> None:
     p.add_argument("--plant-buffer", type=int, metavar="L", help="plant receive-buffer capacity")
     p.add_argument("--plant-sample-time", metavar="S", help="plant sample time (e.g. 0.0049 or 4.9ms)")
     p.add_argument("--controller-sample-time", metavar="S", help="controller sample time")
+    p.add_argument("--stall-max", metavar="S", help="every process stall lasts at most S (e.g. 2ms; 0: no stalls)")
+    p.add_argument("--stall-policy", choices=("catch-up", "skip"),
+                   help="after a stall run the missed ticks back to back (catch-up) or drop them (skip)")
+    p.add_argument("--stall-host", choices=("plant", "controller", "both"),
+                   help="whose stalls --stall-max / --stall-policy change (default: both)")
     p.add_argument("--rounds", type=int, metavar="N", help="rounds to simulate (default: as many as DIR has)")
     p.add_argument("--seed", type=int, default=1, metavar="K", help="seed (default: 1)")
     p.add_argument("--out", metavar="OUTDIR", help="write whatif.json and whatif.png here")
@@ -64,30 +75,46 @@ def run(args: argparse.Namespace) -> int:
         inp.directory / "trajectory.parquet" if inp.directory is not None else None)
     if args.trajectory and not Path(args.trajectory).is_file():
         raise InputFileError(f"{args.trajectory}: no such file (--trajectory)")
+    stall_max = None
+    if args.stall_max is not None:
+        try:
+            stall_max = parse_duration_ns(args.stall_max)
+        except ValueError:
+            raise ParameterError(f"--stall-max: not a duration: {args.stall_max!r}") from None
+        if stall_max < 0:
+            raise ParameterError(f"--stall-max: must be >= 0, got {args.stall_max!r}")
     changes = {
         "controller_buffer": args.controller_buffer,
         "plant_buffer": args.plant_buffer,
         "plant_period_ns": _dur(args.plant_sample_time, "--plant-sample-time"),
         "controller_period_ns": _dur(args.controller_sample_time, "--controller-sample-time"),
+        "stall_max_ns": stall_max,
+        "stall_policy": args.stall_policy,
     }
     if all(v is None for v in changes.values()):
-        raise ParameterError("nothing to change: give --controller-buffer, --plant-buffer, --plant-sample-time or --controller-sample-time")
+        raise ParameterError("nothing to change: give --controller-buffer, --plant-buffer, --plant-sample-time, "
+                             "--controller-sample-time, --stall-max or --stall-policy")
+    if args.stall_host is not None:
+        if stall_max is None and args.stall_policy is None:
+            raise ParameterError("--stall-host: give --stall-max or --stall-policy too")
+        changes["stall_host"] = args.stall_host
     for option, v in (("--controller-buffer", args.controller_buffer), ("--plant-buffer", args.plant_buffer)):
         if v is not None and v < 1:  # refuse before fitting
             raise ParameterError(f"{option}: buffer capacity must be >= 1, got {v}")
     if args.rounds is not None and args.rounds < 10:
         raise ParameterError(f"--rounds: need at least 10, got {args.rounds}")
     out = prepare_output_dir(args.out, ("whatif.json", "whatif.png"), args.force) if args.out else None
+    m = measure(inp, "what-if")
     if args.model:
+        from ..fitting import evaluate
+
         cfg = load_model(args.model)
-        n = args.rounds
-        if n is None:
-            n = measure(inp, "what-if").n_rounds
+        gap = evaluate(cfg, m, args.seed + 1000).value
     else:
-        m = measure(inp, "what-if")
-        cfg = fit_model(m, seed=args.seed).config
-        n = args.rounds or m.n_rounds
-    w = whatif(cfg, n, args.seed, **changes)
+        fm = fit_model(m, seed=args.seed)
+        cfg, gap = fm.config, fm.gap
+    n = args.rounds or m.n_rounds
+    w = whatif(cfg, n, args.seed, measured=m.obs if n == m.n_rounds else None, model_gap=gap, **changes)
     if traj is not None and traj.exists():
         w.control = predict_control_change(w, traj, cfg.plant_period_ns, changes["plant_period_ns"])
     if out is not None:
