@@ -2,7 +2,8 @@
 
 One entry point, :func:`read_capture`; each format is a module with an
 ``is_format(head)`` sniffer and a ``parse(buf, name)`` reader, registered in
-:data:`FORMATS`.  The native backend memory-maps the file, walks the record
+:data:`FORMATS`.  The native backend reads the file once (no memory map: a
+file truncated under a map kills the process with SIGBUS), walks the record
 headers with a compiled loop and decodes L2-L4 in one compiled pass; the
 ``scapy`` and ``pyshark`` backends are independent readings of the same file
 (see :mod:`.backends`).
@@ -12,9 +13,9 @@ from __future__ import annotations
 
 import io
 import os
+import stat
 import warnings
 from collections.abc import Callable
-from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
 import numpy as np
@@ -36,6 +37,7 @@ __all__ = [
     "link_type_name",
     "load_buffer",
     "read_capture",
+    "regular_file_size",
     "sniff_format",
 ]
 
@@ -57,13 +59,87 @@ BACKENDS = ("native", "scapy", "pyshark")
 Source = str | os.PathLike[str] | BinaryIO
 
 
+#: What a path that is not a regular file is, for the error line.
+_KINDS = (
+    (stat.S_ISDIR, "a directory"),
+    (stat.S_ISFIFO, "a FIFO (named pipe)"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
+
+_READ_CHUNK = 1 << 24
+
+
+def regular_file_size(name: str, what: str = "a capture file") -> int:
+    """Size of the regular file ``name``; a one-line error for anything else.
+
+    A FIFO or a device is named as what it is (reading one would block or never end), a
+    missing or unreadable file as such.
+
+    Examples
+    --------
+    >>> regular_file_size("/dev/null")
+    Traceback (most recent call last):
+    ...
+    hiltime.errors.InputFileError: /dev/null: is a character device, not a capture file
+    """
+    try:
+        st = os.stat(name)
+    except OSError as exc:
+        raise InputFileError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    for test, kind in _KINDS:
+        if test(st.st_mode):
+            hint = ": save it to a regular file first" if kind.startswith("a FIFO") else ""
+            raise InputFileError(f"{name}: is {kind}, not {what}{hint}")
+    return int(st.st_size)
+
+
+def _read_whole(name: str) -> npt.NDArray[np.uint8]:
+    """The file's bytes as they are now, read once (not memory-mapped).
+
+    A memory map of a file that someone truncates while it is being read kills the
+    process with SIGBUS, with no message; a read just returns fewer bytes: what was
+    there is parsed (its last record then shows as truncated damage), with a warning.
+    """
+    regular_file_size(name)
+    try:
+        # non-blocking open: a path swapped for a FIFO since the stat must not hang here
+        fd = os.open(name, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with open(fd, "rb", buffering=0) as fh:
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode):
+                raise InputFileError(f"{name}: is no longer a regular file, not a capture file")
+            size = int(st.st_size)
+            if size == 0:
+                raise CaptureFormatError(f"{name}: offset 0: empty file (0 bytes), not a capture")
+            buf = np.empty(size, dtype=np.uint8)
+            view = memoryview(buf.data)
+            got = 0
+            while got < size:
+                k = fh.readinto(view[got:min(size, got + _READ_CHUNK)])
+                if not k:
+                    break
+                got += k
+    except OSError as exc:
+        raise InputFileError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    if got < size:
+        if got == 0:
+            raise CaptureFormatError(f"{name}: offset 0: the file was emptied while being read, not a capture")
+        warnings.warn(f"{name}: offset {got}: the file shrank from {size} to {got} bytes while being read; "
+                      "what was there is read", HiltimeWarning, stacklevel=3)
+        buf = buf[:got].copy()
+    return buf
+
+
 def load_buffer(source: Source) -> tuple[npt.NDArray[np.uint8], str]:
-    """The bytes of a capture: a read-only ``np.memmap`` for a path, a copy for a file object.
+    """The bytes of a capture: read once from a path (not memory-mapped), a copy for a file object.
 
     Raises
     ------
     InputFileError
-        The file is missing or unreadable.
+        The file is missing or unreadable, or not a regular file (a FIFO, a device, a
+        directory: each named as what it is).
     CaptureFormatError
         The file is empty.
 
@@ -76,20 +152,7 @@ def load_buffer(source: Source) -> tuple[npt.NDArray[np.uint8], str]:
     """
     if isinstance(source, (str, os.PathLike)):
         name = os.fspath(source)
-        p = Path(name)
-        try:
-            size = p.stat().st_size
-        except OSError as exc:
-            raise InputFileError(f"{name}: cannot read: {exc.strerror or exc}") from None
-        if p.is_dir():
-            raise InputFileError(f"{name}: is a directory, not a capture file")
-        if size == 0:
-            raise CaptureFormatError(f"{name}: offset 0: empty file (0 bytes), not a capture")
-        try:
-            buf: npt.NDArray[np.uint8] = np.memmap(name, dtype=np.uint8, mode="r")
-        except OSError as exc:
-            raise InputFileError(f"{name}: cannot read: {exc.strerror or exc}") from None
-        return buf, name
+        return _read_whole(name), name
     name = str(getattr(source, "name", "<file object>"))
     try:
         data = source.read()
@@ -149,7 +212,8 @@ def read_capture(source: Source, backend: str = "native", *, engine: str = "numb
     Parameters
     ----------
     source : path or binary file object
-        The capture.  Paths are memory-mapped (nothing is copied).
+        The capture (a regular file: a FIFO or a device is refused, named as what it is).
+        Paths are read once into memory, not memory-mapped.
     backend : {"native", "scapy", "pyshark"}
         Who reads the file: the native reader (fast, default), scapy, or
         tshark through pyshark (slow; for cross-checks).

@@ -69,8 +69,9 @@ class _Rows:
 
 
 def _sniff(path: str) -> str:
-    from . import sniff_format
+    from . import regular_file_size, sniff_format
 
+    regular_file_size(path)
     try:
         with open(path, "rb") as fh:
             head = fh.read(16)

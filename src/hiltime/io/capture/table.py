@@ -122,7 +122,7 @@ class CaptureTable:
     payload_len : int32[n]
         Captured UDP payload bytes: ``min(UDP length - 8, bytes captured)``; 0 if none.
     buffer : uint8 array
-        The file's bytes (``np.memmap`` when read from a path).
+        The file's bytes (read once from the file; never memory-mapped).
     damage : list of Damage
         Damage found (the records before it are all here).
     notes : list of str
