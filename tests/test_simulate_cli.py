@@ -188,7 +188,7 @@ def test_unwritable_output(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     rc, _, err = run(["simulate", BBB, "--rounds", "10", "--out", str(afile)], capsys)
     assert_one_line_error(rc, err, "not a directory")
     rc, _, err = run(["simulate", BBB, "--rounds", "10", "--out", str(afile / "sub")], capsys)
-    assert_one_line_error(rc, err, "cannot create directory")
+    assert_one_line_error(rc, err, "afile: is a regular file, not a directory (needed as a directory for")
     if os.path.isdir("/proc/self"):
         rc, _, err = run(["simulate", BBB, "--rounds", "10", "--out", "/proc/self/hiltime-out"], capsys)
         assert_one_line_error(rc, err, "/proc/self/hiltime-out")
