@@ -54,7 +54,7 @@ def test_pcap_round_trip(tmp_path_factory, recs, nano, big) -> None:
         sec, frac = divmod(ts, 10**9)
         if not nano:
             frac = frac // 1000 * 1000
-        sec = sec - 2**32 if sec >= 2**31 else sec  # libpcap: signed 32-bit seconds
+        # unsigned 32-bit seconds (the pcap specification; libpcap 1.10 would sign-extend them)
         want.append(sec * 10**9 + frac)
     assert cap.ts_ns.tolist() == want
     assert cap.caplen.tolist() == [len(d) for _, d in records] == cap.origlen.tolist()

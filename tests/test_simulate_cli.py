@@ -223,3 +223,32 @@ def test_timestamps_before_1970_are_refused_before_writing(tmp_path: Path, capsy
     rc, _, err = run(["simulate", BBB, "--rounds", "10", "--out", str(out), "--start", "1", "--offset=-5"], capsys)
     assert_one_line_error(rc, err, "controller capture", "1970")
     assert not any(out.iterdir())
+
+
+def test_model_options_are_applied_or_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`simulate --model M --drift-ppm X` runs M with drift X (issue 8 §6: it was ignored); what cannot
+    be applied to a fitted model is refused, not dropped."""
+    from hiltime.analysis import analyze
+
+    base = tmp_path / "base"
+    assert main(["simulate", LOOPBACK, "--rounds", "800", "--drift-ppm", "-40", "--seed", "2", "--out", str(base),
+                 "--quiet"]) == 0
+    model = tmp_path / "m.json"
+    assert main(["fit", str(base), "--out", str(model), "--quiet"]) == 0
+    runs = {}
+    for name, extra in (("as-is", []), ("drift", ["--drift-ppm", "120", "--loss", "0.05"])):
+        d = tmp_path / name
+        assert main(["simulate", LOOPBACK, "--model", str(model), "--rounds", "800", "--seed", "3", "--out", str(d),
+                     "--quiet", *extra]) == 0
+        runs[name] = (json.loads((d / "truth.json").read_text()), analyze(d / "plant.pcap", d / "controller.pcap",
+                                                                         d / "rig.toml"))
+    truth, a = runs["as-is"]
+    assert abs(a.clock.drift_ppm + 40) < 5  # the model's own (fitted) drift
+    truth, a = runs["drift"]
+    assert truth["model"]["clock"]["drift_ppm"] == 120.0 and truth["model"]["loss_fwd"] == 0.05
+    assert abs(a.clock.drift_ppm - 120) < 5  # measured back from the captures
+    assert 15 < a.timeline.counts["wire_loss_fwd"] < 70  # 5 % of 800
+    for extra in (["--spikes", "0.01:1ms"], ["--sample-time", "4ms"]):
+        assert main(["simulate", LOOPBACK, "--model", str(model), "--out", str(tmp_path / "x"), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "cannot be applied to the model file" in err

@@ -84,30 +84,30 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created if missing)")
     p.add_argument("--rounds", metavar="N", type=_nonneg_int, default=12000, help="plant rounds to simulate, >= 1 (default: 12000 = 60 s at 5 ms)")
     p.add_argument("--seed", metavar="K", type=_nonneg_int, default=0, help="random seed; same seed and options give identical files (default: 0)")
-    p.add_argument("--model", metavar="FILE", default=None, help="run this model file (JSON, as `hiltime fit` writes it) instead of the model the options below describe; the rig profile still gives addresses, ports and payload layout (default: none)")
+    p.add_argument("--model", metavar="FILE", default=None, help="run this model file (JSON, as `hiltime fit` writes it) instead of the model the options below describe; the rig profile still gives addresses, ports and payload layout; the clock, network, execution and buffer options given beside it change the model (--sample-time and --spikes are refused) (default: none)")
 
     g = p.add_argument_group("controller clock (relative to the plant clock, which is true time)")
-    g.add_argument("--drift-ppm", metavar="X", type=_float, default=0.0, help="controller oscillator rate error in ppm; > 0 = controller clock runs fast (default: 0)")
-    g.add_argument("--offset", metavar="S", default="0", help="controller clock minus plant clock at plant tick 0, seconds or a duration; write a negative value as --offset=-2ms (default: 0)")
-    g.add_argument("--clock-step", metavar="T:SIZE", action="append", default=[], help="at true time T (s) the controller clock reading jumps by SIZE (duration, may be negative), its rate unchanged; repeatable (default: none)")
-    g.add_argument("--drift-change", metavar="T:PPM", action="append", default=[], help="at true time T (s) the controller oscillator's drift becomes PPM; repeatable (default: none)")
-    g.add_argument("--phase", metavar="S", default=str(DEFAULT_PHASE), help=f"true time of the controller's first tick after the plant's first tick, seconds or a duration (default: {DEFAULT_PHASE})")
+    g.add_argument("--drift-ppm", metavar="X", type=_float, default=argparse.SUPPRESS, help="controller oscillator rate error in ppm; > 0 = controller clock runs fast (default: 0)")
+    g.add_argument("--offset", metavar="S", default=argparse.SUPPRESS, help="controller clock minus plant clock at plant tick 0, seconds or a duration; write a negative value as --offset=-2ms (default: 0)")
+    g.add_argument("--clock-step", metavar="T:SIZE", action="append", default=argparse.SUPPRESS, help="at true time T (s) the controller clock reading jumps by SIZE (duration, may be negative), its rate unchanged; repeatable (default: none)")
+    g.add_argument("--drift-change", metavar="T:PPM", action="append", default=argparse.SUPPRESS, help="at true time T (s) the controller oscillator's drift becomes PPM; repeatable (default: none)")
+    g.add_argument("--phase", metavar="S", default=argparse.SUPPRESS, help=f"true time of the controller's first tick after the plant's first tick, seconds or a duration (default: {DEFAULT_PHASE})")
 
     g = p.add_argument_group("network")
-    g.add_argument("--delivery", metavar="DIST", default=DEFAULT_DELIVERY, help=f"delivery-time distribution of each direction (default: {DEFAULT_DELIVERY}: mean 0.1 ms each way, so T_d = t1 + t2 is about 0.2 ms as in thesis §4.2.2)")
-    g.add_argument("--delivery-fwd", metavar="DIST", default=None, help="plant -> controller delivery time (default: --delivery)")
-    g.add_argument("--delivery-rev", metavar="DIST", default=None, help="controller -> plant delivery time (default: --delivery)")
-    g.add_argument("--spikes", metavar="RATE:DIST", default=DEFAULT_SPIKES, help=f"delivery-time spikes: with probability RATE per packet the delivery takes DIST longer; 'none' disables (default: {DEFAULT_SPIKES}, the rare tail up to ~3 ms of thesis §4.2.2)")
-    g.add_argument("--loss", metavar="P", type=_float, default=0.0, help="probability a packet is lost on the wire, both directions, in [0, 1) (default: 0)")
-    g.add_argument("--loss-fwd", metavar="P", type=_float, default=None, help="plant -> controller loss probability (default: --loss)")
-    g.add_argument("--loss-rev", metavar="P", type=_float, default=None, help="controller -> plant loss probability (default: --loss)")
+    g.add_argument("--delivery", metavar="DIST", default=argparse.SUPPRESS, help=f"delivery-time distribution of each direction (default: {DEFAULT_DELIVERY}: mean 0.1 ms each way, so T_d = t1 + t2 is about 0.2 ms as in thesis §4.2.2)")
+    g.add_argument("--delivery-fwd", metavar="DIST", default=argparse.SUPPRESS, help="plant -> controller delivery time (default: --delivery)")
+    g.add_argument("--delivery-rev", metavar="DIST", default=argparse.SUPPRESS, help="controller -> plant delivery time (default: --delivery)")
+    g.add_argument("--spikes", metavar="RATE:DIST", default=argparse.SUPPRESS, help=f"delivery-time spikes: with probability RATE per packet the delivery takes DIST longer; 'none' disables (default: {DEFAULT_SPIKES}, the rare tail up to ~3 ms of thesis §4.2.2)")
+    g.add_argument("--loss", metavar="P", type=_float, default=argparse.SUPPRESS, help="probability a packet is lost on the wire, both directions, in [0, 1) (default: 0)")
+    g.add_argument("--loss-fwd", metavar="P", type=_float, default=argparse.SUPPRESS, help="plant -> controller loss probability (default: --loss)")
+    g.add_argument("--loss-rev", metavar="P", type=_float, default=argparse.SUPPRESS, help="controller -> plant loss probability (default: --loss)")
 
     g = p.add_argument_group("hosts (override the rig profile)")
-    g.add_argument("--sample-time", metavar="S", default=None, help="sample time of both hosts, seconds or a duration, > 0 (default: the profile's)")
-    g.add_argument("--exec", metavar="DIST", default=DEFAULT_EXEC, help=f"controller execution time, tick to reply send (default: {DEFAULT_EXEC}, thesis §4.2.1)")
-    g.add_argument("--plant-exec", metavar="DIST", default=DEFAULT_PLANT_EXEC, help=f"plant execution time, tick to send (default: {DEFAULT_PLANT_EXEC})")
-    g.add_argument("--controller-buffer", metavar="L", type=_nonneg_int, default=None, help="controller receive-buffer capacity in packets, >= 1 (default: the profile's)")
-    g.add_argument("--plant-buffer", metavar="L", type=_nonneg_int, default=None, help="plant receive-buffer capacity in packets, >= 1 (default: the profile's)")
+    g.add_argument("--sample-time", metavar="S", default=argparse.SUPPRESS, help="sample time of both hosts, seconds or a duration, > 0 (default: the profile's)")
+    g.add_argument("--exec", metavar="DIST", default=argparse.SUPPRESS, help=f"controller execution time, tick to reply send (default: {DEFAULT_EXEC}, thesis §4.2.1)")
+    g.add_argument("--plant-exec", metavar="DIST", default=argparse.SUPPRESS, help=f"plant execution time, tick to send (default: {DEFAULT_PLANT_EXEC})")
+    g.add_argument("--controller-buffer", metavar="L", type=_nonneg_int, default=argparse.SUPPRESS, help="controller receive-buffer capacity in packets, >= 1 (default: the profile's)")
+    g.add_argument("--plant-buffer", metavar="L", type=_nonneg_int, default=argparse.SUPPRESS, help="plant receive-buffer capacity in packets, >= 1 (default: the profile's)")
 
     g = p.add_argument_group("output")
     g.add_argument("--format", choices=("pcap", "pcapng"), default="pcap", help="capture file format (default: pcap)")
@@ -182,9 +182,86 @@ def _pairs(items: list[str], option: str, second: str) -> list[tuple[int, Any]]:
     return out
 
 
+#: The model options' defaults (the parser leaves them unset, so that what was given is known).
+MODEL_DEFAULTS: dict[str, Any] = {
+    "drift_ppm": 0.0, "offset": "0", "clock_step": [], "drift_change": [], "phase": str(DEFAULT_PHASE),
+    "delivery": DEFAULT_DELIVERY, "delivery_fwd": None, "delivery_rev": None, "spikes": DEFAULT_SPIKES,
+    "loss": 0.0, "loss_fwd": None, "loss_rev": None, "sample_time": None, "exec": DEFAULT_EXEC,
+    "plant_exec": DEFAULT_PLANT_EXEC, "controller_buffer": None, "plant_buffer": None,
+}
+
+
+def given_options(args: argparse.Namespace) -> list[str]:
+    """The model options given on the command line; the others are set to their defaults."""
+    given = [k for k in MODEL_DEFAULTS if hasattr(args, k)]
+    for k, v in MODEL_DEFAULTS.items():
+        if not hasattr(args, k):
+            setattr(args, k, list(v) if isinstance(v, list) else v)
+    return given
+
+
+def apply_to_model(cfg: Any, args: argparse.Namespace, given: list[str], model: str) -> Any:
+    """``--model FILE`` with model options: apply each given option to the model, or refuse it."""
+    import dataclasses
+
+    from ..model import Distribution
+
+    refused = [k for k in given if k in ("sample_time", "spikes")]
+    if refused:
+        opt = "--" + refused[0].replace("_", "-")
+        raise ParameterError(f"{opt}: cannot be applied to the model file {model} (its sample times and effects are the "
+                             f"fitted ones): edit the model file, or drop --model")
+
+    def dist(text: str, option: str) -> Distribution:
+        try:
+            return Distribution.parse(text)
+        except ParameterError as exc:
+            raise ParameterError(f"{option}: {exc}") from None
+
+    clock: dict[str, Any] = {}
+    if "drift_ppm" in given:
+        clock["drift_ppm"] = args.drift_ppm
+        if "drift_change" not in given and cfg.clock.drift_changes:
+            raise ParameterError(f"--drift-ppm: the model file {model} has drift changes; give them with --drift-change "
+                                 f"too, or edit the model file")
+    if "offset" in given:
+        clock["offset_ns"] = _duration(args.offset, "--offset")
+    if "clock_step" in given:
+        clock["steps"] = tuple(_pairs(args.clock_step, "--clock-step", "SIZE"))
+    if "drift_change" in given:
+        clock["drift_changes"] = tuple(_pairs(args.drift_change, "--drift-change", "PPM"))
+    change: dict[str, Any] = {}
+    if clock:
+        change["clock"] = dataclasses.replace(cfg.clock, **clock)
+    if "phase" in given:
+        change["controller_phase_ns"] = _duration(args.phase, "--phase")
+    if "delivery" in given:
+        change["delivery_fwd"] = change["delivery_rev"] = dist(args.delivery, "--delivery")
+    for k in ("delivery_fwd", "delivery_rev"):
+        if k in given:
+            change[k] = dist(getattr(args, k), "--" + k.replace("_", "-"))
+    if "loss" in given:
+        change["loss_fwd"] = change["loss_rev"] = args.loss
+    for k in ("loss_fwd", "loss_rev"):
+        if k in given:
+            change[k] = getattr(args, k)
+    if "exec" in given:
+        change["exec_controller"] = dist(args.exec, "--exec")
+    if "plant_exec" in given:
+        change["exec_plant"] = dist(args.plant_exec, "--plant-exec")
+    for k in ("plant_buffer", "controller_buffer"):
+        if k in given:
+            if getattr(args, k) < 1:
+                raise ParameterError(f"--{k.replace('_', '-')}: buffer capacity must be >= 1, got {getattr(args, k)}")
+            change[k] = getattr(args, k)
+    return dataclasses.replace(cfg, **change) if change else cfg
+
+
 def build_config(args: argparse.Namespace, rig: RigProfile) -> tuple[RigProfile, Any]:
     """The :class:`~hiltime.model.ModelConfig` the options describe (raises ParameterError)."""
     import dataclasses
+
+    given_options(args)
 
     from ..model import ClockModel, Distribution
     from ..model.config import ModelConfig
@@ -270,11 +347,13 @@ def run(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig)
     if args.rounds < 1:
         raise ParameterError(f"--rounds: must be >= 1, got {args.rounds}")
+    given = given_options(args)
     rig, cfg = build_config(args, rig)
     if getattr(args, "model", None):
         from ..fitting.fit import load_model
 
-        cfg = load_model(args.model)
+        # the options given beside the model change it (or are refused): never silently ignored
+        cfg = apply_to_model(load_model(args.model), args, given, args.model)
     options = SynthOptions(
         start_ns=parse_start_ns(args.start),
         background=not args.no_background,

@@ -61,8 +61,11 @@ def walk_pcap(buf, start, big, hdrsize, nano, snapshot, maxsnap, lengths_mode, f
             return n, PCAP_OK, pos, 0, n_over, first_over
         if end - pos < hdrsize:
             return n, PCAP_TRUNC_HEADER, pos, end - pos, n_over, first_over
-        # libpcap reads tv_sec and tv_usec as bpf_int32 (signed) and sign-extends them
-        sec = _s32(_u32(buf, pos, big))
+        # tv_sec is unsigned 32-bit (the pcap specification, as Wireshark reads it: 1970..2106);
+        # libpcap 1.10 sign-extends it (2038-01-19 onwards read as 1901..1969): the one
+        # difference from libpcap.  The fraction is sign-extended as libpcap does (a fraction
+        # >= 2**31 is invalid either way).
+        sec = _u32(buf, pos, big)
         frac = _s32(_u32(buf, pos + 4, big))
         cl = _u32(buf, pos + 8, big)
         ol = _u32(buf, pos + 12, big)

@@ -1,11 +1,14 @@
 """Classic pcap (libpcap savefile): microsecond and nanosecond magic, both byte orders.
 
 The rules are libpcap 1.10's (``sf-pcap.c``), so that a file reads here exactly
-as tcpdump reads it:
+as tcpdump reads it, with one difference:
 
-* ``tv_sec`` and the fraction are ``bpf_int32`` (signed) and sign-extended:
-  a second count >= 2**31 is *before* 1970 (time_2038_overflow.pcap reads as
-  -2**31 s, time_2106_max.pcap as -1 s).
+* ``tv_sec`` is unsigned 32-bit, as the pcap specification has it and Wireshark
+  reads it: captures made after January 2038 read correctly
+  (time_2038_overflow.pcap as 2038-01-19T03:14:08Z = 2**31 s, time_2106_max.pcap
+  as 2106-02-07T06:28:15Z = 2**32 - 1 s).  libpcap 1.10 reads it as ``bpf_int32``
+  and sign-extends it (1901-12-13 and 1969-12-31 for those two files).
+* The fraction is ``bpf_int32`` and sign-extended, as libpcap reads it.
 * The fraction is not normalised: a nanosecond file with a fraction >= 1e9
   (timestamp_invalid_nano.pcap) gives ``sec * 1e9 + frac``.
 * Version 2.0-2.2 files have caplen/len swapped; 2.3 swaps them when caplen > len.
