@@ -5,12 +5,13 @@ from __future__ import annotations
 import os
 from typing import IO
 
-from ...errors import InputFileError, ParameterError, ScopeFormatError
+from ...errors import ParameterError, ScopeFormatError
 from . import keysight, picoscope, rigol, saleae, siglent, sigrok, tektronix
+from ._source import SNIFF_BYTES, Source, from_bytes, from_file, open_regular
 from ._trace import ScopeFormat, ScopeTrace, decode
 
 #: Bytes of the file's start given (decoded) to every sniffer.
-HEAD_BYTES = 16384
+HEAD_BYTES = SNIFF_BYTES
 
 #: Every supported format by name, in sniffing order (most specific first).
 SCOPE_FORMATS: dict[str, ScopeFormat] = {
@@ -56,20 +57,22 @@ def parse_scope(data: bytes, name: str = "<bytes>", format: str | None = None) -
     ...
     hiltime.errors.ScopeFormatError: n.csv: not a known oscilloscope / logic-analyzer CSV (supported: sigrok, tektronix, tektronix-tds, siglent, keysight, rigol, picoscope, saleae2-digital, saleae2-analog, saleae1-digital, saleae1-analog)
     """
-    if b"\n" not in data[:HEAD_BYTES] and b"\r" in data[:HEAD_BYTES]:
-        data = data.replace(b"\r", b"\n")  # classic-Mac line ends
+    return _parse(from_bytes(data, name), name, format)
+
+
+def _parse(src: Source, name: str, format: str | None) -> ScopeTrace:
     if format is not None:
         if format not in SCOPE_FORMATS:
             raise ParameterError(f"unknown scope format {format!r} (supported: {', '.join(SCOPE_FORMATS)})")
         fmt = format
     else:
-        found = sniff(data)
+        found = sniff(src.head)
         if found is None:
             raise ScopeFormatError(f"{name}: not a known oscilloscope / logic-analyzer CSV (supported: {', '.join(SCOPE_FORMATS)})")
         fmt = found
     try:
-        return SCOPE_FORMATS[fmt].parse(data, name)
-    except (IndexError, KeyError, ValueError) as exc:
+        return SCOPE_FORMATS[fmt].parse(src, name)
+    except (IndexError, KeyError, ValueError, ArithmeticError) as exc:
         if isinstance(exc, ScopeFormatError):
             raise
         raise ScopeFormatError(f"{name}: not readable as {fmt}: {exc}") from None
@@ -78,10 +81,14 @@ def parse_scope(data: bytes, name: str = "<bytes>", format: str | None = None) -
 def read_scope(path: str | os.PathLike[str] | IO[bytes] | IO[str], format: str | None = None) -> ScopeTrace:
     """Read an oscilloscope / logic-analyzer CSV into a :class:`ScopeTrace`.
 
+    Only the file's head is read to decide its format; the body is then read
+    in blocks, so memory follows the samples kept.  A path must name a regular
+    file: a FIFO, a device or a socket is refused (one line) before any read.
+
     Parameters
     ----------
     path
-        File path, or an open file (binary or text).
+        File path, or an open file (binary or text; a file that cannot seek is read whole).
     format
         One of :data:`SCOPE_FORMATS`; sniffed from the file's head when None.
 
@@ -94,17 +101,12 @@ def read_scope(path: str | os.PathLike[str] | IO[bytes] | IO[str], format: str |
     """
     if isinstance(path, str | os.PathLike):
         name = os.fspath(path)
-        try:
-            with open(name, "rb") as f:
-                data = f.read()
-        except FileNotFoundError:
-            raise InputFileError(f"{name}: no such file") from None
-        except IsADirectoryError:
-            raise InputFileError(f"{name}: is a directory, not a scope CSV") from None
-        except OSError as exc:
-            raise InputFileError(f"{name}: cannot read: {exc.strerror or exc}") from None
-    else:
-        name = str(getattr(path, "name", "<stream>"))
-        raw = path.read()
-        data = raw.encode("utf-8") if isinstance(raw, str) else bytes(raw)
-    return parse_scope(data, name, format)
+        with open_regular(name) as f:
+            return _parse(from_file(f, name), name, format)
+    name = str(getattr(path, "name", "<stream>"))
+    seekable = bool(getattr(path, "seekable", lambda: False)())
+    probe = path.read(0)
+    if isinstance(probe, bytes) and seekable:
+        return _parse(from_file(path, name), name, format)  # type: ignore[arg-type]
+    raw = path.read()
+    return parse_scope(raw.encode("utf-8") if isinstance(raw, str) else bytes(raw), name, format)

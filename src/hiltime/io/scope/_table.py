@@ -1,21 +1,30 @@
-"""Split the numeric body of a CSV into per-column byte matrices, vectorised.
+"""Split the numeric body of a CSV into per-column byte matrices, vectorised and streamed.
 
 The body of every scope CSV is a rectangle of short numeric fields.  Instead
 of a Python loop over a million rows, the separators and newlines are located
 with numpy, every line is checked to have the same number of fields (a damaged
 row is reported by its line number), and each column becomes a zero-padded
 ``(rows, width)`` uint8 matrix that :mod:`._decimal` parses exactly.
+
+The body is read in blocks of :data:`CHUNK_BYTES` cut at line ends
+(:class:`Table`), each split on its own (:class:`Block`), so that memory follows
+the values kept (int64 times, float64 volts), not the file: a column is one
+pass over the blocks.  Rows are capped at :data:`MAX_COLUMNS` fields and
+:data:`MAX_LINE_BYTES` bytes.  Rows out of time order are sorted by time (the
+first time column read defines the order) with a warning.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import IO, Any
 
 import numpy as np
 import numpy.typing as npt
 
-from ...errors import ScopeFormatError
+from ...errors import HiltimeWarning, InputFileError, ScopeFormatError
 from ._decimal import Decimals, parse_decimals, scaled_int, to_float
 
 U8 = npt.NDArray[np.uint8]
@@ -24,6 +33,12 @@ F64 = npt.NDArray[np.float64]
 
 #: A numeric field longer than this is damage, not a number.
 MAX_FIELD = 64
+#: Most fields a row may have (a 16-channel logic analyzer with analog channels has ~40).
+MAX_COLUMNS = 1024
+#: Longest line accepted: a row of MAX_COLUMNS short fields fits with room to spare.
+MAX_LINE_BYTES = 1 << 20
+#: Bytes of the body read and split at a time.
+CHUNK_BYTES = 2 << 20
 #: Text that stands for "no value" (gaps, overrange) in analog columns.
 _NAN_WORDS = {"", "x", "nan", "-nan", "inf", "-inf", "+inf", "infinity", "-infinity", "∞", "+∞", "-∞", "-"}
 
@@ -39,8 +54,8 @@ def matrix_from_strings(values: Sequence[str]) -> U8:
 
 
 @dataclass
-class Table:
-    """The data rows of a CSV: field boundaries into the file's bytes."""
+class Block:
+    """Some data rows of a CSV: field boundaries into a block of the file's bytes."""
 
     path: str
     buf: U8  # the whole file
@@ -144,7 +159,7 @@ def _pow10(e: I64) -> I64:
     return np.array([10**i for i in range(19)], dtype=np.int64)[np.clip(e, 0, 18)]
 
 
-def split_table(data: bytes, offset: int, first_line_no: int, sep: bytes, path: str, nfields: int | None = None) -> Table:
+def split_table(data: bytes, offset: int, first_line_no: int, sep: bytes, path: str, nfields: int | None = None) -> Block:
     """Locate every field of the rows from byte ``offset`` on.
 
     Blank lines are skipped; every other line must have the same number of
@@ -168,8 +183,11 @@ def split_table(data: bytes, offset: int, first_line_no: int, sep: bytes, path: 
     blank |= (ends - starts) == counts
     keep = ~blank
     if not keep.any():
-        return Table(path, buf, np.zeros((0, nfields or 1), np.int64), np.zeros((0, nfields or 1), np.int64), np.zeros(0, np.int64))
+        return Block(path, buf, np.zeros((0, nfields or 1), np.int64), np.zeros((0, nfields or 1), np.int64), np.zeros(0, np.int64))
     k = nfields if nfields is not None else int(counts[np.argmax(keep)]) + 1
+    if k > MAX_COLUMNS:
+        r = int(np.argmax(keep))
+        raise ScopeFormatError(f"{path}: line {int(line_no[r])}: {k} fields: more columns than a scope CSV has (at most {MAX_COLUMNS})")
     bad = keep & (counts != k - 1)
     if bad.any():
         r = int(np.argmax(bad))
@@ -178,4 +196,135 @@ def split_table(data: bytes, offset: int, first_line_no: int, sep: bytes, path: 
     ls, le = starts[keep], ends[keep]
     fs = np.concatenate((ls[:, None], sp_keep + 1), axis=1) + offset
     fe = np.concatenate((sp_keep, le[:, None]), axis=1) + offset
-    return Table(path, buf, fs, fe, line_no[keep])
+    return Block(path, buf, fs, fe, line_no[keep])
+
+
+class Table:
+    """The data rows of a CSV from byte ``offset`` of a file on, read block by block.
+
+    Column accessors (:meth:`times_ns`, :meth:`integers`, :meth:`floats`,
+    :meth:`levels`) each make one pass over the blocks; a body that fits in
+    one block is split once and kept.
+    """
+
+    def __init__(self, f: IO[bytes], offset: int, first_line_no: int, sep: bytes, path: str,
+                 nfields: int | None = None, mac: bool = False) -> None:
+        self.f, self.offset, self.first_line_no, self.sep, self.path, self.mac = f, offset, first_line_no, sep, path, mac
+        self._k = nfields
+        self._nrows: int | None = None
+        self._perm: I64 | None = None
+        self._keyed = False  # a time column has fixed the row order
+        self._cached: Block | None = None
+        first = next(self._blocks(), None)
+        self._first_rows = 0 if first is None else first.nrows
+        if first is not None and first.nrows:
+            self._k = first.nfields
+
+    # -- reading -------------------------------------------------------------------------------------
+    def _read(self, pos: int, size: int) -> bytes:
+        try:
+            self.f.seek(pos)
+            data = self.f.read(size)
+        except OSError as exc:
+            raise InputFileError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        return data.replace(b"\r", b"\n") if self.mac else data
+
+    def _blocks(self) -> Iterator[Block]:
+        if self._cached is not None:
+            yield self._cached
+            return
+        pos, line_no, carry, first = self.offset, self.first_line_no, b"", True
+        while True:
+            chunk = self._read(pos, CHUNK_BYTES)
+            pos += len(chunk)
+            buf = carry + chunk
+            at_end = len(chunk) < CHUNK_BYTES  # a regular file reads short only at its end
+            if not at_end:
+                cut = buf.rfind(b"\n")
+                if cut < 0:
+                    if len(buf) > MAX_LINE_BYTES:
+                        raise ScopeFormatError(f"{self.path}: line {line_no}: longer than {MAX_LINE_BYTES >> 20} MiB: not a row of a scope CSV")
+                    carry = buf
+                    continue
+                buf, carry = buf[: cut + 1], buf[cut + 1 :]
+            blk = split_table(buf, 0, line_no, self.sep, self.path, self._k)
+            if blk.nrows and self._k is None:
+                self._k = blk.nfields
+            line_no += buf.count(b"\n")
+            if first and at_end:
+                self._cached = blk  # the whole body in one block: split once, keep it
+            first = False
+            yield blk
+            if at_end:
+                return
+
+    def _column(self, get: Callable[[Block], Any]) -> Any:
+        parts = [get(b) for b in self._blocks() if b.nrows]
+        n = sum(int(p.shape[0]) for p in parts)
+        self._nrows = n
+        return parts
+
+    # -- shape ---------------------------------------------------------------------------------------
+    @property
+    def nfields(self) -> int:
+        return self._k or 0
+
+    @property
+    def empty(self) -> bool:
+        """No data row at all (known from the first block)."""
+        return self._first_rows == 0 and self.nrows == 0
+
+    @property
+    def nrows(self) -> int:
+        if self._nrows is None:
+            self._nrows = sum(b.nrows for b in self._blocks())
+        return self._nrows
+
+    # -- columns -------------------------------------------------------------------------------------
+    def _cat(self, parts: list[Any], dtype: Any) -> Any:
+        out = np.concatenate(parts) if parts else np.zeros(0, dtype)
+        return out if self._perm is None else out[self._perm]
+
+    def _order(self, t: I64) -> I64:
+        """The first time column read fixes the row order (sorted by time, with a warning)."""
+        if self._keyed:
+            if self._perm is not None:
+                t = t[self._perm]
+            if t.size > 1 and bool((t[1:] < t[:-1]).any()):
+                raise ScopeFormatError(f"{self.path}: the time columns disagree on the order of the rows")
+            return t
+        self._keyed = True
+        back = np.flatnonzero(t[1:] < t[:-1]) if t.size > 1 else np.zeros(0, np.int64)
+        if back.size:
+            self._perm = np.argsort(t, kind="stable").astype(np.int64)
+            warnings.warn(
+                f"{self.path}: line {self._line_of(int(back[0]) + 1)}: rows out of time order ({back.size} place(s) where "
+                "time goes back): sorted by time; check how the file was exported", HiltimeWarning, stacklevel=3)
+            t = t[self._perm]
+        return t
+
+    def _line_of(self, row: int) -> int:
+        for b in self._blocks():
+            if row < b.nrows:
+                return int(b.line_no[row])
+            row -= b.nrows
+        return -1
+
+    def times_ns(self, col: int, shift: int, decimal: int = ord("."), what: str = "time") -> I64:
+        """Column ``col`` as exact int64 ``round(value * 10**shift)``; any bad field is an error."""
+        return self._order(np.concatenate(self._column(lambda b: b.times_ns(col, shift, decimal, what)) or [np.zeros(0, np.int64)]))
+
+    def integers(self, col: int, what: str = "sample number", key: bool = True) -> I64:
+        """Column ``col`` as exact integers (no fraction allowed); a ``key`` column orders the rows like a time."""
+        parts = self._column(lambda b: b.integers(col, what))
+        if key:
+            return self._order(np.concatenate(parts or [np.zeros(0, np.int64)]))
+        return self._cat(parts, np.int64)  # type: ignore[no-any-return]
+
+    def floats(self, col: int, decimal: int = ord("."), what: str = "value") -> F64:
+        """Column ``col`` as float64; blanks and gap/overrange words become NaN/±inf."""
+        return self._cat(self._column(lambda b: b.floats(col, decimal, what)), np.float64)  # type: ignore[no-any-return]
+
+    def levels(self, col: int) -> npt.NDArray[np.int8]:
+        """Column ``col`` as logic levels: 0, 1, or -1 for no data (``X`` / blank)."""
+        return self._cat(self._column(lambda b: b.levels(col)), np.int8)  # type: ignore[no-any-return]

@@ -5,12 +5,18 @@ from __future__ import annotations
 import csv
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from decimal import Decimal, InvalidOperation
+from fractions import Fraction
+from math import gcd
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from ...errors import ScopeFormatError
+
+if TYPE_CHECKING:
+    from ._source import Source
 
 I64 = npt.NDArray[np.int64]
 U8 = npt.NDArray[np.uint8]
@@ -151,6 +157,65 @@ def split_fields(text: str, sep: str = ",") -> list[str]:
     return [f.strip() for f in row]
 
 
+#: Largest |time| in ns that int64 holds (about 292 years).
+_NS_LIMIT = 2**63 - 1
+
+
+def seconds_ns(text: str | None, path: str, what: str) -> Fraction | None:
+    """Exact ns of a header value in seconds (``'1.000000E-08'`` -> 10); None when it is no number.
+
+    A number beyond the int64 ns range (``1e999999999``, ``inf``) is damage:
+    :class:`ScopeFormatError` naming the field, never an arithmetic error.
+
+    Examples
+    --------
+    >>> seconds_ns("1.000000E-08", "f.csv", "Sample Interval"), seconds_ns("n/a", "f.csv", "Sample Interval")
+    (Fraction(10, 1), None)
+    """
+    if text is None or not text.strip():
+        return None
+    try:
+        d = Decimal(text.strip())
+    except (InvalidOperation, ValueError):
+        return None
+    if d.is_nan():
+        return None
+    if not d.is_finite() or (d != 0 and d.adjusted() > 10):
+        raise ScopeFormatError(f"{path}: header: {what} {text.strip()!r} is out of range (more than 10^10 s)")
+    if d == 0 or d.adjusted() < -15:
+        return Fraction(0)  # far below a nanosecond: no Fraction with a huge denominator
+    ns = Fraction(d) * 10**9
+    if abs(ns) > _NS_LIMIT:
+        raise ScopeFormatError(f"{path}: header: {what} {text.strip()!r} is out of range (more than 10^10 s)")
+    return ns
+
+
+def scaled_times(k: I64, num: int, den: int, t0: int, path: str, what: str) -> I64:
+    """``t0 + round(k * num / den)`` for int64 ``k``, exact, or an error when it leaves the int64 range.
+
+    ``num / den`` is a positive-or-negative rational number of ns per unit of ``k``
+    (a sample interval); the arithmetic is done where it cannot wrap.
+
+    Examples
+    --------
+    >>> scaled_times(np.array([0, 1, 2]), 125, 3, 10, "f.csv", "time").tolist()
+    [10, 52, 93]
+    """
+    k = np.asarray(k, dtype=np.int64)
+    if k.size == 0:
+        return k
+    g = gcd(num, den) or 1
+    num, den = num // g, den // g
+    kmax = int(np.abs(k).max())
+    if 2 * kmax * abs(num) + den >= 2**62 and abs(num) > 1:
+        # Reduce the rational to one with a small numerator (error far below a nanosecond per sample).
+        f = Fraction(num, den).limit_denominator(max(1, 2**62 // max(1, 4 * kmax * (abs(num) // den + 1))))
+        num, den = f.numerator, f.denominator
+    if 2 * kmax * abs(num) + den >= 2**62 or abs(t0) + kmax * abs(num) // den + 1 >= 2**62:
+        raise ScopeFormatError(f"{path}: {what}s beyond the int64 nanosecond range (about 146 years)")
+    return (t0 + (2 * k * num + den) // (2 * den)).astype(np.int64)
+
+
 def require(cond: bool, path: str, where: str, what: str) -> None:
     if not cond:
         raise ScopeFormatError(f"{path}: {where}: {what}")
@@ -173,9 +238,9 @@ def volt_scale(unit: str) -> float:
 
 @dataclass(frozen=True)
 class ScopeFormat:
-    """One registered format: a sniffer over the decoded head and a parser of bytes."""
+    """One registered format: a sniffer over the decoded head and a parser of a :class:`~._source.Source`."""
 
     name: str
     description: str
     is_format: Callable[[str], bool]
-    parse: Callable[[bytes, str], ScopeTrace]
+    parse: Callable[[Source, str], ScopeTrace]

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._table import split_table
+from ._source import Source
 from ._trace import (
     ScopeFormat,
     ScopeTrace,
@@ -43,14 +43,15 @@ def is_format(head: str) -> bool:
     return len(f1) >= 2 and f1[0].lower() == "x-axis" and bool(f2) and f2[0].lower() in ("second", "seconds", "s")
 
 
-def parse(data: bytes, path: str) -> ScopeTrace:
+def parse(src: Source, path: str) -> ScopeTrace:
+    data = src.head
     lines = head_lines(data, 2)
     require(len(lines) == 2, path, "line 2", "expected a 'second,Volt,...' units row")
     names, units = lines[0].fields(), lines[1].fields()
     require(len(names) >= 2 and names[0].lower() == "x-axis", path, "line 1", "expected an 'x-axis,1,...' header")
     off, no = after(lines, 1, data)
-    tab = split_table(data, off, no, b",", path)
-    require(tab.nrows == 0 or tab.nfields >= len(names), path, f"line {no}", f"expected {len(names)} fields")
+    tab = src.table(off, no, b",", path)
+    require(tab.empty or tab.nfields >= len(names), path, f"line {no}", f"expected {len(names)} fields")
     shift = time_shift("s" if units[0].lower().startswith("second") else units[0])
     t = tab.times_ns(0, 9 if shift is None else shift)
     tr = ScopeTrace(path=path, format=NAME, channels=[n for n in names[1:] if n])

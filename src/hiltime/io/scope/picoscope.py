@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 
-from ._table import split_table
+from ._source import Source
 from ._trace import (
     ScopeFormat,
     ScopeTrace,
@@ -50,7 +50,8 @@ def is_format(head: str) -> bool:
     return len(f1) >= 2 and len(f2) == len(f1) and all(_UNIT.match(u) for u in f2 if u) and bool(f2[0])
 
 
-def parse(data: bytes, path: str) -> ScopeTrace:
+def parse(src: Source, path: str) -> ScopeTrace:
+    data = src.head
     lines = head_lines(data, 3)
     require(len(lines) >= 2, path, "line 2", "expected a '(ms),(V),...' units row")
     sep = _sep(lines[0].text)
@@ -62,7 +63,7 @@ def parse(data: bytes, path: str) -> ScopeTrace:
     # PicoScope 6 leaves an empty row after the units; some versions do not.
     off, no = after(lines, 2 if len(lines) > 2 and not lines[2].text.strip() else 1, data)
     decimal = ord(",") if sep == ";" else ord(".")
-    tab = split_table(data, off, no, sep.encode(), path, nfields=len(names))
+    tab = src.table(off, no, sep.encode(), path, nfields=len(names))
     t = tab.times_ns(0, shift, decimal)
     tr = ScopeTrace(path=path, format=NAME, channels=names[1:], metadata={"time_unit": units[0].strip("()")})
     for k, name in enumerate(names[1:], start=1):

@@ -15,13 +15,12 @@ Time of sample ``X`` = Start + X * Increment.  The older DS1000E writes
 
 from __future__ import annotations
 
-from decimal import Decimal, InvalidOperation
 from fractions import Fraction
 
 import numpy as np
 
 from ...errors import ScopeFormatError
-from ._table import split_table
+from ._source import Source
 from ._trace import (
     ScopeFormat,
     ScopeTrace,
@@ -29,6 +28,8 @@ from ._trace import (
     head_lines,
     head_text_lines,
     require,
+    scaled_times,
+    seconds_ns,
     split_fields,
     volt_scale,
 )
@@ -49,20 +50,21 @@ def is_format(head: str) -> bool:
 
 
 def _ns(text: str, path: str, what: str) -> Fraction:
-    try:
-        return Fraction(Decimal(text)) * 10**9
-    except (InvalidOperation, ValueError):
-        raise ScopeFormatError(f"{path}: line 2: {what} {text!r} is not a number") from None
+    ns = seconds_ns(text, path, what)
+    if ns is None:
+        raise ScopeFormatError(f"{path}: line 2: {what} {text!r} is not a number")
+    return ns
 
 
-def parse(data: bytes, path: str) -> ScopeTrace:
+def parse(src: Source, path: str) -> ScopeTrace:
+    data = src.head
     lines = head_lines(data, 2)
     require(len(lines) == 2, path, "line 2", "expected a 'Sequence,Volt,...' or 'Second,Volt,...' units row")
     f1, f2 = lines[0].fields(), lines[1].fields()
     require(bool(f1) and f1[0] == "X", path, "line 1", "expected an 'X,CH1,...' header")
     cols = [(k, n) for k, n in enumerate(f1) if k > 0 and n and n not in ("Start", "Increment")]
     off, no = after(lines, 1, data)
-    tab = split_table(data, off, no, b",", path)
+    tab = src.table(off, no, b",", path)
     require(tab.nfields >= 1 + len(cols), path, f"line {no}", f"expected {1 + len(cols)} fields")
     meta: dict[str, str] = {}
     interval: int | None = None
@@ -73,9 +75,7 @@ def parse(data: bytes, path: str) -> ScopeTrace:
         meta["start_s"], meta["increment_s"] = f2[f1.index("Start")], f2[f1.index("Increment")]
         x = tab.integers(0, "sample number")
         # Start and Increment are exact rationals in ns: round once per sample.
-        t0 = round(start)
-        num, den = inc.numerator, inc.denominator
-        t = t0 + (2 * x * num + den) // (2 * den)
+        t = scaled_times(x, inc.numerator, inc.denominator, round(start), path, "sample time")
         interval = round(inc) or None
     else:
         t = tab.times_ns(0, 9)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from ._table import split_table
+from ._source import Source
 from ._trace import (
     ScopeFormat,
     ScopeTrace,
@@ -62,14 +62,15 @@ def _sniffer(logic1: bool, digital: bool) -> Callable[[str], bool]:
     return is_format
 
 
-def _parser(name: str, digital: bool) -> Callable[[bytes, str], ScopeTrace]:
-    def parse(data: bytes, path: str) -> ScopeTrace:
+def _parser(name: str, digital: bool) -> Callable[[Source, str], ScopeTrace]:
+    def parse(src: Source, path: str) -> ScopeTrace:
+        data = src.head
         lines = head_lines(data, 1)
         require(bool(lines), path, "line 1", "empty file")
         names = lines[0].fields()
         require(len(names) >= 2 and names[0].replace(" ", "") == "Time[s]", path, "line 1", "expected a 'Time [s],<channel>...' header")
         off, no = after(lines, 0, data)
-        tab = split_table(data, off, no, b",", path, nfields=len(names))
+        tab = src.table(off, no, b",", path, nfields=len(names))
         t = tab.times_ns(0, 9)
         tr = ScopeTrace(path=path, format=name, channels=names[1:])
         for i, ch in enumerate(names[1:], start=1):

@@ -23,9 +23,7 @@ Newer firmware writes ``Second,Volt`` for the same row.
 
 from __future__ import annotations
 
-from decimal import Decimal, InvalidOperation
-
-from ._table import split_table
+from ._source import Source
 from ._trace import (
     ScopeFormat,
     ScopeTrace,
@@ -33,6 +31,7 @@ from ._trace import (
     head_lines,
     head_text_lines,
     require,
+    seconds_ns,
     split_fields,
     volt_scale,
 )
@@ -57,7 +56,8 @@ def is_format(head: str) -> bool:
     return False
 
 
-def parse(data: bytes, path: str) -> ScopeTrace:
+def parse(src: Source, path: str) -> ScopeTrace:
+    data = src.head
     lines = head_lines(data, 200)
     h = next((i for i, ln in enumerate(lines) if _is_header(ln.fields())), None)
     require(h is not None, path, "header", "no 'Second,Value' row in the first 200 lines")
@@ -68,16 +68,16 @@ def parse(data: bytes, path: str) -> ScopeTrace:
         if len(f) >= 2 and f[0]:
             meta.setdefault(f[0], f[1])
     off, no = after(lines, h, data)
-    tab = split_table(data, off, no, b",", path)
-    require(tab.nrows == 0 or tab.nfields >= 2, path, f"line {no}", "expected <seconds>,<value> rows")
+    tab = src.table(off, no, b",", path)
+    require(tab.empty or tab.nfields >= 2, path, f"line {no}", "expected <seconds>,<value> rows")
     t = tab.times_ns(0, 9)
     name = meta.get("Source") or "CH1"
     tr = ScopeTrace(path=path, format=NAME, channels=[name], metadata=meta)
     tr.analog[name] = (t, tab.floats(1) * volt_scale(meta.get("Vertical Units", "V")))
-    try:
-        si = int(round(Decimal(meta.get("Sample Interval", "")) * 10**9))
-        tr.sample_interval_ns = si or None
-    except (InvalidOperation, ValueError):
+    si = seconds_ns(meta.get("Sample Interval"), path, "Sample Interval")
+    if si is not None:
+        tr.sample_interval_ns = round(si) or None
+    else:
         d = t[1:] - t[:-1]
         tr.sample_interval_ns = int(d[0]) if d.size else None
     tr.t_end_ns = int(t[-1]) if t.size else None

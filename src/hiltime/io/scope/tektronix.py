@@ -16,11 +16,9 @@ the older TDS "Record Length / Sample Interval" column layout.
 
 from __future__ import annotations
 
-from decimal import Decimal, InvalidOperation
-
 import numpy as np
 
-from ._table import split_table
+from ._source import Source
 from ._trace import (
     ScopeFormat,
     ScopeTrace,
@@ -28,6 +26,7 @@ from ._trace import (
     head_lines,
     head_text_lines,
     require,
+    seconds_ns,
     split_fields,
     time_shift,
     transitions,
@@ -38,14 +37,9 @@ from ._trace import (
 _META_KEYS = ("Model", "Firmware Version", "Waveform Type", "Record Length", "Sample Interval", "Point Format", "Horizontal Units")
 
 
-def _interval_ns(text: str | None) -> int | None:
-    if not text:
-        return None
-    try:
-        v = int(round(Decimal(text) * 10**9))
-    except (InvalidOperation, ValueError):
-        return None
-    return v or None
+def _interval_ns(text: str | None, path: str) -> int | None:
+    ns = seconds_ns(text, path, "Sample Interval")
+    return (round(ns) or None) if ns is not None else None
 
 
 def is_format(head: str) -> bool:
@@ -62,7 +56,8 @@ def is_format(head: str) -> bool:
     return False
 
 
-def parse(data: bytes, path: str) -> ScopeTrace:
+def parse(src: Source, path: str) -> ScopeTrace:
+    data = src.head
     lines = head_lines(data, 400)
     h = next((i for i, ln in enumerate(lines) if (f := ln.fields()) and f[0].upper() == "TIME" and len(f) >= 2), None)
     require(h is not None, path, "header", "no 'TIME,CH1,...' row in the first 400 lines")
@@ -83,8 +78,8 @@ def parse(data: bytes, path: str) -> ScopeTrace:
 
     tcols = [k for k, f in enumerate(hf) if f.upper() == "TIME"]
     off, no = after(lines, h, data)
-    tab = split_table(data, off, no, b",", path)
-    require(tab.nfields >= max(tcols) + 2 or tab.nrows == 0, path, f"line {no}", "fewer fields than the TIME row names")
+    tab = src.table(off, no, b",", path)
+    require(tab.nfields >= max(tcols) + 2 or tab.empty, path, f"line {no}", "fewer fields than the TIME row names")
     tr = ScopeTrace(path=path, format="tektronix", channels=[], metadata=meta)
     ends: list[int] = []
     for bi, b in enumerate(tcols):
@@ -94,7 +89,7 @@ def parse(data: bytes, path: str) -> ScopeTrace:
         shift = time_shift(hunit)
         t = tab.times_ns(b, 9 if shift is None else shift)
         wtype = (block_value("Waveform Type", b, b + 1) or "ANALOG").upper()
-        interval = _interval_ns(block_value("Sample Interval", b, b + 1))
+        interval = _interval_ns(block_value("Sample Interval", b, b + 1), path)
         if tr.sample_interval_ns is None:
             tr.sample_interval_ns = interval or uniform_interval(t)
         for k, name in chans:
@@ -124,7 +119,8 @@ def is_format_tds(head: str) -> bool:
     return True
 
 
-def parse_tds(data: bytes, path: str) -> ScopeTrace:
+def parse_tds(src: Source, path: str) -> ScopeTrace:
+    data = src.head
     lines = head_lines(data, 40)
     require(bool(lines), path, "line 1", "empty file")
     meta: dict[str, str] = {}
@@ -132,7 +128,7 @@ def parse_tds(data: bytes, path: str) -> ScopeTrace:
         f = ln.fields()
         if len(f) >= 2 and f[0] and f[0] not in meta:
             meta[f[0]] = f[1]
-    tab = split_table(data, lines[0].offset, 1, b",", path)
+    tab = src.table(lines[0].offset, 1, b",", path)
     require(tab.nfields >= 5, path, "line 1", "expected <key>,<value>,<unit>,<time>,<value> rows")
     shift = time_shift(meta.get("Horizontal Units", "s"))
     t = tab.times_ns(3, 9 if shift is None else shift)
@@ -140,7 +136,7 @@ def parse_tds(data: bytes, path: str) -> ScopeTrace:
     v = tab.floats(4) * volt_scale(meta.get("Vertical Units", "V"))
     tr = ScopeTrace(path=path, format="tektronix-tds", channels=[name], metadata=meta)
     tr.analog[name] = (np.asarray(t, np.int64), v)
-    tr.sample_interval_ns = _interval_ns(meta.get("Sample Interval")) or uniform_interval(t)
+    tr.sample_interval_ns = _interval_ns(meta.get("Sample Interval"), path) or uniform_interval(t)
     tr.t_end_ns = int(t[-1]) if t.size else None
     return tr
 
