@@ -24,6 +24,7 @@ import pandas as pd
 from . import checks
 from .errors import AnalysisError, InputFileError
 from .rig import RigProfile, load_rig
+from .timeline.layout import layout_of
 from .timeline.outliers import round_range, set_aside_outliers
 from .timeline.rounds import (
     FATES,
@@ -69,6 +70,7 @@ class Analysis:
         c = self.timeline.cols
         return {
             "rounds": self.timeline.n_rounds,
+            "layout": self.timeline.layout.to_dict(),
             "sample_time_s": ns_to_s(self.rig.sample_time_ns),
             "clock": self._clock_summary(),
             "captures": [r for r in ("plant", "controller") if r in self.sources],
@@ -401,12 +403,7 @@ def _analyze(
         if cov_c is not None and to_ref is not None:
             a, b = to_ref(np.array(cov_c, dtype=np.int64))
             cov_c_ref = (int(a), int(b))
-        has_consumed = profile.plant_to_controller.get("consumed") is not None and profile.controller_to_plant.get("seq") is not None
-        if not has_consumed:
-            notes.append(
-                "the rig profile has no 'consumed' field (plant->controller) and 'seq' field (controller->plant): "
-                "round-trip time, plant queuing delay, plant drops and plant empty reads are not measurable"
-            )
+        lay = layout_of(profile)
         tl = build_timeline(
             po, bd, pd_, bo,
             sample_time_ns=ts,
@@ -414,7 +411,8 @@ def _analyze(
             coverage_plant=cov_p,
             coverage_controller_ref=cov_c_ref,
             exec_at_bo=exec_at_bo,
-            has_consumed=has_consumed,
+            consumed=lay.consumed,
+            has_seq=lay.has_seq,
         )
     if single is None:
         checks.plausible_pair(tl.cols, ts, float(fit.drift_ppm) if fit is not None else None, (cov_p, cov_c),

@@ -27,8 +27,9 @@ score about 1:
 - **count terms** (wire loss each way, drops at each buffer, empty reads at each
   host, reordered arrivals each way): ``max(0, |a - b| - 3 sqrt(a + b + 1)) / (a + b + 1)``.
 
-The weights are equal; a term one side cannot compute (e.g. ``T_e`` without a scope)
-is left out.
+The weights are equal; a term one side cannot compute (e.g. ``T_e`` without a scope,
+or the plant's drops and empty reads when its packets carry no ``consumed`` field:
+``Observables.unknown``) is left out.
 """
 
 from __future__ import annotations
@@ -203,7 +204,10 @@ def compute_gap(meas: Observables, sim: Observables, sample_time_ns: int) -> Gap
     terms: dict[str, float] = {}
     detail: dict[str, dict[str, Any]] = {}
     n = min(meas.n_rounds, sim.n_rounds)
+    unknown = meas.unknown | sim.unknown  # not determinable with the capture's payload layout
     for name in DIST_TERMS:
+        if name in unknown:
+            continue
         t = ks_term(meas.values[name][:n], sim.values[name][:n], serial=True)
         if t is not None:
             terms[f"ks:{name}"] = t
@@ -232,6 +236,8 @@ def compute_gap(meas: Observables, sim: Observables, sample_time_ns: int) -> Gap
         if t is not None:
             terms[f"series:{name}"] = t
     for name in COUNT_TERMS:
+        if name in unknown:
+            continue
         ka, kb = int(meas.counts.get(name, 0)), int(sim.counts.get(name, 0))
         terms[f"count:{name}"] = count_term(ka, kb)
         detail[f"count:{name}"] = {"measured": ka, "simulated": kb}

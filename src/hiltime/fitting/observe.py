@@ -57,11 +57,15 @@ class Observables:
         send times minus the nominal tick grid).
     counts : dict of name -> int
         Wire losses, buffer drops, empty reads, reordered arrivals per direction.
+    unknown : frozenset of str
+        Counts (and values) the captures cannot determine with this payload layout
+        (their entry in ``counts`` is 0, a placeholder): left out of every comparison.
     """
 
     values: dict[str, F64]
     samples: dict[str, F64]
     counts: dict[str, int]
+    unknown: frozenset[str] = frozenset()
 
     @property
     def n_rounds(self) -> int:
@@ -69,7 +73,8 @@ class Observables:
 
     def head(self, n: int) -> Observables:
         """The first ``n`` rounds' values (samples and counts unchanged)."""
-        return Observables({k: v[:n] for k, v in self.values.items()}, dict(self.samples), dict(self.counts))
+        return Observables({k: v[:n] for k, v in self.values.items()}, dict(self.samples), dict(self.counts),
+                           self.unknown)
 
 
 def plant_lag(t_po: npt.ArrayLike, t0: int, period_ns: int) -> F64:
@@ -155,11 +160,13 @@ class Measurement:
         return self.analysis.timeline.cols  # type: ignore[no-any-return]
 
 
-def _estimate_t0(cols: dict[str, Any], rep: Any, period: int) -> int:
+def _estimate_t0(cols: dict[str, Any], rep: Any, period: int, consumed: str | None = "seq") -> int:
     """Epoch of plant tick 0.  Upper bound: every send is after its tick
     (``t_PO[k] - k*Tp``); lower bound: every applied reply arrived before the tick
-    that applied it.  The plant's execution time is not in the captures: take the
-    lower bound when it is within 60 us of the upper one, else upper - 60 us."""
+    that applied it (with ``consumed`` holding rounds: the first reply carrying the
+    round arrived before the first tick applying it).  The plant's execution time is
+    not in the captures: take the lower bound when it is within 60 us of the upper
+    one, else upper - 60 us."""
     k = np.arange(len(cols["round"]), dtype=np.int64)
     po = cols["t_PO"]
     ok = po >= 0
@@ -168,7 +175,16 @@ def _estimate_t0(cols: dict[str, Any], rep: Any, period: int) -> int:
     upper = int((po[ok] - k[ok] * period).min())
     cons = cols["consumed"]
     lower = None
-    if rep is not None and len(rep) and (cons >= 0).any():
+    if consumed == "round" and (cons >= 0).any():
+        ticks = np.flatnonzero((cons >= 0) & ok)
+        i = cons[ticks] - int(cols["round"][0])
+        inside = (i >= 0) & (i < k.size)
+        ticks, i = ticks[inside], i[inside]
+        arr = cols["t_BD"][i]
+        hit = arr >= 0
+        if hit.any():
+            lower = int((arr[hit] - ticks[hit] * period).max())
+    elif consumed is not None and rep is not None and len(rep) and (cons >= 0).any():
         seq_sorted = rep.seq
         fresh = np.flatnonzero((cons >= 0) & ~cols["plant_empty"] & ok)
         pos = np.clip(np.searchsorted(seq_sorted, cons[fresh]), 0, len(rep) - 1)
@@ -181,7 +197,8 @@ def _estimate_t0(cols: dict[str, Any], rep: Any, period: int) -> int:
     return guess
 
 
-def _exec_without_scope(c: dict[str, Any], rseq: I64, bo: I64, stale: npt.NDArray[np.bool_], period_ns: int) -> int:
+def _exec_without_scope(c: dict[str, Any], rseq: I64, bo: I64, stale: npt.NDArray[np.bool_], period_ns: int,
+                        rs: I64 | None = None) -> int:
     """The controller's execution time bracketed by the captures when there is no scope.
 
     A tick pops only packets that arrived before it, so ``exec <= t_BO - t_PD`` of every
@@ -191,7 +208,8 @@ def _exec_without_scope(c: dict[str, Any], rseq: I64, bo: I64, stale: npt.NDArra
     less 1 ns when there is no lower bound.  When the upper bound exceeds a tenth of the
     period (a queue that never empties: no packet is popped right after it arrives), the
     captures do not bound it and 0 is taken (ticks at the sends)."""
-    pd_, rs = c["t_PD"], c["reply_seq"]
+    pd_ = c["t_PD"]
+    rs = c["reply_seq"] if rs is None else rs
     ok = (pd_ >= 0) & (rs >= 0) & (c["t_BO"] >= 0)
     if not ok.any() or rseq.size == 0:
         return 0
@@ -211,6 +229,44 @@ def _exec_without_scope(c: dict[str, Any], rseq: I64, bo: I64, stale: npt.NDArra
     return max(upper - 1, 0)
 
 
+#: the analyzer's count names -> the compared count names
+COUNT_OF = {"wire_loss_fwd": "fwd_lost", "wire_loss_rev": "rev_lost", "controller_buffer_drops": "ctrl_dropped",
+            "plant_buffer_drops": "plant_dropped", "controller_empty_reads": "ctrl_empty",
+            "plant_empty_reads": "plant_empty"}
+
+
+def unknown_counts(layout: Any) -> frozenset[str]:
+    """The compared counts (and per-round values) a payload layout cannot determine."""
+    return frozenset(COUNT_OF.get(q, q) for q in layout.unknown())
+
+
+def reply_ticks(timeline: Any, period_ns: int) -> tuple[I64, I64]:
+    """(per reply, per round): the controller tick of each reply and of each round's first
+    reply.  Replies with ``seq`` carry it; without, the controller capture's replies are
+    numbered by their send times (:func:`hiltime.timeline.match.count_ticks`), 0 = the
+    first captured; -1 where unknown (a reply only the plant saw)."""
+    rep = timeline.replies
+    c = timeline.cols
+    if timeline.layout.has_seq:
+        return np.asarray(rep.seq, dtype=np.int64), np.asarray(c["reply_seq"], dtype=np.int64)
+    from ..timeline.match import count_ticks
+
+    seq = np.full(len(rep), -1, np.int64)
+    sent = np.flatnonzero(np.asarray(rep.t_BO) >= 0)
+    order = sent[np.argsort(np.asarray(rep.t_BO)[sent], kind="stable")]
+    t_sorted = np.asarray(rep.t_BO)[order]
+    seq[order] = count_ticks(t_sorted, period_ns)
+    # each round's first reply: its send time is the round's t_BO
+    t_bo = np.asarray(c["t_BO"], dtype=np.int64)
+    rs = np.full(t_bo.size, -1, np.int64)
+    known = t_bo >= 0
+    if t_sorted.size and known.any():
+        pos = np.clip(np.searchsorted(t_sorted, t_bo[known]), 0, t_sorted.size - 1)
+        hit = t_sorted[pos] == t_bo[known]
+        rs[np.flatnonzero(known)[hit]] = seq[order][pos[hit]]
+    return seq, rs
+
+
 def measurement_from_analysis(analysis: Any, source: str = "") -> Measurement:
     """Prepare an :class:`~hiltime.analysis.Analysis` for fitting (see :class:`Measurement`)."""
     a = analysis
@@ -223,7 +279,8 @@ def measurement_from_analysis(analysis: Any, source: str = "") -> Measurement:
     n = len(c["round"])
     if n < 50:
         raise AnalysisError(f"{source or 'captures'}: only {n} rounds: too few to fit a model (need >= 50)")
-    t0 = _estimate_t0(c, rep, tp)
+    lay = a.timeline.layout
+    t0 = _estimate_t0(c, rep, tp, lay.consumed)
     has_scope = bool((c["T_e"] >= 0).any())
     # per-round values, the analyzer's definitions
     po, pd_ = c["t_PO"], c["t_PD"]
@@ -237,7 +294,7 @@ def measurement_from_analysis(analysis: Any, source: str = "") -> Measurement:
         "offset": _f(pd_ - po, (pd_ >= 0) & (po >= 0)),
     }
     # controller replies in seq order, model time
-    seq = np.asarray(rep.seq, dtype=np.int64)
+    seq, rs = reply_ticks(a.timeline, tc)
     okr = (seq >= 0) & (rep.t_BO >= 0)
     o = np.argsort(seq[okr], kind="stable")
     rseq = seq[okr][o]
@@ -246,7 +303,6 @@ def measurement_from_analysis(analysis: Any, source: str = "") -> Measurement:
     exec_r = np.full(rseq.size, -1, np.int64)
     # T_e per reply: the timeline attaches it to the first reply of each round
     te = c["T_e"]
-    rs = c["reply_seq"]
     have = (te >= 0) & (rs >= 0)
     if have.any() and rseq.size:
         pos = np.clip(np.searchsorted(rseq, rs[have]), 0, rseq.size - 1)
@@ -255,12 +311,12 @@ def measurement_from_analysis(analysis: Any, source: str = "") -> Measurement:
     if has_scope and (exec_r >= 0).any():
         fill = int(np.median(exec_r[exec_r >= 0]))
     else:
-        fill = _exec_without_scope(c, rseq, bo, np.asarray(rep.stale)[okr][o], tc)
+        fill = _exec_without_scope(c, rseq, bo, np.asarray(rep.stale)[okr][o], tc, rs)
     tick = bo - np.where(exec_r >= 0, exec_r, fill)
     t_bo_first = np.where((c["t_BO"] >= 0), c["t_BO"] - np.where(te >= 0, te, fill), -1)
     samples = {
         "T_e": np.asarray(a.exec_ns, dtype=np.float64) if (has_scope and a.exec_ns is not None) else np.empty(0),
-        "tick_interval": _tick_intervals(t_bo_first, c["reply_seq"], tc),
+        "tick_interval": _tick_intervals(t_bo_first, rs, tc),
         "plant_lag": plant_lag(c["t_PO"], t0, tp),
     }
     # counts, windowed like observe_result: controller empty reads during the plant's run
@@ -278,7 +334,7 @@ def measurement_from_analysis(analysis: Any, source: str = "") -> Measurement:
         "fwd_reordered": _inversions(pd_),
         "rev_reordered": _inversions(rbd),
     }
-    obs = Observables(values, samples, counts)
+    obs = Observables(values, samples, counts, unknown_counts(lay))
     return Measurement(
         analysis=a, t0_ns=t0, plant_period_ns=tp, controller_period_ns=tc, has_scope=has_scope, obs=obs,
         ctrl_seq=rseq, ctrl_tick_local=tick - t0, ctrl_send_local=bo - t0, ctrl_exec=exec_r,

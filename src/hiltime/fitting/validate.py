@@ -102,13 +102,17 @@ class Replay:
     differ : dict of str -> list of [first, last]
         Round ranges (runs of disagreeing rounds, first 10) per quantity.
     counts : dict of str -> (measured, replayed)
-        Controller drops, plant drops, controller / plant empty reads.
+        Controller drops, plant drops, controller / plant empty reads (measured None:
+        the payload layout does not determine it).
+
+    Quantities the payload layout cannot determine (``T_r`` and ``D_q2`` without the
+    plant's ``consumed`` field) are not compared and absent from ``agreement``.
     """
 
     agreement: dict[str, float]
     compared: dict[str, int]
     differ: dict[str, list[list[int]]]
-    counts: dict[str, tuple[int, int]]
+    counts: dict[str, tuple[int | None, int]]
     mismatch: dict[str, int]
     ambiguous: int = 0
 
@@ -183,10 +187,16 @@ def replay(m: Measurement, cfg: ModelConfig) -> Replay:
     out_n["used"] = int(comparable.sum())
     out_m["used"] = int(bad.sum())
     out_d["used"] = _runs(bad)
+    unknown = m.obs.unknown  # what the payload layout cannot determine is not compared
+    # rounds whose measured value must exist: applied ones (delivered ones where the plant
+    # does not say what it applied)
+    anchor = (c["T_r"] != -1) if "T_r" not in unknown else (fate == "delivered")
     for name, sim in (("T_r", sim_tr), ("D_q1", sim_dq1), ("D_q2", sim_dq2)):
+        if name in unknown:
+            continue
         mv = c[name]
         both = comparable & (mv != -1) & (sim != -1)
-        either = comparable & ((mv != -1) | (sim != -1)) & (c["T_r"] != -1)
+        either = comparable & ((mv != -1) | (sim != -1)) & anchor
         dif = (both & (np.abs(mv - sim) > TOLERANCE_NS)) | (either & ~both)
         denom = max(int(either.sum()), 1)
         out_a[name] = 1.0 - float(dif.sum()) / denom
@@ -195,11 +205,16 @@ def replay(m: Measurement, cfg: ModelConfig) -> Replay:
         out_d[name] = _runs(dif)
     cnt = m.analysis.timeline.counts
     ct = res.controller_ticks
+
+    def measured(name: str) -> int | None:
+        v = cnt.get(name)
+        return None if v is None else int(v)
+
     counts = {
-        "controller_buffer_drops": (int(cnt.get("controller_buffer_drops") or 0), int(r["ctrl_dropped"].sum())),
-        "plant_buffer_drops": (int(cnt.get("plant_buffer_drops") or 0), int(ct["plant_dropped"].sum())),
+        "controller_buffer_drops": (measured("controller_buffer_drops"), int(r["ctrl_dropped"].sum())),
+        "plant_buffer_drops": (measured("plant_buffer_drops"), int(ct["plant_dropped"].sum())),
         "controller_empty_reads": (int(m.obs.counts["ctrl_empty"]), int(ct["empty"][1:].sum())),
-        "plant_empty_reads": (int(cnt.get("plant_empty_reads") or 0), int(r["plant_empty"].sum())),
+        "plant_empty_reads": (measured("plant_empty_reads"), int(r["plant_empty"].sum())),
     }
     return Replay(agreement=out_a, compared=out_n, differ=out_d, counts=counts, mismatch=out_m,
                   ambiguous=int(amb.sum()))
@@ -274,8 +289,9 @@ def draw_validation_cdfs(v: Validation, fig: Any) -> None:
         ax.set_title(f"{name}: KS {d['ks']:.3f}, W {d['wasserstein_ns'] / 1e3:.1f} us", fontsize=9)
         ax.set_xlabel("ms")
     axes.ravel()[0].legend(fontsize=8)
-    fig.suptitle(f"measured vs simulated (gap {v.gap.value:.3f}; replay agreement T_r "
-                 f"{100 * v.replay.agreement.get('T_r', float('nan')):.1f} %)")
+    q = next((k for k in ("T_r", "D_q1", "used") if k in v.replay.agreement), None)
+    agree = f"; replay agreement {q} {100 * v.replay.agreement[q]:.1f} %" if q is not None else ""
+    fig.suptitle(f"measured vs simulated (gap {v.gap.value:.3f}{agree})")
 
 
 def draw_validation_series(v: Validation, fig: Any) -> None:

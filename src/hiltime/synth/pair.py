@@ -178,7 +178,13 @@ def build_capture_pair(rig: RigProfile, result: Any, seed: int, options: SynthOp
     fwd_lost = _col(rounds, "fwd_lost").astype(bool)
     counters_p: dict[str, npt.ArrayLike] = {"round": k}
     if "consumed" in rounds:
-        counters_p["consumed"] = np.asarray(rounds["consumed"], dtype=np.int64)
+        cons = np.asarray(rounds["consumed"], dtype=np.int64)  # seq of the reply in use at tick k
+        if rig.controller_to_plant.get("seq") is None:
+            # replies without seq: the plant can only report the round the applied reply carried
+            # (as the real rig's plant does)
+            used = _col(ticks, "round_used").astype(np.int64)
+            cons = np.where((cons >= 0) & (cons < used.size), used[np.clip(cons, 0, max(used.size - 1, 0))], -1)
+        counters_p["consumed"] = cons
     pay_p = build_payloads(rig.plant_to_controller, counters_p, t_po, 0, rng)
 
     # replies R_j: sent at tick + exec (true), t_BO in the controller clock, arrive at arrival_true

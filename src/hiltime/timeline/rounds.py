@@ -27,6 +27,8 @@ import numpy.typing as npt
 import pandas as pd
 
 from ..errors import AnalysisError
+from .layout import Layout
+from .match import match_by_round
 from .select import Direction, wrap_bits
 
 I64 = npt.NDArray[np.int64]
@@ -70,6 +72,7 @@ class Timeline:
     replies: Replies
     counts: dict[str, int | None]
     notes: list[str] = field(default_factory=list)
+    layout: Layout = field(default_factory=lambda: Layout(has_seq=True, consumed="seq"))
 
     @property
     def n_rounds(self) -> int:
@@ -189,21 +192,13 @@ def _join_by_time(bo: Direction, bd: Direction, to_ref: ClockMap | None, ts_ns: 
         t_bo = src.ts_ns.copy() if src is bo else np.full(n, UNK, np.int64)
         t_bd = src.ts_ns.copy() if src is bd else np.full(n, UNK, np.int64)
         return np.full(n, UNK, np.int64), src.round.copy(), t_bo, t_bd
-    sent_ref = to_ref(bo.ts_ns)
-    left = pd.DataFrame({"t": bd.ts_ns, "r": bd.round, "i": np.arange(len(bd))}).sort_values("t")
-    right = pd.DataFrame({"t": sent_ref, "r": bo.round, "j": np.arange(len(bo))}).sort_values("t")
-    m = pd.merge_asof(left, right, on="t", by="r", direction="backward", tolerance=4 * ts_ns)
-    j = m["j"].to_numpy(dtype=float)
-    i = m["i"].to_numpy()
-    ok = ~np.isnan(j)
-    jj = j[ok].astype(np.int64)
-    ii = i[ok]
-    # one plant-in per controller-out: keep the earliest arrival
-    order = np.lexsort((bd.ts_ns[ii], jj))
-    jj, ii = jj[order], ii[order]
-    first = np.ones(jj.size, dtype=bool)
-    first[1:] = jj[1:] != jj[:-1]
-    jj, ii = jj[first], ii[first]
+    sent_ref = np.asarray(to_ref(bo.ts_ns), dtype=np.int64)
+    # per round, in order, latest send first (see timeline.match): stale replies carry the
+    # same round, so a lost one is told from a delivered one by the count, not by time alone
+    partner = match_by_round(bo.round, sent_ref, bd.round, bd.ts_ns, 4 * ts_ns)
+    ok = partner >= 0
+    jj = partner[ok]
+    ii = np.flatnonzero(ok)
     t_bd = np.full(len(bo), UNK, np.int64)
     t_bd[jj] = bd.ts_ns[ii]
     matched_bd = np.zeros(len(bd), dtype=bool)
@@ -232,16 +227,23 @@ def build_timeline(
     coverage_plant: tuple[int, int] | None,
     coverage_controller_ref: tuple[int, int] | None,
     exec_at_bo: tuple[I64, I64] | None = None,
-    has_consumed: bool,
+    consumed: str | None = None,
+    has_seq: bool | None = None,
 ) -> Timeline:
     """Assemble the per-round table from the four selected directions.
 
     ``to_ref`` maps controller-clock ns to plant-clock ns (from the clock fit);
     ``coverage_*`` are the time spans (plant clock) during which each host was
     capturing, so that a missing packet is told apart from one sent while the
-    other side was not listening.
+    other side was not listening.  ``consumed`` says what the plant's ``consumed``
+    field holds: ``"seq"`` (the applied reply's seq), ``"round"`` (the round the applied
+    reply carried: replies without seq) or None (no such field); ``has_seq``: the
+    replies carry ``seq`` (default: whether the selected replies have it).
     """
-    notes: list[str] = []
+    if has_seq is None:
+        has_seq = bo.seq is not None or bd.seq is not None
+    lay = Layout(has_seq=bool(has_seq), consumed=consumed)
+    notes: list[str] = list(lay.notes())
     have = [d.round[d.round >= 0] for d in (po, pd_) if not d.empty]
     if not have or all(h.size == 0 for h in have):
         raise AnalysisError("no plant-to-controller datagram carries a round counter")
@@ -300,11 +302,21 @@ def build_timeline(
     t_apply = np.full(n, UNK, np.int64)
     plant_empty = np.zeros(n, dtype=bool)
     plant_applied_seq = np.full(n, UNK, np.int64)
-    plant_side_known = has_consumed and po.consumed is not None and (rep.seq >= 0).any()
+    plant_side_known = consumed is not None and po.consumed is not None and (consumed == "round" or (rep.seq >= 0).any())
     applied_mask = np.zeros(n, dtype=bool)
     plant_drops: int | None = None
     plant_empty_reads: int | None = None
-    if plant_side_known and po.consumed is not None:
+    if plant_side_known and consumed == "round" and po.consumed is not None:
+        # consumed = the round the applied reply carried: its first tick applies the round
+        cons = _take(po.consumed, ipo)
+        plant_applied_seq = cons
+        ticks = np.flatnonzero((ipo >= 0) & (cons >= 0))
+        first_apply = _first_index_by_key(cons[ticks], ticks.astype(np.int64), r0, n)
+        has = first_apply >= 0
+        t_apply[has] = t_PO[ticks[first_apply[has]]]
+        applied_mask = has & (t_apply >= 0)
+        # a held round is an empty read or a stale reply applied: plant drops and empty reads unknown
+    elif plant_side_known and po.consumed is not None:
         cons = _take(po.consumed, ipo)  # consumed seq at plant tick r (-1 none/unknown)
         plant_applied_seq = cons
         # plant empty read: the tick applied nothing new (value held, or none after a first)
@@ -434,7 +446,7 @@ def build_timeline(
         "plant_empty": plant_empty,
         "stale": controller_empty,
     }
-    return Timeline(cols=cols, replies=rep, counts=counts, notes=notes)
+    return Timeline(cols=cols, replies=rep, counts=counts, notes=notes, layout=lay)
 
 
 def _rev_loss(rep: Replies, covered_plant: Callable[[I64], B], to_ref: ClockMap | None) -> int:

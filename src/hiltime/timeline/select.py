@@ -94,6 +94,20 @@ def _unwrap(values: I64, bits: int | None) -> I64:
     return out
 
 
+def payload_digest(cap: Any, index: I64, size: int) -> npt.NDArray[np.uint64]:
+    """A 64-bit digest of each record's first ``size`` payload bytes (and its length), to
+    tell a datagram seen twice from two datagrams with the same counters."""
+    n = index.size
+    h = np.asarray(cap.payload_len, dtype=np.int64)[index].astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    with np.errstate(over="ignore"):
+        for off in range(0, max(size, 0), 8):
+            k = min(8, size - off)
+            vals, ok = cap.udp_field(index, off, np.dtype(f"<u{k}") if k in (1, 2, 4, 8) else np.dtype("u1"))
+            w = np.where(np.asarray(ok, bool), np.asarray(vals).astype(np.uint64), np.uint64(0))
+            h = (h ^ w) * np.uint64(0x100000001B3) + np.uint64(off + 1)
+    return h if n else np.zeros(0, np.uint64)
+
+
 def wrap_bits(spec: FieldSpec) -> int | None:
     """Counter width for wrap-around (None for floats, which do not wrap in practice)."""
     if spec.is_float:
@@ -171,10 +185,13 @@ def select_direction(
         vals = np.where(fok & ~fnone, vals, -1)
         extra[fname] = vals
 
-    # Duplicates: the same datagram (same counters) seen again within the window.
+    # Duplicates: the same datagram (same bytes) seen again within the window.  The whole
+    # payload is compared, not only the counters: a controller that read an empty buffer
+    # sends the same round again, a moment later, in a datagram of its own.
     keep = np.ones(ts.size, dtype=bool)
     if ts.size > 1:
-        same = rounds[1:] == rounds[:-1]
+        digest = payload_digest(cap, index, layout.size)
+        same = (rounds[1:] == rounds[:-1]) & (digest[1:] == digest[:-1])
         for arr in extra.values():
             if arr is not None:
                 same &= arr[1:] == arr[:-1]

@@ -1,0 +1,275 @@
+"""Every payload layout gets the whole workflow, checked against the simulation's truth.
+
+The same model run (same seed, same options) is written four times by `hiltime simulate`,
+once per payload layout: the round alone; + the controller's seq; + the plant's consumed;
+both.  Hard on purpose: 4 % loss each way, delivery spikes longer than a period (replies
+overtake each other), a one-slot plant buffer that overflows, a controller clock slow
+enough to drop packets.  Every count the analyzer reports is compared EXACTLY with the
+truth, the definitions (README, "Counts") applied to the truth's per-packet tables; what a
+layout cannot determine must be null, with the reason in the notes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hiltime.analysis import analyze
+from hiltime.cli import main
+from hiltime.fitting import fit_model
+from hiltime.fitting.observe import measurement_from_analysis, reply_ticks
+from hiltime.fitting.validate import validate
+from hiltime.io.capture import read_capture
+from hiltime.model import ClockModel
+from hiltime.timeline.match import count_ticks, match_by_round
+
+pytestmark = pytest.mark.xdist_group("layouts")
+
+LAYOUTS = ("round", "round+seq", "round+consumed", "round+seq+consumed")
+ROUNDS = 3000
+TS = 5_000_000
+DRIFT = -900.0
+SIM = ["--rounds", str(ROUNDS), "--seed", "21", f"--drift-ppm={DRIFT}", "--offset=0.42", "--loss", "0.04",
+       "--spikes", "0.03:uniform:low=1ms,high=7ms", "--plant-buffer", "1"]
+
+
+def rig_toml(layout: str) -> str:
+    fwd = 'round = { offset = 0, type = "f64", endian = "little" }\n'
+    rev = 'round = { offset = 0, type = "u32", endian = "big" }\n'
+    if "consumed" in layout:
+        fwd += 'consumed = { offset = 8, type = "f64", endian = "little" }\n'
+    if "seq" in layout:
+        rev += 'seq = { offset = 4, type = "u32", endian = "big" }\n'
+    return (f'name = "layout-{layout}"\nsample_time = 0.005\n'
+            '[plant]\naddress = "10.0.0.1"\nport = 25000\nreceive_buffer = 64\n'
+            '[controller]\naddress = "10.0.0.2"\nport = 25001\nreceive_buffer = 1\n'
+            f"[payload.plant_to_controller]\nsize = 48\n{fwd}"
+            f"[payload.controller_to_plant]\nsize = 40\n{rev}")
+
+
+@pytest.fixture(scope="module")
+def dirs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = {}
+    base = tmp_path_factory.mktemp("layouts")
+    for lay in LAYOUTS:
+        rig = base / f"{lay}.toml"
+        rig.write_text(rig_toml(lay))
+        d = base / lay
+        assert main(["simulate", str(rig), *SIM, "--out", str(d), "--quiet"]) == 0
+        out[lay] = d
+    return out
+
+
+@pytest.fixture(scope="module")
+def analyses(dirs: dict[str, Path]) -> dict[str, object]:
+    return {lay: analyze(d / "plant.pcap", d / "controller.pcap", d / "rig.toml", d / "scope.csv")
+            for lay, d in dirs.items()}
+
+
+class Truth:
+    """The truth tables of one simulated pair, and each count by its README definition."""
+
+    def __init__(self, d: Path) -> None:
+        self.doc = json.loads((d / "truth.json").read_text())
+        self.r = pd.read_parquet(d / "truth.parquet")
+        self.c = pd.read_parquet(d / "truth_ticks.parquet")
+        self.epoch = int(self.doc["epoch_start_ns"])
+        clock = ClockModel.from_dict(self.doc["clock"])
+        ts = np.asarray(read_capture(d / "plant.pcap").ts_ns)
+        self.plant_cov = (int(ts.min()) - self.epoch, int(ts.max()) - self.epoch)
+        tc = np.asarray(read_capture(d / "controller.pcap").ts_ns) - self.epoch
+        lo, hi = clock.to_true(np.array([tc.min(), tc.max()], dtype=np.int64))
+        self.ctrl_cov = (int(lo), int(hi))
+
+    def counts(self) -> dict[str, int]:
+        r, c = self.r, self.c
+        po = r.t_PO.to_numpy()
+        send = c.t_BO_true.to_numpy()
+        last_used = int(c.round_used.max())
+        applied = r.consumed.to_numpy()
+        last_applied = int(applied.max())
+        return {
+            # plant packets sent while the controller captured (up to 2 periods before its end), never there
+            "wire_loss_fwd": int((r.fwd_lost & (po >= self.ctrl_cov[0]) & (po <= self.ctrl_cov[1] - 2 * TS)).sum()),
+            # every reply (stale ones too) sent while the plant captured (up to 4 periods before its end), never there
+            "wire_loss_rev": int((c.rev_lost & (send >= self.plant_cov[0]) & (send <= self.plant_cov[1] - 4 * TS)).sum()),
+            # rounds that reached the controller and no reply carries, before the last round a reply carries
+            "controller_buffer_drops": int((r.ctrl_dropped & (r["round"] < last_used)).sum()),
+            # replies that reached the plant and were never applied, before the last reply applied
+            "plant_buffer_drops": int((c.plant_dropped & (c.seq < last_applied)).sum()),
+            # controller ticks that popped nothing, those before the first packet included
+            "controller_empty_reads": int(c["empty"].sum()),
+            # plant ticks that applied nothing new, those before the first reply included
+            "plant_empty_reads": int(r.plant_empty.sum()),
+        }
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_every_count_exact_or_unknown(dirs: dict[str, Path], analyses: dict[str, object], layout: str) -> None:
+    truth = Truth(dirs[layout])
+    s = analyses[layout].summary()  # type: ignore[attr-defined]
+    want = truth.counts()
+    unknown = s["layout"]["unknown"]
+    assert s["layout"]["name"] == layout
+    for name, value in s["counts"].items():
+        if name in unknown:
+            assert value is None, name
+            assert any(name in n and unknown[name] in n for n in s["notes"]), name
+        else:
+            assert value == want[name], (name, value, want[name])
+    # the case is hard enough to mean something
+    assert min(want.values()) >= 20, want
+    expect_unknown = {"round": 4, "round+seq": 4, "round+consumed": 2, "round+seq+consumed": 0}[layout]
+    assert len(unknown) == expect_unknown
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_delays_and_round_trip_per_layout(dirs: dict[str, Path], analyses: dict[str, object], layout: str) -> None:
+    truth = Truth(dirs[layout])
+    t = truth.r
+    a = analyses[layout]
+    df = a.to_pandas()  # type: ignore[attr-defined]
+    s = a.summary()  # type: ignore[attr-defined]
+    assert abs(s["clock"]["drift_ppm"] - DRIFT) < 0.2
+
+    def col(name: str) -> np.ndarray:
+        return df[name].astype("float64").to_numpy()
+
+    # arrival of each round's first reply: exact, with or without seq (unknown where it was lost)
+    tbd = np.where(t.t_BD >= 0, t.t_BD + truth.epoch, np.nan)
+    body = slice(0, ROUNDS - 12)
+    assert np.array_equal(col("t_BD")[body], tbd[body], equal_nan=True)
+    assert np.nanmax(np.abs(col("D_q1") - np.where(t.D_q1 >= 0, t.D_q1, np.nan))) < 2_000
+    first = (t.reply_seq == t.ctrl_tick).to_numpy()  # the truth's T_d follows the applied reply
+    assert np.nanmax(np.abs(col("T_d") - np.where(t.T_d >= 0, t.T_d, np.nan))[first]) < 2_000
+    po = t.t_PO.to_numpy()
+    k = t.apply_tick.to_numpy()
+    want_tr = np.where(k >= 0, po[np.clip(k, 0, ROUNDS - 1)] - po, np.nan)
+    if "consumed" in layout:  # the plant says what it applied: T_r exact, seq or not
+        assert np.array_equal(col("T_r")[body], want_tr[body], equal_nan=True)
+        assert s["roundtrip_s"]["median"] == pytest.approx(np.nanmedian(want_tr) / 1e9)
+    else:
+        assert df["T_r"].isna().all() and df["D_q2"].isna().all()
+        assert s["roundtrip_s"]["median"] is None and s["queue_s"]["plant"]["mean"] is None
+        assert "applied" not in set(df["fate"].astype(str))
+
+
+def test_layouts_agree_round_by_round(analyses: dict[str, object]) -> None:
+    """Two implementations agreeing: replies joined by seq and replies matched by round and
+    order give the same timeline; a layout only adds what it can measure."""
+    full = analyses["round+seq+consumed"].to_pandas()  # type: ignore[attr-defined]
+    for lay in LAYOUTS[:-1]:
+        df = analyses[lay].to_pandas()  # type: ignore[attr-defined]
+        for name in ("t_PO", "t_PD", "t_BO", "t_BD", "dt_P", "d_rev", "D_q1"):
+            assert df[name].equals(full[name]), (lay, name)
+        if "consumed" in lay:
+            for name in ("T_r", "D_q2"):
+                assert df[name].equals(full[name]), (lay, name)
+            assert (df["fate"] == full["fate"]).all()
+
+
+@pytest.mark.parametrize("layout", ["round", "round+consumed"])
+def test_controller_ticks_counted_without_seq(dirs: dict[str, Path], analyses: dict[str, object], layout: str) -> None:
+    truth = Truth(dirs[layout])
+    tl = analyses[layout].timeline  # type: ignore[attr-defined]
+    seq, per_round = reply_ticks(tl, TS)
+    sent = tl.replies.t_BO >= 0
+    order = np.argsort(tl.replies.t_BO[sent])
+    assert np.array_equal(seq[sent][order], truth.c.seq.to_numpy())
+    ok = per_round >= 0
+    assert np.array_equal(per_round[ok], truth.r.ctrl_tick.to_numpy()[ok])
+
+
+@pytest.mark.parametrize("layout", ["round", "round+consumed"])
+def test_fit_and_validate_on_what_is_observable(dirs: dict[str, Path], analyses: dict[str, object], layout: str) -> None:
+    truth = Truth(dirs[layout])
+    m = measurement_from_analysis(analyses[layout], source=layout)
+    fm = fit_model(m)
+    cfg = fm.config
+    assert abs(cfg.clock.drift_ppm - DRIFT) < 0.2
+    n_rev = len(truth.c)
+    assert abs(cfg.loss_fwd - 0.04) < 3 * np.sqrt(0.04 * 0.96 / ROUNDS)
+    assert abs(cfg.loss_rev - 0.04) < 3 * np.sqrt(0.04 * 0.96 / n_rev)
+    assert "delivery-tail" in [e["effect"] for e in fm.effects]
+    assert abs(cfg.controller_phase_ns - 2_500_000) < 100_000
+    v = validate(m, cfg)
+    assert v.gap.value < 0.02
+    # the plant's drops and empty reads (and T_r without consumed) are neither fitted nor compared
+    assert not any("plant_dropped" in k or "plant_empty" in k for k in v.gap.terms)
+    assert v.replay.counts["plant_buffer_drops"][0] is None
+    assert ("T_r" in v.replay.agreement) == ("consumed" in layout)
+    assert v.replay.agreement["used"] > 0.99 and v.replay.agreement["D_q1"] > 0.97
+
+
+@pytest.mark.slow
+def test_whole_workflow_on_the_round_only_layout(dirs: dict[str, Path], tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """The commonest real layout: analyze with every output, fit, diagnose, whatif."""
+    d = dirs["round"]
+    out = tmp_path
+    assert main(["analyze", str(d), "--json", str(out / "s.json"), "--html", str(out / "r.html"),
+                 "--pdf", str(out / "r.pdf"), "--quiet"]) == 0
+    s = json.loads((out / "s.json").read_text())
+    assert s["validation"]["gap"] < 0.02
+    assert s["counts"]["plant_buffer_drops"] is None and s["roundtrip_s"]["median"] is None
+    assert (out / "r.pdf").read_bytes()[:5] == b"%PDF-" and "Model validation" in (out / "r.html").read_text()
+    assert main(["fit", str(d), "--out", str(out / "model.json"), "--quiet"]) == 0
+    model = json.loads((out / "model.json").read_text())["model"]
+    assert abs(model["clock"]["drift_ppm"] - DRIFT) < 0.2
+    assert main(["diagnose", str(d), "--json", str(out / "ledger.json")]) == 0
+    ledger = json.loads((out / "ledger.json").read_text())
+    assert "wire-loss" in [st["effect"] for st in ledger["steps"]] and not ledger["unexplained"]
+    capsys.readouterr()
+    assert main(["whatif", str(d), "--controller-buffer", "4", "--model", str(out / "model.json")]) == 0
+    text = capsys.readouterr().out
+    drops = [line.split() for line in text.splitlines() if line.startswith("ctrl_dropped")][0]
+    assert int(drops[1]) > 20 and int(drops[2]) < int(drops[1])  # a deeper buffer takes the drops
+
+
+# ----------------------------------------------------------------- the two pieces, on their own
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 3), st.booleans(), st.integers(50, 9_000)), min_size=1, max_size=60))
+def test_match_by_round_counts_every_loss(chain: list[tuple[int, bool, int]]) -> None:
+    """Replies of consecutive ticks (5 us apart) carrying rounds that repeat (stale), some
+    lost, delays up to almost two periods: the lost count per round is exact."""
+    send_round, send_t, arr_round, arr_t, lost = [], [], [], [], 0
+    rnd = 0
+    for j, (step, is_lost, delay) in enumerate(chain):
+        rnd += 1 if step == 0 else 0  # a new round, or the same one again (stale)
+        send_round.append(rnd)
+        send_t.append(j * 5_000)
+        if is_lost:
+            lost += 1
+        else:
+            arr_round.append(rnd)
+            arr_t.append(j * 5_000 + delay)
+    a = np.array
+    p = match_by_round(a(send_round), a(send_t), a(arr_round, dtype=np.int64), a(arr_t, dtype=np.int64), 20_000)
+    assert (p >= 0).all()  # every arrival has its send
+    assert np.unique(p).size == p.size
+    assert len(send_round) - p.size == lost
+    assert (a(arr_t)[p >= 0] >= a(send_t)[p]).all() if p.size else True
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 30), st.integers(0, 2)), min_size=2, max_size=300),
+       st.integers(-2_000_000, 2_000_000), st.floats(-300, 300))
+def test_count_ticks_recovers_skipped_ticks(jitter_skip: list[tuple[int, int]], step: int, ppm: float) -> None:
+    """Ticks on the controller's own grid (a period off by up to 300 ppm), up to 30 us
+    jitter, a clock step of up to 2 ms, runs of up to 2 ticks that sent nothing."""
+    ticks, t = [], []
+    k = 0
+    period = 5_000_000 * (1 + ppm * 1e-6)
+    for i, (jit, skip) in enumerate(jitter_skip):
+        k += skip if i else 0
+        ticks.append(k)
+        t.append(int(k * period) + jit * 1_000 + (step if i > len(jitter_skip) // 2 else 0))
+        k += 1
+    got = count_ticks(np.array(t, dtype=np.int64), 5_000_000)
+    assert got.tolist() == [x - ticks[0] for x in ticks]
