@@ -117,6 +117,7 @@ def test_every_count_exact_or_unknown(dirs: dict[str, Path], analyses: dict[str,
     want = truth.counts()
     unknown = s["layout"]["unknown"]
     assert s["layout"]["name"] == layout
+    assert s["warnings"] == []  # a correct pair: a layout without seq or consumed is no mistake
     for name, value in s["counts"].items():
         if name in unknown:
             assert value is None, name
