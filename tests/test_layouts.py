@@ -226,11 +226,13 @@ def test_whole_workflow_on_the_round_only_layout(dirs: dict[str, Path], tmp_path
     assert main(["diagnose", str(d), "--json", str(out / "ledger.json")]) == 0
     ledger = json.loads((out / "ledger.json").read_text())
     assert "wire-loss" in [st["effect"] for st in ledger["steps"]] and not ledger["unexplained"]
-    capsys.readouterr()
-    assert main(["whatif", str(d), "--controller-buffer", "4", "--model", str(out / "model.json")]) == 0
-    text = capsys.readouterr().out
-    drops = [line.split() for line in text.splitlines() if line.startswith("ctrl_dropped")][0]
-    assert int(drops[1]) > 20 and int(drops[2]) < int(drops[1])  # a deeper buffer takes the drops
+    assert main(["whatif", str(d), "--controller-buffer", "4", "--model", str(out / "model.json"),
+                 "--out", str(out / "w"), "--quiet"]) == 0
+    w = json.loads((out / "w" / "whatif.json").read_text())
+    assert w["current"]["ctrl_dropped"] > 20 and w["predicted"]["ctrl_dropped"] < w["current"]["ctrl_dropped"]
+    # measured beside the model: what the layout does not determine is not shown as measured
+    assert w["measured"]["plant_dropped"] is None and w["measured"]["T_r_median_ns"] is None
+    assert w["measured"]["ctrl_dropped"] == s["counts"]["controller_buffer_drops"]
 
 
 # ----------------------------------------------------------------- the two pieces, on their own

@@ -155,10 +155,8 @@ def latency_stats(obs: Observables) -> dict[str, float]:
         "T_r_p99_ns": q("T_r", lambda v: np.percentile(v, 99)),
         "D_q1_mean_ns": q("D_q1", np.mean),
         "D_q2_mean_ns": q("D_q2", np.mean),
-        "ctrl_dropped": float(obs.counts["ctrl_dropped"]),
-        "plant_dropped": float(obs.counts["plant_dropped"]),
-        "ctrl_empty": float(obs.counts["ctrl_empty"]),
-        "plant_empty": float(obs.counts["plant_empty"]),
+        **{k: float("nan") if k in obs.unknown else float(obs.counts[k])  # the layout does not tell
+           for k in ("ctrl_dropped", "plant_dropped", "ctrl_empty", "plant_empty")},
     }
 
 
@@ -207,8 +205,8 @@ class WhatIf:
                  "measured": _scaled(k, (self.measured or {}).get(k)), "model": _scaled(k, self.current[k]),
                  "predicted": _scaled(k, self.predicted[k])} for k in STATS]
         return {"changes": self.changes, "changes_described": self.described or describe_changes(self.changes),
-                "rounds": self.n_rounds, "measured": self.measured, "current": self.current,
-                "predicted": self.predicted, "rows": rows, "model_gap": self.model_gap,
+                "rounds": self.n_rounds, "measured": _nulls(self.measured), "current": _nulls(self.current),
+                "predicted": _nulls(self.predicted), "rows": rows, "model_gap": self.model_gap,
                 "gap_threshold": GAP_WARN, "control": self.control}
 
     def warning(self) -> str | None:
@@ -268,6 +266,13 @@ class WhatIf:
         fig.savefig(png, dpi=100)
         plt.close(fig)
         return [j, png]
+
+
+def _nulls(d: dict[str, float] | None) -> dict[str, float | None] | None:
+    """Unknown (NaN) as None: JSON has no NaN."""
+    if d is None:
+        return None
+    return {k: (float(v) if v is not None and np.isfinite(v) else None) for k, v in d.items()}
 
 
 def _scaled(k: str, v: float | None) -> float | None:
