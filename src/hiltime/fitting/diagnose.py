@@ -58,11 +58,20 @@ class LedgerStep:
     refit: list[dict[str, Any]] = field(default_factory=list)
     #: named on decisive evidence although the gap does not resolve it (too few events)
     on_evidence: bool = False
+    #: the finding in words (effect, evidence with numbers and units) and what to do about it
+    explanation: str = ""
+    remedy: str = ""
+    #: every other proposal of this step, with the gap it would have given
+    rejected: list[dict[str, Any]] = field(default_factory=list)
+    detail_before: dict[str, Any] = field(default_factory=dict, repr=False)
+    detail_after: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "effect": self.effect,
             "params": self.params,
+            "explanation": self.explanation,
+            "remedy": self.remedy,
             "evidence": self.evidence,
             "gap_before": round(self.gap_before, 6),
             "gap_after": round(self.gap_after, 6),
@@ -71,7 +80,17 @@ class LedgerStep:
             "tried": self.tried,
             "refit": self.refit,
             "named_on_evidence": self.on_evidence,
+            "rejected": self.rejected,
         }
+
+
+def _host(r: dict[str, Any]) -> str:
+    p = r.get("params") or {}
+    bits = [str(p[k]) for k in ("host", "direction") if isinstance(p.get(k), str)]
+    for k in ("controller", "plant"):
+        if isinstance(p.get(k), int) and r.get("effect") == "buffer-depth":
+            bits.append(f"{k} {p[k]}")
+    return f" [{', '.join(bits)}]" if bits else ""
 
 
 def _top(terms: dict[str, float], k: int = 4) -> dict[str, float]:
@@ -111,6 +130,11 @@ class Ledger:
     terms_final: dict[str, float] = field(default_factory=dict)
     #: HiltimeWarnings raised while analysing and diagnosing (``hiltime diagnose`` fills it).
     warnings: list[str] = field(default_factory=list)
+    #: the proposals of the last round, none of which was accepted, with the gap each would give
+    rejected: list[dict[str, Any]] = field(default_factory=list)
+    #: the measured and the final model's observables (for the figure; not in the JSON)
+    observed: Any = field(default=None, repr=False)
+    simulated: Any = field(default=None, repr=False)
 
     @property
     def named(self) -> list[str]:
@@ -127,6 +151,7 @@ class Ledger:
             "terms_initial": _top(self.terms_initial, 8),
             "terms_final": _top(self.terms_final, 8),
             "model": self.config.to_dict(),
+            "rejected": self.rejected,
             "warnings": list(self.warnings),
         }
 
@@ -146,15 +171,28 @@ class Ledger:
         if self.terms_initial:
             lines.append("  largest differences: " + ", ".join(f"{k} {v:.2f}" for k, v in _top(self.terms_initial).items()))
         for i, s in enumerate(self.steps, 1):
-            lines.append(f"step {i}: {s.effect}  gap {s.gap_before:.3f} -> {s.gap_after:.3f}")
+            how = "  (named on its evidence: too few events to move the gap)" if s.on_evidence else ""
+            lines.append(f"step {i}: {s.effect}  gap {s.gap_before:.3f} -> {s.gap_after:.3f}{how}")
+            if s.explanation:
+                lines.append(f"  finding: {s.explanation}")
+            if s.remedy:
+                lines.append(f"  remedy: {s.remedy}")
             lines.append(f"  evidence: {s.evidence}")
             lines.append(f"  params: {json.dumps(s.params, default=str)}")
             for r in s.refit:
                 lines.append(f"  refit {r['effect']}: {json.dumps(r['from'])} -> {json.dumps(r['to'])}")
+            if s.rejected:
+                lines.append("  rejected: " + "; ".join(f"{r['effect']}{_host(r)} (gap {r['gap']:.3f})"
+                                                        for r in s.rejected[:4]))
+        if self.rejected:
+            lines.append("tried last and rejected (not lowering the gap by the penalty): "
+                         + "; ".join(f"{r['effect']}{_host(r)} (gap {r['gap']:.3f})" for r in self.rejected[:5]))
         if not self.steps and not self.unexplained:
             lines.append("nothing is missing: the base model explains the captures (no effect named)")
         if self.unexplained:
             lines.append(f"an unknown effect remains: gap {self.gap_final:.3f} and no catalog effect explains it")
+            if self.where.get("sentence"):
+                lines.append(f"  {self.where['sentence']}")
             for k, v in self.where.get("terms", {}).items():
                 lines.append(f"  {k}: {v:.3f}")
             for name, ranges in self.where.get("series", {}).items():
@@ -228,6 +266,7 @@ def diagnose(
     initial = gap_judge
     steps: list[LedgerStep] = []
     named: list[str] = []
+    last_rejected: list[dict[str, Any]] = []
     for _ in range(MAX_STEPS):
         if gap_judge.value <= 1e-9:
             break
@@ -250,10 +289,12 @@ def diagnose(
         prop, _ = best
         after = evaluate(prop.config, m, seed + 1000)
         on_evidence = False
+        rejected = sorted(tried, key=lambda t: t["gap"])
         if gap_judge.value - after.value <= max(PENALTY_ABS, PENALTY_REL * gap_judge.value):
             # no proposal lowers the gap enough; one whose evidence the model cannot produce
             # at all (too few events for the gap to resolve) is named if it does not raise it
             decisive = sorted((s for s in scored if s[0].decisive), key=lambda s: s[1].value)
+            last_rejected = rejected
             if not decisive:
                 break
             prop = decisive[0][0]
@@ -267,24 +308,46 @@ def diagnose(
                                 gap_before=gap_judge.value, gap_after=after.value,
                                 terms_before=gap_judge.terms, terms_after=after.terms,
                                 tried=sorted(tried, key=lambda t: t["gap"])[:5], consistent=consistent,
-                                on_evidence=on_evidence))
+                                on_evidence=on_evidence,
+                                rejected=[t for t in rejected if t["params"] is not prop.params],
+                                detail_before=gap_judge.detail, detail_after=after.detail))
+        last_rejected = []
         named.append(prop.effect)
         cfg = prop.config
         gap_judge = after
         cfg, gap_judge = _refit(ctx, cfg, gap_judge, steps, catalog, seed)
     unexplained = gap_judge.value > UNEXPLAINED_GAP
     where: dict[str, Any] = {}
+    sim = None
     if unexplained:
+        from .explain import describe_unknown, unknown_sentence
         from .fit import simulate_observables
 
         sim = simulate_observables(cfg, m.n_rounds, seed + 1000, m.has_scope)
+        sim2 = simulate_observables(cfg, m.n_rounds, seed + 2000, m.has_scope)
+        desc = describe_unknown(m.obs, sim, gap_judge.terms, m.plant_period_ns, sim2=sim2)
         where = {
             "terms": dict(gap_judge.worst(5)),
             "series": {name: where_series_differ(m.obs, sim, name) for name in ("T_r", "dt_P", "offset")},
+            "description": desc,
+            "sentence": unknown_sentence(desc, gap_judge.value),
         }
+    _explain(steps, m, b)
     return Ledger(base=base_name if isinstance(base, str) else "model", steps=steps, gap_initial=initial.value,
                   gap_final=gap_judge.value, unexplained=unexplained, where=where, config=cfg,
-                  terms_initial=initial.terms, terms_final=gap_judge.terms)
+                  terms_initial=initial.terms, terms_final=gap_judge.terms, rejected=last_rejected,
+                  observed=m.obs, simulated=sim)
+
+
+def _explain(steps: list[LedgerStep], m: Measurement, b: Basics) -> None:
+    """Fill each step's ``explanation`` and ``remedy`` (after the refits: final params)."""
+    from .explain import explain_step
+
+    for st in steps:
+        st.explanation, st.remedy = explain_step(
+            st.effect, st.params, st.detail_before, st.detail_after, source=m.source, n_rounds=m.n_rounds,
+            period_ns=m.plant_period_ns, terms_before=st.terms_before, terms_after=st.terms_after,
+            declared={"plant": b.plant_buffer, "controller": b.controller_buffer})
 
 
 def ledger_figure(ledger: Ledger) -> Any:

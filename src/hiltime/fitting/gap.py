@@ -188,6 +188,11 @@ class Gap:
         return pd.DataFrame({"term": list(self.terms), "distance": list(self.terms.values())})
 
 
+def _medians(a: F64, b: F64) -> dict[str, float]:
+    """Median (ns) of each side, for the findings in words."""
+    return {"measured_median_ns": float(np.nanmedian(a)), "simulated_median_ns": float(np.nanmedian(b))}
+
+
 def compute_gap(meas: Observables, sim: Observables, sample_time_ns: int) -> Gap:
     """The gap between measured and simulated observables (see the module docstring).
 
@@ -211,11 +216,13 @@ def compute_gap(meas: Observables, sim: Observables, sample_time_ns: int) -> Gap
         t = ks_term(meas.values[name][:n], sim.values[name][:n], serial=True)
         if t is not None:
             terms[f"ks:{name}"] = t
+            detail[f"ks:{name}"] = _medians(meas.values[name][:n], sim.values[name][:n])
     for name in SAMPLE_TERMS:
         a, b = meas.samples.get(name, np.empty(0)), sim.samples.get(name, np.empty(0))
         t = ks_term(a, b)
         if t is not None:
             terms[f"ks:{name}"] = t
+            detail[f"ks:{name}"] = _medians(a, b)
     for name in TAIL_TERMS:
         a = meas.values[name][:n] if name in meas.values else meas.samples.get(name, np.empty(0))
         b = sim.values[name][:n] if name in sim.values else sim.samples.get(name, np.empty(0))
