@@ -12,7 +12,7 @@ Examples
 >>> e, r = explain_step("wire-loss", {"fwd": 0.01, "rev": 0.0}, {}, {}, source="cap", n_rounds=5000,
 ...                     period_ns=5_000_000)
 >>> e
-'packets are lost on the wire: 1.00 % of the plant packets (about 50 of 5000) and 0.00 % of the replies never reach the other host'
+'packets are lost on the wire: 1.00% of the plant packets (about 50 of 5000) and 0.00% of the replies never reach the other host'
 """
 
 from __future__ import annotations
