@@ -97,9 +97,9 @@ def _is_sorted(x):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _terms(plant_tick, ctrl_tick, fwd_arr, fwd_lost, f_dropped, f_popped_by, c_popped,
-           p_popped, rev_arr, rev_lost, r_dropped, r_popped_by, applied_seq,
-           out, fb, cum_plant_empty, cum_stale):  # type: ignore[no-untyped-def]
+def _terms_setup(plant_tick, ctrl_tick, fwd_arr, fwd_lost, f_dropped, f_popped_by, c_popped,
+                 p_popped, rev_arr, rev_lost, r_dropped, r_popped_by,
+                 fb, cum_plant_empty, cum_stale):  # type: ignore[no-untyped-def]
     # Premise: the packets that are not lost arrive in seq order on both wires, so
     # counts "arrived by t" are pointers in index order; lost packets (whose
     # would-be arrival may be anywhere) and the bad packets' resolution times are
@@ -108,7 +108,7 @@ def _terms(plant_tick, ctrl_tick, fwd_arr, fwd_lost, f_dropped, f_popped_by, c_p
     nc = ctrl_tick.shape[0]
     big = np.iinfo(np.int64).max
     ctrl_end = ctrl_tick[nc - 1] if nc > 0 else np.iinfo(np.int64).min
-    # fb[i]: plant packet i never consumes a plant tick (out, fb, cum_* are preallocated)
+    # fb[i]: plant packet i never consumes a plant tick (fb, cum_* are preallocated)
     n_bad_fwd = 0
     n_lost_fwd = 0
     for i in range(n):
@@ -147,23 +147,41 @@ def _terms(plant_tick, ctrl_tick, fwd_arr, fwd_lost, f_dropped, f_popped_by, c_p
     cum_stale[0] = 0  # controller empty reads whose reply the plant popped
     for j in range(nc):
         cum_stale[j + 1] = cum_stale[j] + (1 if c_popped[j] < 0 and r_popped_by[j] >= 0 else 0)
+    return bad_fwd_res, lost_fwd, lost_rev
+
+
+#: Pointers and counts carried from one chunk of rounds to the next (see ``_terms_run``).
+_STATE = ("pf", "f_arrived", "f_acc", "pr", "r_arrived", "r_acc", "r_bad_arrived", "pc", "c_pops",
+          "c_bad", "p_lf", "p_lr", "p_bf", "fwd_bad_before")
+#: Rounds per call of the compiled loop: a few ms each, so that Ctrl-C (handled between calls)
+#: stops the run at once whatever its length.
+CHUNK_ROUNDS = 1 << 18
+
+
+@njit(cache=True, nogil=True)
+def _terms_run(lo, hi, st, plant_tick, ctrl_tick, fwd_arr, fwd_lost, f_dropped, c_popped,
+               rev_arr, rev_lost, r_dropped, r_popped_by, applied_seq, out, fb, cum_plant_empty,
+               cum_stale, bad_fwd_res, lost_fwd, lost_rev):  # type: ignore[no-untyped-def]
+    """Rounds ``lo <= r < hi``; ``st`` holds the pointers and counts (``_STATE``), in and out."""
+    n = plant_tick.shape[0]
+    nc = ctrl_tick.shape[0]
+    ctrl_end = ctrl_tick[nc - 1] if nc > 0 else np.iinfo(np.int64).min
     n1, n2, nf, ne, nd = out[0], out[1], out[2], out[3], out[4]
-    pf = 0          # plant packets scanned (index order)
-    f_arrived = 0   # ... of them arrived (not lost) by t
-    f_acc = 0       # ... and accepted into the controller buffer
-    pr = 0          # replies scanned (index order)
-    r_arrived = 0
-    r_acc = 0
-    r_bad_arrived = 0  # replies arrived by t that never consume a plant tick (not lost)
-    pc = 0          # controller ticks at or before t
-    c_pops = 0
-    c_bad = 0       # replies of those ticks that never consume a plant tick
-    p_lf = 0
-    p_lr = 0
-    p_bf = 0
-    fwd_bad_before = 0  # bad plant packets with index < r
-    e = 0
-    for r in range(n):
+    pf = st[0]          # plant packets scanned (index order)
+    f_arrived = st[1]   # ... of them arrived (not lost) by t
+    f_acc = st[2]       # ... and accepted into the controller buffer
+    pr = st[3]          # replies scanned (index order)
+    r_arrived = st[4]
+    r_acc = st[5]
+    r_bad_arrived = st[6]  # replies arrived by t that never consume a plant tick (not lost)
+    pc = st[7]          # controller ticks at or before t
+    c_pops = st[8]
+    c_bad = st[9]       # replies of those ticks that never consume a plant tick
+    p_lf = st[10]
+    p_lr = st[11]
+    p_bf = st[12]
+    fwd_bad_before = st[13]  # bad plant packets with index < r
+    for r in range(lo, hi):
         t = plant_tick[r]
         while pf < n and (fwd_lost[pf] or fwd_arr[pf] <= t):
             if not fwd_lost[pf]:
@@ -199,13 +217,12 @@ def _terms(plant_tick, ctrl_tick, fwd_arr, fwd_lost, f_dropped, f_popped_by, c_p
         if ja < 0:
             ne[r] = -1
         else:
-            # e = plant ticks before the applied reply's arrival (pointer moving both ways)
-            a = rev_arr[ja]
-            while e < n and plant_tick[e] < a:
-                e += 1
-            while e > 0 and plant_tick[e - 1] >= a:
-                e -= 1
+            # e = plant ticks before the applied reply's arrival: a binary search, not a
+            # pointer walked both ways (that walk made the loop quadratic on odd inputs)
+            e = np.searchsorted(plant_tick, rev_arr[ja], side="left")
             ne[r] = (cum_plant_empty[e] - cum_plant_empty[r + 1]) + (cum_stale[ja] - cum_stale[pc])
+    st[0], st[1], st[2], st[3], st[4], st[5], st[6] = pf, f_arrived, f_acc, pr, r_arrived, r_acc, r_bad_arrived
+    st[7], st[8], st[9], st[10], st[11], st[12], st[13] = pc, c_pops, c_bad, p_lf, p_lr, p_bf, fwd_bad_before
 
 
 def eq34_terms(
@@ -218,6 +235,7 @@ def eq34_terms(
     r_dropped: B,
     applied_seq: I64,
     rev_arrival_ns: I64 | None = None,
+    chunk: int | None = None,
 ) -> dict[str, I64]:
     """The five terms for every round, from the per-item fates of a queue-core run.
 
@@ -226,14 +244,21 @@ def eq34_terms(
     controller / plant tick popped (``c_popped`` / ``p_popped``), which plant
     tick popped each reply (``r_popped_by``), drops at the plant (``r_dropped``),
     and the seq of the reply that applied each round (``applied_seq``, -1 if none).
-    Requires :attr:`Trace.in_order` (checked by the caller).
+    Requires :attr:`Trace.in_order` (checked by the caller).  The rounds are done ``chunk``
+    (default :data:`CHUNK_ROUNDS`) at a time (the result does not depend on it), so that Ctrl-C is never kept waiting.
     """
     rev_arr = tr.rev_arrival_ns if rev_arrival_ns is None else rev_arrival_ns
     n, nc = tr.n_rounds, tr.n_ctrl
     out = np.empty((len(TERMS), n), dtype=np.int64)  # numpy-allocated: huge pages, fewer faults
-    _terms(
+    fb, cpe, cst = np.empty(n, np.bool_), np.empty(n + 1, np.int64), np.empty(nc + 1, np.int64)
+    side = _terms_setup(
         tr.plant_tick_ns, tr.ctrl_tick_ns, tr.fwd_arrival_ns, tr.fwd_lost, f_dropped, f_popped_by,
-        c_popped, p_popped, rev_arr, tr.rev_lost, r_dropped, r_popped_by, applied_seq,
-        out, np.empty(n, np.bool_), np.empty(n + 1, np.int64), np.empty(nc + 1, np.int64),
+        c_popped, p_popped, rev_arr, tr.rev_lost, r_dropped, r_popped_by, fb, cpe, cst,
     )
+    st = np.zeros(len(_STATE), np.int64)
+    step = max(int(CHUNK_ROUNDS if chunk is None else chunk), 1)
+    for lo in range(0, n, step):  # Python between chunks: a pending SIGINT is raised here
+        _terms_run(lo, min(n, lo + step), st, tr.plant_tick_ns, tr.ctrl_tick_ns, tr.fwd_arrival_ns,
+                   tr.fwd_lost, f_dropped, c_popped, rev_arr, tr.rev_lost, r_dropped, r_popped_by,
+                   applied_seq, out, fb, cpe, cst, *side)
     return dict(zip(TERMS, out, strict=True))
