@@ -99,7 +99,13 @@ def _runs(tmp: Path) -> list[str]:
     broken.mkdir(exist_ok=True)
     (broken / "plant.pcap").write_bytes(b"not a capture at all")
     (broken / "rig.toml").write_text((CAPTURES / "sim-fast" / "rig.toml").read_text())
-    return [str(CAPTURES / r) for r in RUNS] + [str(broken)]
+    trunc = tmp / "trunc"  # the plant capture cut in the middle of a record: a doubtful run
+    trunc.mkdir(exist_ok=True)
+    src = CAPTURES / "rig-echo-fast"
+    for f in ("controller.pcap", "rig.toml", "scope.csv"):
+        (trunc / f).symlink_to(src / f)
+    (trunc / "plant.pcap").write_bytes((src / "plant.pcap").read_bytes()[:2_000_000])
+    return [str(CAPTURES / r) for r in RUNS] + [str(trunc), str(broken)]
 
 
 def _frame(c: Path) -> pd.DataFrame:
@@ -113,8 +119,16 @@ def test_batch_on_a_real_cluster_equals_the_local_cluster_and_the_library(cluste
     assert main(["batch", *runs, "--out", str(tmp_path / "local"), "--workers", "2", "--quiet"]) == 0
     remote, local = _frame(tmp_path / "remote"), _frame(tmp_path / "local")
     pd.testing.assert_frame_equal(remote, local)  # row by row, column by column, dtypes too
-    assert list(remote["run"]) == [*RUNS, "broken"]
-    assert list(remote["status"]) == ["ok"] * len(RUNS) + ["error"]
+    assert list(remote["run"]) == [*RUNS, "trunc", "broken"]
+    assert list(remote["status"]) == ["ok"] * (len(RUNS) + 1) + ["error"]
+    # the doubtful run's warnings are the analyzer's, the correct runs have none
+    f = find_capture_dir(tmp_path / "trunc")
+    a = analyze(f["plant"], f["controller"], f["rig"], f["scope"])
+    assert a.warnings and list(remote["warnings"].iloc[len(RUNS)]) == a.warnings
+    assert all(len(w) == 0 for w in remote["warnings"].iloc[:len(RUNS)])
+    meta = json.loads((tmp_path / "remote" / "campaign.json").read_text())
+    assert meta["warnings"] == [f"trunc: {w}" for w in a.warnings] and meta["done"] == len(RUNS) + 2
+    assert [x["run"] for x in meta["failed"]] == ["broken"]
     err = remote["error"].iloc[-1]
     assert err.startswith(f"{tmp_path / 'broken' / 'plant.pcap'}: ") and "\n" not in err
     # the values are the analyzer's: a plain in-process call gives the same numbers
@@ -312,3 +326,23 @@ def test_sigint_stops_the_local_cluster_and_keeps_what_is_done(tmp_path: Path) -
     assert res.returncode == 0, res.stderr
     assert f"{len(done)} already done" in res.stdout
     assert len(_frame(c)) == 8 and (_frame(c)["status"] == "ok").all()
+
+
+def test_sweep_of_a_model_file_over_one_axis(cluster: Cluster, tmp_path: Path) -> None:
+    from hiltime.model import ModelConfig
+
+    model = tmp_path / "model.json"
+    model.write_text(json.dumps(ModelConfig(5_000_000, 5_000_000, controller_buffer=1).to_dict()))
+    out = tmp_path / "s"
+    assert main(["sweep", "--model", str(model), "--grid", "drift_ppm=-5000,5000", "--replications", "2",
+                 "--rounds", "1000", "--seed", "7", "--out", str(out), "--scheduler", cluster.address, "--quiet"]) == 0
+    df = pd.read_parquet(out / "sweep.parquet")
+    assert list(df["drift_ppm"]) == [-5000.0, -5000.0, 5000.0, 5000.0] and list(df["seed"]) == [7, 8, 7, 8]
+    # 1000 rounds at 5000 ppm: the controller's clock slips 5 sample times; a slow controller
+    # (negative drift) finds two packets about 5 times and drops one, a fast one reads nothing about 5 times
+    slow, fast = df[df["drift_ppm"] < 0], df[df["drift_ppm"] > 0]
+    # (the execution-time jitter adds a few of the other kind near the phase where they swap)
+    assert (slow["ctrl_dropped_per_1000"] >= 3).all() and (fast["ctrl_empty_per_1000"] >= 3).all()
+    assert slow["ctrl_dropped_per_1000"].mean() > 2 * fast["ctrl_dropped_per_1000"].mean()
+    assert fast["ctrl_empty_per_1000"].mean() > 2 * slow["ctrl_empty_per_1000"].mean()
+    assert (out / "sweep.html").stat().st_size > 10_000 and (out / "sweep.pdf").exists()

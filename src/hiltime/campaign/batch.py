@@ -73,6 +73,11 @@ class Campaign:
     def failed(self) -> list[RunResult]:
         return [r for r in self.results if r.status != "ok"]
 
+    @property
+    def warnings(self) -> list[str]:
+        """Every run's warnings, as ``"<run>: <warning>"`` (also in ``campaign.json``)."""
+        return [f"{r.name}: {w}" for r in self.results for w in r.warnings]
+
     def to_pandas(self) -> pd.DataFrame:
         """One row per run: :data:`~hiltime.campaign.runs.COLUMNS` (and the diagnosis columns)."""
         return runs_frame(self.results, self.diagnose)
@@ -286,6 +291,10 @@ def run_batch(
     camp = Campaign(out=c, results=ordered, reused=reused, interrupted=interrupted, total=total, diagnose=diagnose)
     df = camp.to_pandas()
     write_atomic(c / "runs.parquet", lambda t: df.to_parquet(t, index=False), force=True)
+    meta.update(finished=datetime.now(UTC).isoformat(timespec="seconds"), interrupted=interrupted,
+                done=len(ordered), failed=[{"run": r.name, "error": r.error} for r in camp.failed],
+                warnings=camp.warnings)
+    write_text_atomic(c / MARKER, json.dumps(meta, indent=2) + "\n", force=True)
     if reports and not interrupted:
         from .report import write_campaign_reports
 

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from typing import Any
+
+from ..errors import HiltimeWarning
+
+#: A campaign of hundreds of runs prints this many warnings on stderr; all are in campaign.json.
+MAX_WARNINGS_SHOWN = 20
 
 HELP = """\
 Analyze many run directories (each as `hiltime analyze DIR` takes it; a directory
@@ -75,6 +81,12 @@ def run(args: argparse.Namespace) -> int:
         if state["bar"]:
             state["bar"].close()
     failed = camp.failed
+    found = camp.warnings
+    for w in found[:MAX_WARNINGS_SHOWN]:  # doubtful runs: on stderr too (the CLI prints them)
+        warnings.warn(w, HiltimeWarning, stacklevel=1)
+    if len(found) > MAX_WARNINGS_SHOWN:
+        warnings.warn(f"... and {len(found) - MAX_WARNINGS_SHOWN} more warnings: see {camp.out / 'campaign.json'} "
+                      "and the 'warnings' column of runs.parquet", HiltimeWarning, stacklevel=1)
     if camp.interrupted:
         print(f"hiltime: interrupted: {len(camp.results)} of {camp.total} runs done, kept in {camp.out / 'runs'}; "
               "give the same command again to finish", file=sys.stderr)

@@ -72,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
 
     axes = parse_grid(args.grid)
     check_sweep(axes, args.replications, args.rounds)
-    heat = choose_heat_axes(axes, args.axes.split(",") if args.axes else None)
+    wanted = args.axes.split(",") if args.axes else None
+    choose_heat_axes(axes, wanted)  # refuse a wrong --axes before the work
     cfg = base_config(args.rig, args.model)
     names = ("sweep.parquet", "sweep.json", "sweep.html", "sweep.pdf")
     out = prepare_output_dir(args.out, names, args.force)
@@ -91,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
             bar.update(done - bar.n)
 
     try:
-        sw = run_sweep(cfg, axes, replications=args.replications, rounds=args.rounds, seed=args.seed, heat_axes=heat,
+        sw = run_sweep(cfg, axes, replications=args.replications, rounds=args.rounds, seed=args.seed, heat_axes=wanted,
                        scheduler=args.scheduler, workers=args.workers, progress=progress)
     finally:
         if state["bar"]:
