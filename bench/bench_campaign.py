@@ -20,6 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
@@ -42,49 +43,48 @@ def make_runs(tmp: Path, n: int) -> list[str]:
     return out
 
 
-def plain_loop(runs: list[str]) -> float:
-    t0 = time.perf_counter()
+def _cpu() -> float:
+    """CPU seconds of this process, its threads included (less sensitive to a busy machine than wall time)."""
+    return time.process_time()
+
+
+def plain_loop(runs: list[str]) -> tuple[float, float]:
+    t0, c0 = time.perf_counter(), _cpu()
     for r in runs:
         f = find_capture_dir(r)
         analyze(f["plant"], f["controller"], f["rig"], f["scope"]).summary()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _cpu() - c0
 
 
-def process_loop(runs: list[str]) -> float:
-    t0 = time.perf_counter()
+def process_loop(runs: list[str]) -> tuple[float, float]:
+    t0, c0 = time.perf_counter(), _cpu()
     for r in runs:
         assert process_run(r).status == "ok"
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _cpu() - c0
 
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def on_dask(runs: list[str], workers: int, tmp: Path, repeat: int) -> tuple[float, float, float]:
-    """(best campaign seconds on a warm cluster, cluster start + stop seconds, worker peak RSS MB)."""
+def start_cluster(workers: int) -> tuple[Any, Any, float]:
     from distributed import Client, LocalCluster
 
     t0 = time.perf_counter()
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR)
     client = Client(cluster)
-    started = time.perf_counter() - t0
-    try:
-        client.run(process_run, runs[0])  # warm every worker: imports, numba cache
-        times = []
-        for k in range(repeat):
-            t = time.perf_counter()
-            camp = run_batch(runs, tmp / f"c{workers}-{k}", client=client, reports=False)
-            times.append(time.perf_counter() - t)
-            assert len(camp.results) == len(runs) and not camp.failed
-        rss = max(client.run(_peak_rss_mb).values())
-    finally:
-        t = time.perf_counter()
-        client.close()
-        cluster.close()
-        started += time.perf_counter() - t
-    return min(times), started, rss
+    return cluster, client, time.perf_counter() - t0
+
+
+def on_dask(client: Any, runs: list[str], out: Path) -> tuple[float, float]:
+    """Wall seconds, and CPU seconds of this process (client and scheduler) plus every worker."""
+    w0 = sum(client.run(_cpu).values())
+    t, c0 = time.perf_counter(), _cpu()
+    camp = run_batch(runs, out, client=client, reports=False)
+    dt, dc = time.perf_counter() - t, _cpu() - c0
+    assert len(camp.results) == len(runs) and not camp.failed
+    return dt, dc + sum(client.run(_cpu).values()) - w0
 
 
 def main() -> None:
@@ -92,27 +92,45 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=16)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         runs = make_runs(tmp, args.runs)
-        process_run(runs[0])  # warm this process too
-        plain = min(plain_loop(runs) for _ in range(args.repeat))
-        proc = min(process_loop(runs) for _ in range(args.repeat))
+        process_run(runs[0])  # warm this process: imports, numba cache
+        clusters = {n: start_cluster(n) for n in (1, 2)}
+        for _, client, _ in clusters.values():
+            client.run(process_run, runs[0])  # warm every worker the same way
+        times: dict[str, list[tuple[float, float]]] = {"plain": [], "process": [], "1": [], "2": []}
+        # interleaved, so that a colleague's load on the machine hits every configuration alike
+        for k in range(args.repeat):
+            times["plain"].append(plain_loop(runs))
+            times["1"].append(on_dask(clusters[1][1], runs, tmp / f"c1-{k}"))
+            times["process"].append(process_loop(runs))
+            times["2"].append(on_dask(clusters[2][1], runs, tmp / f"c2-{k}"))
         rss_plain = _peak_rss_mb()
-        one, start1, rss1 = on_dask(runs, 1, tmp, args.repeat)
-        two, start2, rss2 = on_dask(runs, 2, tmp, args.repeat)
+        rss_workers = max(max(cl.run(_peak_rss_mb).values()) for _, cl, _ in clusters.values())
+        stop = {}
+        for n, (cluster, client, _) in clusters.items():
+            t = time.perf_counter()
+            client.close()
+            cluster.close()
+            stop[n] = time.perf_counter() - t
     n = args.runs
+    best = {k: min(v) for k, v in times.items()}  # the best wall time, with its CPU time
+    (plain, plain_c), (proc, proc_c), (one, one_c), (two, two_c) = (best[k] for k in ("plain", "process", "1", "2"))
     cores = len(os.sched_getaffinity(0))
-    print(f"{n} runs ({', '.join(SOURCES)} x {n // len(SOURCES)}), {cores} cores, best of {args.repeat}")
-    print(f"  plain loop of analyze()        {plain:7.2f} s  {plain / n * 1e3:7.1f} ms/run")
-    print(f"  plain loop of process_run()    {proc:7.2f} s  {proc / n * 1e3:7.1f} ms/run  (+ row, quantiles, warnings)")
-    print(f"  batch on 1 Dask worker         {one:7.2f} s  {one / n * 1e3:7.1f} ms/run  (cluster start+stop {start1:.1f} s)")
-    print(f"  batch on 2 Dask workers        {two:7.2f} s  {two / n * 1e3:7.1f} ms/run  (cluster start+stop {start2:.1f} s)")
-    print(f"  ratio 1 worker / 2 workers     {one / two:7.2f}  (cannot exceed {min(2, cores)} here)")
-    print(f"  Dask overhead per run          {(one - plain) / n * 1e3:7.1f} ms against the plain analyze loop, "
-          f"{(one - proc) / n * 1e3:.1f} ms against the process_run loop")
-    print(f"  peak RSS: this process {rss_plain:.0f} MB (all runs in turn), worker max {max(rss1, rss2):.0f} MB")
-
+    print(f"{n} runs ({', '.join(SOURCES)} x {n // len(SOURCES)}), {cores} cores, best of {args.repeat} "
+          f"interleaved; load average {load0:.1f} at start, {os.getloadavg()[0]:.1f} at end")
+    print(f"  {'':30s} {'wall s':>8s} {'ms/run':>8s} {'CPU s':>8s} {'CPU ms/run':>10s}")
+    for label, (w, c) in (("plain loop of analyze()", (plain, plain_c)), ("plain loop of process_run()", (proc, proc_c)),
+                          ("batch on 1 Dask worker", (one, one_c)), ("batch on 2 Dask workers", (two, two_c))):
+        print(f"  {label:30s} {w:8.2f} {w / n * 1e3:8.1f} {c:8.2f} {c / n * 1e3:10.1f}")
+    for k in (1, 2):
+        print(f"  cluster of {k}: start {clusters[k][2]:.1f} s, stop {stop[k]:.1f} s (not included above)")
+    print(f"  ratio 1 worker / 2 workers (wall)  {one / two:5.2f}  (cannot exceed {min(2, cores)} here)")
+    print(f"  Dask overhead per run: wall {(one - plain) / n * 1e3:+.1f} ms, CPU {(one_c - plain_c) / n * 1e3:+.1f} ms "
+          f"against the plain analyze loop (CPU {(one_c - proc_c) / n * 1e3:+.1f} ms against the process_run loop)")
+    print(f"  peak RSS: this process {rss_plain:.0f} MB (every run in turn), a worker at most {rss_workers:.0f} MB")
 
 if __name__ == "__main__":
     main()
