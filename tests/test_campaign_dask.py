@@ -196,6 +196,8 @@ def test_killing_a_worker_mid_campaign_loses_and_duplicates_nothing(tmp_path: Pa
             victim_addr = next(a for a, w in info.items() if w["name"] == "w1")
 
             def progress(r: object, done: int, total: int) -> None:
+                if r is None:  # the start
+                    return
                 seen.append(r.name)  # type: ignore[attr-defined]
                 if victim.poll() is None and done >= 2:
                     in_flight.extend(client.processing(workers=[victim_addr]).get(victim_addr, []))
@@ -260,7 +262,7 @@ def test_resume_runs_only_what_is_missing(cluster: Cluster, tmp_path: Path) -> N
     before = _frame(c)
     (c / "runs" / "rig-echo-slow.json").unlink()
     calls: list[str] = []
-    again = run_batch(runs, c, scheduler=cluster.address, reports=False, progress=lambda r, d, t: calls.append(r.name))
+    again = run_batch(runs, c, scheduler=cluster.address, reports=False, progress=lambda r, d, t: r and calls.append(r.name))
     assert again.reused == ["rig-echo-fast"] and sorted(calls) == ["rig-echo-fast", "rig-echo-slow"]
     pd.testing.assert_frame_equal(_frame(c), before)
     assert first.results[0].elapsed_s == again.results[0].elapsed_s  # reused, not recomputed

@@ -41,7 +41,8 @@ MARKER = "campaign.json"
 #: which the scheduler reschedules on its own).
 RETRIES = 2
 
-Progress = Callable[[RunResult, int, int], Any]
+#: ``progress(result, done, total)``; called once with ``result=None`` before the first run.
+Progress = Callable[[RunResult | None, int, int], Any]
 
 
 @dataclass
@@ -236,7 +237,7 @@ def run_batch(
     reports
         Write ``campaign.html`` and ``campaign.pdf`` besides ``runs.parquet``.
     progress
-        Called as ``progress(result, done, total)`` after each run.
+        Called as ``progress(result, done, total)`` after each run (and once with ``None`` at the start).
     client
         An open :class:`distributed.Client` to use instead of opening one.
 
@@ -270,6 +271,7 @@ def run_batch(
     total = len(names)
     done = len(results)
     if progress is not None:
+        progress(None, done, total)  # the campaign starts (the cluster may take a few seconds)
         for n in reused:
             progress(results[n], done, total)
     interrupted = False

@@ -335,6 +335,8 @@ def run_sweep(
     def go(cl: Any) -> None:
         _run(cl, tasks, points, configs, axes, rounds, seed, rows, progress)
 
+    if progress is not None:
+        progress(0, len(tasks), 0)  # the sweep starts (the cluster may take a few seconds)
     try:
         if client is not None:
             go(client)

@@ -68,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
             state["bar"] = progress_bar(total, args.quiet, "run")
             if state["bar"] is None:
                 state["bar"] = False
+        if r is None:
+            return
         state["failed"] += r.status != "ok"
         bar = state["bar"]
         if bar:
