@@ -306,15 +306,16 @@ def test_sigint_stops_the_local_cluster_and_keeps_what_is_done(tmp_path: Path) -
 
     runs = _copies(tmp_path, 8)
     c = tmp_path / "c"
-    cmd = [str(Path(sys.executable).parent / "hiltime"), "batch", *runs, "--out", str(c), "--workers", "1", "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    cmd = [str(Path(sys.executable).parent / "hiltime"), "batch", *runs, "--out", str(c), "--workers", "2", "--quiet"]
+    # its own process group, which gets the SIGINT, as Ctrl-C in a terminal sends it to every process
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path, start_new_session=True)
     deadline = time.monotonic() + 120
     while len(list((c / "runs").glob("*.json"))) < 2:
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.1)
     children = psutil.Process(proc.pid).children(recursive=True)
     assert children, "no worker process: not a local cluster of processes"
-    os.kill(proc.pid, signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert b"interrupted" in err and b"Traceback" not in err

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -67,8 +68,9 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     try:
         if scheduler is None:
             try:
-                cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                                       processes=True, dashboard_address=":0", silence_logs=logging.ERROR)
+                with _workers_ignore_sigint():
+                    cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                                           processes=True, dashboard_address=":0", silence_logs=logging.ERROR)
             except (OSError, RuntimeError) as exc:
                 raise ClusterError(f"cannot start a local Dask cluster: {_one_line(exc)}") from None
             client = Client(cluster)
@@ -97,6 +99,22 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                 cluster.close(timeout=20)
             except Exception:  # noqa: BLE001
                 pass
+
+
+@contextmanager
+def _workers_ignore_sigint() -> Iterator[None]:
+    """Start the local workers with SIGINT ignored (inherited across their exec): Ctrl-C in a
+    terminal reaches the whole process group, and only this process should act on it, by
+    stopping the cluster; otherwise every worker prints a KeyboardInterrupt traceback."""
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _one_line(exc: BaseException) -> str:
