@@ -166,6 +166,8 @@ def test_batch_diagnose_on_the_cluster_equals_a_plain_call(cluster: Cluster, tmp
     assert row["effects"] == plain.row["effects"] and row["gap_final"] < row["gap_initial"]
     doc = json.loads((tmp_path / "c" / "runs" / "rig-echo-fast.json").read_text())
     assert [s["effect"] for s in doc["ledger"]["steps"]] == [e for e in row["effects"].split(", ") if e]
+    html = (tmp_path / "c" / "campaign.html").read_text()
+    assert html.count("<img ") == 4 and "Effects named across runs" in html  # drift, boxes, counts, effects
 
 
 def _copies(tmp: Path, n: int) -> list[str]:
