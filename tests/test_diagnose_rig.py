@@ -26,11 +26,11 @@ from test_rigrun_run import LOOPBACK, rig_lock  # one rig run at a time across w
 pytestmark = [pytest.mark.slow, pytest.mark.rig]
 
 
-#: A run in which a process (an endpoint, or the impairment bridge) stalled longer than this
-#: is not the experiment asked for: a stall of 4 sample times is an effect of its own, and on
-#: a shared machine it comes and goes between one run and its clean twin.  Such a run is
-#: repeated, at most twice; then the test skips, giving the stalls measured.
-STALL_NS = 20_000_000
+#: A run whose impairment bridge stalled longer than this is not the experiment asked for (a
+#: bridge stall is a burst of late deliveries, no catalog effect): it is repeated, at most
+#: twice; then the test skips, giving the stalls measured.  The endpoints' own stalls (the
+#: OS's, on a loaded machine) are left in: the catalog's `stall` names them.
+BRIDGE_STALL_NS = 20_000_000
 #: The rig's own noise (gap left on the clean twin run) above which a test skips.
 NOISE_GAP_MAX = 0.15
 #: The hidden effect's gap must stand at least this many times above the noise.
@@ -55,11 +55,11 @@ def _run(tmp: Path, factory: pytest.TempPathFactory, name: str, *args: str, rig:
         with rig_lock(factory):
             assert main(["rig", "run", str(rig), "--out", str(out), "--duration", duration, *args]) == 0
         worst = _stalls_ms(out)
-        if max(worst.values()) < STALL_NS / 1e6:
+        if worst.get("bridge", 0.0) < BRIDGE_STALL_NS / 1e6:
             return out
         seen.append(", ".join(f"{k} {v:.0f}" for k, v in worst.items()))
-    pytest.skip(f"machine too loaded: a process stalled longer than {STALL_NS / 1e6:.0f} ms in 3 runs "
-                f"(longest stall per process, ms: {'; '.join(seen)})")
+    pytest.skip(f"machine too loaded: the impairment bridge stalled longer than {BRIDGE_STALL_NS / 1e6:.0f} ms "
+                f"in 3 runs (longest stall per process, ms: {'; '.join(seen)})")
 
 
 def _diagnose(out: Path, what: str) -> Ledger:

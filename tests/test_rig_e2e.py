@@ -36,12 +36,17 @@ def _check_against_manifest(run: Run) -> dict:
     s = a.summary()
     m = run.manifest["endpoints"]
     c = s["counts"]
-    # every packet sent is accounted for: nothing is "unknown", and only the last few are in
-    # flight (on the wire, or still queued in a receive buffer when the captures stopped)
+    # every packet sent is accounted for: nothing is "unknown", and exactly the rounds after
+    # the last one whose reply the plant applied are in flight (on the wire, or queued when the
+    # captures stopped) -- the truth from the payload counters: the plant's last `consumed` is
+    # the seq of the reply it applied, which carries the round it answered.  (A fixed bound,
+    # the buffer depths + 3, failed with one core busy: a stall near the end leaves 16.)
     fates = s["fates"]
     assert fates.get("unknown", 0) == 0, fates
-    queued = run.rig.plant.receive_buffer + run.rig.controller.receive_buffer
-    assert fates.get("in_flight", 0) + fates.get("outside_capture", 0) <= queued + 3, fates
+    round_of_seq = {seq: r for _, r, seq in run.c_sent}
+    last_round, last_consumed = run.p_sent[-1][1], run.p_sent[-1][2]
+    pending = last_round - round_of_seq[last_consumed]
+    assert fates.get("in_flight", 0) + fates.get("outside_capture", 0) == pending, (fates, pending)
     assert sum(fates.values()) == s["rounds"]
     # the analyzer's counts, from the captures alone, equal the endpoints' own counters
     assert c["controller_buffer_drops"] == m["controller"]["app_drops"]

@@ -4,19 +4,24 @@ Truth: the ticks the seed picks (:func:`hiltime.rigrun.stall_ticks`), and each s
 and end as the endpoint measured them (the manifest).  Checked against the captures, read
 back with scapy: the stall lies inside the host's send gap, its missed ticks follow it back
 to back.  Only orderings and the requested length are asserted, which no load can break: a
-busy machine makes a stall longer or a send later, never the other way round."""
+busy machine makes a stall longer or a send later, never the other way round.  Then
+`hiltime diagnose` on the run names `stall` on each host, with that host's stall length (the
+two hosts stall for different lengths, so a swapped host cannot pass)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from hiltime.fitting import diagnose, load_measurement
+from hiltime.fitting.stalls import controller_stalls, plant_stalls
 from hiltime.rigrun import StallSpec, stall_ticks
 from test_rigrun_run import T_S, Run, shared_run
 
 pytestmark = [pytest.mark.rig, pytest.mark.slow, pytest.mark.xdist_group("rigrun")]
 
-LENGTH_NS = 40_000_000  # 8 sample times: well clear of the catch-up burst and of load stalls
+#: 8 and ~5 sample times: well clear of the catch-up burst, and told apart from each other
+LENGTH_NS = {"plant": 40_000_000, "controller": 24_000_000}
 PROB = 0.005
 SEED = 2
 
@@ -24,7 +29,7 @@ SEED = 2
 @pytest.fixture(scope="session")
 def stall_run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     return shared_run(tmp_path_factory, "stall", "--duration", "8", "--seed", str(SEED), "--drift-ppm", "100",
-                      "--stall", f"plant:{PROB}:40ms", "--stall", f"controller:{PROB}:40ms")
+                      "--stall", f"plant:{PROB}:40ms", "--stall", f"controller:{PROB}:24ms")
 
 
 def _sends(run: Run, host: str) -> dict[int, int]:
@@ -38,14 +43,14 @@ def _sends(run: Run, host: str) -> dict[int, int]:
 def test_stalls_are_the_ticks_asked_for(stall_run: Run, host: str) -> None:
     st = stall_run.manifest["stalls"]
     assert st["policy"] == "catch-up"
-    assert {"host": host, "probability": PROB, "length_ns": LENGTH_NS, "policy": "catch-up"} in st["requested"]
+    assert {"host": host, "probability": PROB, "length_ns": LENGTH_NS[host], "policy": "catch-up"} in st["requested"]
     mine = [d for d in st["injected"] if d["host"] == host]
     n_ticks = stall_run.manifest["endpoints"][host]["ticks"]
-    expect = stall_ticks(StallSpec(host, PROB, LENGTH_NS), n_ticks, SEED)
+    expect = stall_ticks(StallSpec(host, PROB, LENGTH_NS[host]), n_ticks, SEED)
     assert [d["tick"] for d in mine] == expect.tolist() and len(mine) >= 2
-    assert all(d["length_ns"] >= LENGTH_NS and d["end_ns"] - d["start_ns"] == d["length_ns"] for d in mine)
+    assert all(d["length_ns"] >= LENGTH_NS[host] and d["end_ns"] - d["start_ns"] == d["length_ns"] for d in mine)
     # the endpoint's own lateness shows them
-    assert stall_run.manifest["endpoints"][host]["tick"]["lateness_max_ns"] >= LENGTH_NS
+    assert stall_run.manifest["endpoints"][host]["tick"]["lateness_max_ns"] >= LENGTH_NS[host]
 
 
 @pytest.mark.parametrize("host", ["plant", "controller"])
@@ -63,7 +68,7 @@ def test_each_stall_is_a_send_gap_in_the_capture(stall_run: Run, host: str) -> N
         assert sends[k] - sends[k - 1] >= d["length_ns"]
         # catch-up: the ticks whose deadlines fell inside the stall are sent after it, back to
         # back (median gap well under a sample time), and the period resumes afterwards
-        missed = [j for j in range(k + 1, k + LENGTH_NS // T_S) if j in sends]
+        missed = [j for j in range(k + 1, k + LENGTH_NS[host] // T_S) if j in sends]
         assert missed and all(sends[j] >= d["end_ns"] for j in missed)
         assert np.median(np.diff([sends[k]] + [sends[j] for j in missed])) < T_S / 4
         checked += 1
@@ -75,3 +80,49 @@ def test_unstalled_host_keeps_its_period(stall_run: Run) -> None:
     rounds = [r for _, r, _ in stall_run.p_sent]
     assert rounds == list(range(len(rounds)))
     assert abs(len(rounds) - 8_000_000_000 // T_S) <= 3
+
+
+def test_diagnose_names_the_stall_with_its_host(stall_run: Run) -> None:
+    m = load_measurement(stall_run.out)
+    led = diagnose(m)
+    print(led.text())
+    per_host: dict[str, dict] = {}
+    for step in led.steps:
+        if step.effect == "stall":
+            p = step.params
+            per_host.update({"plant": p["plant"], "controller": p["controller"]} if p["host"] == "both" else {p["host"]: p})
+    assert set(per_host) == {"plant", "controller"}, [s.effect for s in led.steps]
+    injected = stall_run.manifest["stalls"]["injected"]
+    for host, p in per_host.items():
+        assert p["policy"] == "catch-up"
+        mine = [d for d in injected if d["host"] == host]
+        # the load may add stalls of its own (seen: 15 read where 9 were injected, with a core
+        # busy), never remove one; the longest is at least this host's own injected length
+        assert p["stalls"] >= len(mine), (host, p)
+        assert p["length_max_ns"] >= LENGTH_NS[host] - 500_000, (host, p)
+    # each injected stall, read from the captures at its tick with its length; excluded (and
+    # said): a stall that starts within 16 ticks of the previous one on the same host, which
+    # find_stalls reads as two shorter ones at other ticks (seen: 40 ms at tick 1527, 12 ticks
+    # after another, read as 10.2 ms at 1521 and 15.1 ms at 1532)
+    # The length read is the tick's lateness: at least the stall (less the detector's on-time
+    # base, an execution time, < 0.5 ms), at most the lateness of the send that followed it in
+    # the capture, against the tick's deadline in that capture's time base (the controller's
+    # deadlines are exactly T_s apart in its emulated clock, from t_ref + offset).
+    found = {"plant": dict(plant_stalls(m)[0].events), "controller": dict(controller_stalls(m).events)}
+    st, cc = stall_run.manifest["start"], stall_run.manifest["controller_clock"]
+    grid0 = {"plant": st["plant_t0_monotonic_ns"] + st["realtime_minus_monotonic_ns"],
+             "controller": cc["t_ref_ns"] + cc["offset_ns"]}
+    checked = 0
+    for host in ("plant", "controller"):
+        sends = _sends(stall_run, host)
+        ticks = [d["tick"] for d in injected if d["host"] == host]
+        for d in injected:
+            k = d["tick"]
+            if d["host"] != host or any(0 < k - j < 16 for j in ticks) or k not in sends:
+                continue
+            assert k in found[host], (host, d, sorted(found[host]))
+            got = found[host][k]
+            send_late = sends[k] - (grid0[host] + k * T_S)
+            assert d["length_ns"] - 500_000 <= got <= send_late + 500_000, (host, d, got, send_late)
+            checked += 1
+    assert checked >= 6

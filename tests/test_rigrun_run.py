@@ -318,13 +318,19 @@ def test_impairment_adds_requested_delay(impaired_run: Run):
     fwd = np.array([t - plant_t[r] for t, r, _ in impaired_run.c_recv if r in plant_t])
     ctrl_t = {s: t for t, _, s in impaired_run.c_sent}
     back = np.array([t - ctrl_t[s] for t, _, s in impaired_run.p_recv if s in ctrl_t])
+    # Gaussian, sigma 0.1 ms: IQR 135 us.  The userspace bridge (a Python loop on a shared VM)
+    # releases each frame late by its own release lateness, measured in this run: the delays
+    # are checked against the requested ones plus that lateness (seen widening the IQR 2.1x)
+    bridge = impaired_run.manifest["impairment"]["bridge"]
+    late_p50, late_p99 = (bridge["release_lateness_p50_ns"], bridge["release_lateness_p99_ns"]) if bridge else (0, 0)
+    if late_p99 > 500_000:
+        pytest.skip(f"machine too loaded: the impairment bridge released frames late by {late_p99 / 1e3:.0f} us "
+                    "(p99, > 500 us), the size of the jitter under test")
     for d in (fwd, back):
         assert len(d) > 450
-        assert abs(np.median(d) - 1_000_000) < 300_000
+        assert abs(np.median(d) - 1_000_000 - late_p50) < 300_000
         iqr = np.subtract(*np.percentile(d, [75, 25]))
-        # Gaussian, sigma 0.1 ms: IQR 135 us; the bridge's own release jitter (a Python loop on a
-        # shared, non-preemptible VM) widens it under load, seen up to 2.1x
-        assert 0.5 * 134_900 < iqr < 3.0 * 134_900
+        assert 0.5 * 134_900 < iqr < 1.5 * 134_900 + 2 * late_p99, (iqr, late_p50, late_p99)
 
 
 def test_impairment_loss_matches_counts(impaired_run: Run):

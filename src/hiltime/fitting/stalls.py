@@ -138,7 +138,13 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
         k = int(round(jump / tp))
         policy = "either"
         q = j + 1
-        if m >= 1 and k >= 1 and abs(jump - k * tp) < thr:
+        # ... and most of those ticks sit there (a skipping loop stalled again among them keeps
+        # the rest): a catch-up loop stalled again right after its burst has later ticks late by
+        # a median that may also be near k periods (seen on the real rig under load: 3, 17, 24,
+        # 19, 14, 9, 4 ms late after a 29 ms stall, read as a skip of 3)
+        on_jump = np.abs(r[later] - shift - k * tp) < thr
+        steady = later.size > 0 and int(on_jump.sum()) >= 0.7 * later.size
+        if m >= 1 and k >= 1 and abs(jump - k * tp) < thr and steady:
             policy = "skip"
             shift += k * tp
             skipped += k
