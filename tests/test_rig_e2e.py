@@ -12,7 +12,12 @@ import pytest
 from hiltime.analysis import analyze
 from hiltime.cli import main
 from rig_noise import drift_resolution_ppm
-from test_rigrun_run import Run, shared_run  # the runs are shared with the rig's own tests
+from test_rigrun_run import (  # the runs are shared with the rig's own tests
+    DRIFT_RUN,
+    SLIP_RUN,
+    Run,
+    shared_run,
+)
 
 pytestmark = pytest.mark.rig
 
@@ -23,12 +28,12 @@ DRIFT_RESOLUTION_MAX_PPM = 10.0
 
 @pytest.fixture(scope="session")
 def drift_run(tmp_path_factory: pytest.TempPathFactory) -> Run:
-    return shared_run(tmp_path_factory, "drift", "--duration", "4", "--drift-ppm", "300", "--clock-offset=-1.5ms")
+    return shared_run(tmp_path_factory, "drift", *DRIFT_RUN)
 
 
 @pytest.fixture(scope="session")
 def slipping_run(tmp_path_factory: pytest.TempPathFactory) -> Run:
-    return shared_run(tmp_path_factory, "slip", "--duration", "4", "--drift-ppm", "20000")
+    return shared_run(tmp_path_factory, "slip", *SLIP_RUN)
 
 
 def _check_against_manifest(run: Run) -> dict:

@@ -66,6 +66,17 @@ seq = { offset = 4, type = "u32" }
 """
 
 
+#: The shared runs (one per session, whichever test asks first; test_rig_e2e.py uses them too).
+#: A socket buffer of 256 KiB (the kernel caps it at rmem_max) in front of the declared FIFOs:
+#: with the default 16 KiB a stall of ~170 ms -- the OS gives such stalls with a core busy --
+#: overflows the socket, and a kernel drop is a loss that neither the declared FIFO nor the
+#: captures account for (the FIFO replay and the buffer counts then disagree for a reason
+#: that is not under test).
+SOCKET_BUFFER = ("--socket-buffer", "262144")
+DRIFT_RUN = ("--duration", "4", "--drift-ppm", "300", "--clock-offset=-1.5ms", *SOCKET_BUFFER)
+SLIP_RUN = ("--duration", "4", "--drift-ppm", "20000", *SOCKET_BUFFER)
+
+
 def read_udp(path: Path) -> list[tuple[int, str, int, bytes]]:
     """(t_ns, src address, src port, payload) of every UDP frame."""
     out = []
@@ -129,7 +140,7 @@ def shared_run(factory: pytest.TempPathFactory, name: str, *extra: str) -> Run:
 
 @pytest.fixture(scope="session")
 def drift_run(tmp_path_factory: pytest.TempPathFactory) -> Run:
-    return shared_run(tmp_path_factory, "drift", "--duration", "4", "--drift-ppm", "300", "--clock-offset=-1.5ms")
+    return shared_run(tmp_path_factory, "drift", *DRIFT_RUN)
 
 
 def test_pcaps_read_back(drift_run: Run):
@@ -207,7 +218,7 @@ def test_echo_follows_the_declared_receive_buffers(drift_run: Run):
 def slipping_run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     # the controller 2 % fast: it slips a whole period every 50 ticks, so the plant's FIFO (8)
     # fills up and overflows, and the controller reads its FIFO (1) empty now and then
-    return shared_run(tmp_path_factory, "slip", "--duration", "4", "--drift-ppm", "20000")
+    return shared_run(tmp_path_factory, "slip", *SLIP_RUN)
 
 
 def test_receive_buffers_overflow_and_empty_as_declared(slipping_run: Run):
