@@ -26,8 +26,11 @@ from hiltime.fitting import fit_model
 from hiltime.fitting.observe import measurement_from_analysis, reply_ticks
 from hiltime.fitting.validate import validate
 from hiltime.io.capture import read_capture
-from hiltime.model import ClockModel
-from hiltime.timeline.match import count_ticks, match_by_round
+from hiltime.model import ClockModel, ModelConfig
+from hiltime.model.effects import Stall
+from hiltime.rig import load_rig
+from hiltime.synth import simulate_to_dir
+from hiltime.timeline.match import match_by_round
 
 pytestmark = pytest.mark.xdist_group("layouts")
 
@@ -175,16 +178,45 @@ def test_layouts_agree_round_by_round(analyses: dict[str, object]) -> None:
             assert (df["fate"] == full["fate"]).all()
 
 
-@pytest.mark.parametrize("layout", ["round", "round+consumed"])
-def test_controller_ticks_counted_without_seq(dirs: dict[str, Path], analyses: dict[str, object], layout: str) -> None:
-    truth = Truth(dirs[layout])
-    tl = analyses[layout].timeline  # type: ignore[attr-defined]
-    seq, per_round = reply_ticks(tl, TS)
-    sent = tl.replies.t_BO >= 0
-    order = np.argsort(tl.replies.t_BO[sent])
+def _ticks_match_truth(tl: object, truth: Truth) -> None:
+    seq, per_round = reply_ticks(tl)
+    rep = tl.replies  # type: ignore[attr-defined]
+    sent = rep.t_BO >= 0
+    order = np.argsort(rep.t_BO[sent])
     assert np.array_equal(seq[sent][order], truth.c.seq.to_numpy())
     ok = per_round >= 0
+    assert ok.sum() > 0.9 * len(truth.r)
     assert np.array_equal(per_round[ok], truth.r.ctrl_tick.to_numpy()[ok])
+
+
+@pytest.mark.parametrize("layout", ["round", "round+consumed"])
+def test_controller_ticks_numbered_without_seq(dirs: dict[str, Path], analyses: dict[str, object], layout: str) -> None:
+    _ticks_match_truth(analyses[layout].timeline, Truth(dirs[layout]))  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("policy", ["catch-up", "skip"])
+def test_controller_ticks_numbered_through_stalls(tmp_path: Path, policy: str) -> None:
+    """A controller that stalls (23 ms, a few times a second) and then runs its missed
+    ticks back to back, or drops them: the replies still get the model's tick numbers,
+    and the counts stay exact."""
+    rig_path = tmp_path / "rig.toml"
+    rig_path.write_text(rig_toml("round"))
+    rig = load_rig(rig_path)
+    cfg = ModelConfig.from_rig(rig, clock=ClockModel(offset_ns=0, drift_ppm=60.0), controller_phase_ns=2_500_000,
+                               delivery_fwd="gamma:min=75us,mean=100us,shape=2",
+                               delivery_rev="gamma:min=75us,mean=100us,shape=2",
+                               exec_controller="normal:mean=27us,std=1us", exec_plant="normal:mean=50us,std=5us",
+                               loss_fwd=0.02, loss_rev=0.02,
+                               effects=(Stall(prob=0.004, length="const:23ms", host="controller", policy=policy),))
+    simulate_to_dir(rig, cfg, 2000, 3, tmp_path / "run", command="test")
+    d = tmp_path / "run"
+    a = analyze(d / "plant.pcap", d / "controller.pcap", d / "rig.toml")
+    truth = Truth(d)
+    assert int(truth.c["empty"].sum()) > 20  # the stalls show
+    _ticks_match_truth(a.timeline, truth)
+    want = truth.counts()
+    for name in ("wire_loss_fwd", "wire_loss_rev", "controller_buffer_drops", "controller_empty_reads"):
+        assert a.summary()["counts"][name] == want[name], name
 
 
 @pytest.mark.parametrize("layout", ["round", "round+consumed"])
@@ -199,6 +231,9 @@ def test_fit_and_validate_on_what_is_observable(dirs: dict[str, Path], analyses:
     assert abs(cfg.loss_rev - 0.04) < 3 * np.sqrt(0.04 * 0.96 / n_rev)
     assert "delivery-tail" in [e["effect"] for e in fm.effects]
     assert abs(cfg.controller_phase_ns - 2_500_000) < 100_000
+    # the model file says what no measurement tested
+    assert set(fm.unobserved) == set(analyses[layout].timeline.layout.unknown())  # type: ignore[attr-defined]
+    assert ("T_r" in fm.unobserved) == ("consumed" not in layout)
     v = validate(m, cfg)
     assert v.gap.value < 0.02
     # the plant's drops and empty reads (and T_r without consumed) are neither fitted nor compared
@@ -258,21 +293,3 @@ def test_match_by_round_counts_every_loss(chain: list[tuple[int, bool, int]]) ->
     assert np.unique(p).size == p.size
     assert len(send_round) - p.size == lost
     assert (a(arr_t)[p >= 0] >= a(send_t)[p]).all() if p.size else True
-
-
-@settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 30), st.integers(0, 2)), min_size=2, max_size=300),
-       st.integers(-2_000_000, 2_000_000), st.floats(-300, 300))
-def test_count_ticks_recovers_skipped_ticks(jitter_skip: list[tuple[int, int]], step: int, ppm: float) -> None:
-    """Ticks on the controller's own grid (a period off by up to 300 ppm), up to 30 us
-    jitter, a clock step of up to 2 ms, runs of up to 2 ticks that sent nothing."""
-    ticks, t = [], []
-    k = 0
-    period = 5_000_000 * (1 + ppm * 1e-6)
-    for i, (jit, skip) in enumerate(jitter_skip):
-        k += skip if i else 0
-        ticks.append(k)
-        t.append(int(k * period) + jit * 1_000 + (step if i > len(jitter_skip) // 2 else 0))
-        k += 1
-    got = count_ticks(np.array(t, dtype=np.int64), 5_000_000)
-    assert got.tolist() == [x - ticks[0] for x in ticks]

@@ -72,6 +72,8 @@ def describe(fm: Any) -> str:
         "effects: " + (", ".join(e["effect"] for e in fm.effects) or "none beyond the thesis base"),
         f"gap of a simulation against the captures (0 = indistinguishable, 1 = nothing alike): {fm.gap:.3f}",
     ]
+    if getattr(fm, "unobserved", None):  # the payload layout leaves these to the model's assumptions
+        lines.append(f"not in the captures, modelled only: {', '.join(fm.unobserved)}")
     return "\n".join(lines)
 
 

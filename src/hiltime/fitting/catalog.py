@@ -331,9 +331,9 @@ class BufferDepthC(Candidate):
 
     def propose(self, ctx: Context, cfg: ModelConfig) -> list[Proposal]:
         pb, cb, _, _ = _core(cfg)
-        c = ctx.m.obs.counts
-        ev = (f"measured: {c['ctrl_dropped']} controller / {c['plant_dropped']} plant buffer drops, "
-              f"{c['ctrl_empty']} / {c['plant_empty']} empty reads")
+        o = ctx.m.obs
+        ev = (f"measured: {o.count_text('ctrl_dropped')} controller / {o.count_text('plant_dropped')} plant buffer "
+              f"drops, {o.count_text('ctrl_empty')} / {o.count_text('plant_empty')} empty reads")
         others = tuple(e for e in cfg.effects if e.name != self.name)
         out = []
         for cap in self.CONTROLLER:
@@ -341,7 +341,8 @@ class BufferDepthC(Candidate):
                 new = cfg.replace(effects=(*others, BufferDepth(plant=pb if pb != ctx.basics.plant_buffer else None, controller=cap)))
                 out.append(Proposal(self.name, {"controller": cap, "plant": pb, "declared_controller": ctx.basics.controller_buffer},
                                     new, ev))
-        for cap in sorted(set(self.PLANT) | {ctx.basics.plant_buffer}):
+        # without the plant's 'consumed' field nothing in the captures depends on its buffer
+        for cap in sorted(set(self.PLANT) | {ctx.basics.plant_buffer}) if o.plant_side else ():
             if cap != pb:
                 new = cfg.replace(effects=(*others, BufferDepth(plant=cap, controller=cb if cb != ctx.basics.controller_buffer else None)))
                 out.append(Proposal(self.name, {"plant": cap, "controller": cb, "declared_plant": ctx.basics.plant_buffer}, new, ev))
@@ -356,13 +357,15 @@ class ReadPolicyC(Candidate):
 
     def propose(self, ctx: Context, cfg: ModelConfig) -> list[Proposal]:
         pb, cb, pp, cp = _core(cfg)
-        c = ctx.m.obs.counts
+        o = ctx.m.obs
         out = []
         for host, cap, pol in (("controller", cb, cp), ("plant", pb, pp)):
+            if host == "plant" and not o.plant_side:
+                continue  # nothing in the captures depends on the plant's read policy
             if cap >= 2 and pol == "fifo":  # with one slot both policies behave alike
                 new = cfg.replace(effects=(*cfg.effects, ReadPolicy(policy="newest", host=host)))
                 out.append(Proposal(self.name, {"host": host, "policy": "newest"}, new,
-                                    f"measured {c['ctrl_dropped']} controller / {c['plant_dropped']} plant drops with "
+                                    f"measured {o.count_text('ctrl_dropped')} controller / {o.count_text('plant_dropped')} plant drops with "
                                     f"a {cap}-packet {host} buffer"))
         return out
 

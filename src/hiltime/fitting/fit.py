@@ -280,6 +280,10 @@ class FittedModel:
     source : str
     t0_ns : int
         Epoch of plant tick 0 in the captures (model time = epoch - t0).
+    unobserved : dict of str -> str
+        What the captures' payload layout does not determine (e.g. ``T_r`` without the
+        plant's ``consumed`` field) -> why: the model has it from its assumptions (the
+        declared plant buffer, FIFO), no measurement tested it.
     """
 
     config: ModelConfig
@@ -291,6 +295,7 @@ class FittedModel:
     t0_ns: int = 0
     #: HiltimeWarnings raised while analysing and fitting (``hiltime fit`` fills it).
     warnings: list[str] = field(default_factory=list)
+    unobserved: dict[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -303,6 +308,7 @@ class FittedModel:
             "empirical": self.empirical,
             "gap": self.gap,
             "warnings": list(self.warnings),
+            "unobserved": dict(self.unobserved),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -392,4 +398,5 @@ def fit_model(m: Measurement, seed: int = 1) -> FittedModel:
         gap=led.gap_final,
         source=m.source,
         t0_ns=m.t0_ns,
+        unobserved=dict(m.analysis.timeline.layout.unknown()),
     )

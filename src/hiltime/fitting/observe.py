@@ -71,6 +71,15 @@ class Observables:
     def n_rounds(self) -> int:
         return int(len(self.values["T_r"]))
 
+    def count_text(self, name: str) -> str:
+        """A count for a message: the number, or "unknown" (not determinable with the layout)."""
+        return "unknown" if name in self.unknown else str(self.counts[name])
+
+    @property
+    def plant_side(self) -> bool:
+        """The plant tick that applied each round is measured (T_r): the plant buffer shows."""
+        return "T_r" not in self.unknown
+
     def head(self, n: int) -> Observables:
         """The first ``n`` rounds' values (samples and counts unchanged)."""
         return Observables({k: v[:n] for k, v in self.values.items()}, dict(self.samples), dict(self.counts),
@@ -240,22 +249,22 @@ def unknown_counts(layout: Any) -> frozenset[str]:
     return frozenset(COUNT_OF.get(q, q) for q in layout.unknown())
 
 
-def reply_ticks(timeline: Any, period_ns: int) -> tuple[I64, I64]:
+def reply_ticks(timeline: Any) -> tuple[I64, I64]:
     """(per reply, per round): the controller tick of each reply and of each round's first
     reply.  Replies with ``seq`` carry it; without, the controller capture's replies are
-    numbered by their send times (:func:`hiltime.timeline.match.count_ticks`), 0 = the
-    first captured; -1 where unknown (a reply only the plant saw)."""
+    numbered in send order, 0 = the first captured: one reply per tick that ran, as the
+    model numbers its controller ticks (a tick dropped after a stall and a reply missing
+    from the controller's own capture look alike in the captures; both are a tick the
+    model does not have); -1 where unknown (a reply only the plant saw)."""
     rep = timeline.replies
     c = timeline.cols
     if timeline.layout.has_seq:
         return np.asarray(rep.seq, dtype=np.int64), np.asarray(c["reply_seq"], dtype=np.int64)
-    from ..timeline.match import count_ticks
-
     seq = np.full(len(rep), -1, np.int64)
     sent = np.flatnonzero(np.asarray(rep.t_BO) >= 0)
     order = sent[np.argsort(np.asarray(rep.t_BO)[sent], kind="stable")]
     t_sorted = np.asarray(rep.t_BO)[order]
-    seq[order] = count_ticks(t_sorted, period_ns)
+    seq[order] = np.arange(order.size, dtype=np.int64)
     # each round's first reply: its send time is the round's t_BO
     t_bo = np.asarray(c["t_BO"], dtype=np.int64)
     rs = np.full(t_bo.size, -1, np.int64)
@@ -294,7 +303,7 @@ def measurement_from_analysis(analysis: Any, source: str = "") -> Measurement:
         "offset": _f(pd_ - po, (pd_ >= 0) & (po >= 0)),
     }
     # controller replies in seq order, model time
-    seq, rs = reply_ticks(a.timeline, tc)
+    seq, rs = reply_ticks(a.timeline)
     okr = (seq >= 0) & (rep.t_BO >= 0)
     o = np.argsort(seq[okr], kind="stable")
     rseq = seq[okr][o]

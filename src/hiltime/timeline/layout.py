@@ -78,8 +78,7 @@ class Layout:
             out.append(f"payload layout '{self.name}': {', '.join(qs)} unknown: {why}")
         if not self.has_seq:
             out.append(f"payload layout '{self.name}': replies carry no 'seq': each arrival is matched to a send "
-                       "carrying the same round, in order; controller ticks are counted from the controller "
-                       "capture's send times")
+                       "carrying the same round, in order (per round, the last arrival to the last send before it)")
         return out
 
     def to_dict(self) -> dict[str, object]:

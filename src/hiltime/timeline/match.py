@@ -72,45 +72,4 @@ def match_by_round(send_round: I64, send_t: I64, arr_round: I64, arr_t: I64, max
     return out
 
 
-def count_ticks(send_local_ns: I64, period_ns: int, window: int = 9) -> I64:
-    """Controller tick numbers of replies without ``seq``, from their send times in the
-    controller's own clock (sorted), 0 = the first: one tick per reply, plus the ticks
-    that sent nothing (or whose reply the capture missed) where the send times skip a
-    period.  The residual against one reply per period is median-filtered over
-    ``window`` replies before its steps are counted, so that one late reply (an overrun)
-    does not count as a skipped tick, and a clock step of less than half a period or a
-    slightly wrong period adds nothing.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> t = np.array([0, 5, 10, 20, 25, 30, 37, 40, 45, 50, 55, 60, 65]) * 1000
-    >>> count_ticks(t, 5000, window=3).tolist()
-    [0, 1, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13]
-    """
-    from scipy.ndimage import median_filter
-
-    t = np.asarray(send_local_ns, np.int64)
-    n = t.size
-    idx = np.arange(n, dtype=np.int64)
-    if n < 2 or period_ns <= 0:
-        return idx
-    resid = (t - t[0] - idx * np.int64(period_ns)).astype(np.float64)
-    smooth = median_filter(resid, size=max(1, min(window, n)), mode="nearest")
-    d = np.diff(smooth)
-    # a jump may be spread over a few consecutive differences: count each run of large
-    # ones by its running sum (so that a clock step beside a skipped tick is not one)
-    big = np.abs(d) > period_ns / 4
-    c = np.cumsum(np.where(big, d, 0.0))
-    start = big & ~np.concatenate([[False], big[:-1]])
-    first = np.maximum.accumulate(np.where(start, np.arange(d.size), 0))  # where the current run began
-    base = (c - d)[first]  # the sum before it
-    in_run = np.maximum(np.rint(np.where(big, c - base, 0.0) / period_ns), 0.0)
-    # skipped ticks so far = the completed runs' counts + the current run's running count
-    last = big & ~np.concatenate([big[1:], [False]])
-    done = np.cumsum(np.where(last, in_run, 0.0)) - np.where(last, in_run, 0.0)
-    skipped = np.maximum.accumulate(done + np.where(big, in_run, 0.0)).astype(np.int64)
-    return idx + np.concatenate([[0], skipped])
-
-
-__all__ = ["count_ticks", "match_by_round"]
+__all__ = ["match_by_round"]
