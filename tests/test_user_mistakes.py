@@ -276,3 +276,42 @@ def test_every_bundled_capture_gives_no_warning(name: str, tmp_path: Path, capsy
     assert main(["analyze", str(CAPTURES / name), "--json", str(js), "--quiet"]) == 0
     assert json.loads(js.read_text())["warnings"] == []
     assert "warning" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("old", "new", "fix"), [
+    ('round = { offset = 0, type = "u32", endian = "little" }\nconsumed',
+     'round = { offset = 0, type = "u32", endian = "big" }\nconsumed', 'set endian = "little"'),
+    ('round = { offset = 0, type = "u32", endian = "little" }\nconsumed',
+     'round = { offset = 8, type = "u32", endian = "little" }\nconsumed', "set offset = 0 for it"),
+])
+def test_a_counter_at_the_wrong_byte_order_or_offset_is_named_with_the_fix(
+        pair: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], old: str, new: str, fix: str) -> None:
+    rig = _rig_with(pair, tmp_path, old, new)
+    assert main(["analyze", str(pair), "--rig", str(rig), "--quiet"]) == 2
+    err = _one_error(capsys)
+    assert "plant->controller: the round counter" in err and "does not count up" in err and fix in err
+
+
+def test_control_predict_and_whatif_take_explicit_files(pair: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    run = CAPTURES / "rig-quadcopter"
+    before = sorted(p.name for p in run.iterdir())
+    monkeypatch.chdir(tmp_path)
+    assert main(["control", "predict", str(run / "plant.pcap"), str(run / "controller.pcap"), "--rig",
+                 str(run / "rig.toml"), "--trajectory", str(run / "trajectory.parquet")]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads((tmp_path / "predict.json").read_text())  # default: the current directory
+    assert doc["warnings"] == [] and doc["pulses"] == 20 and None not in doc["latency_samples"]
+    assert "pred. rise [ms]" in out and "mean abs error: rise time" in out and " ms, overshoot" in out
+    assert sorted(p.name for p in run.iterdir()) == before  # nothing written into the bundled run
+    monkeypatch.chdir(run)
+    assert main(["control", "predict", "."]) == 2
+    assert "give --out" in _one_error(capsys)
+    monkeypatch.chdir(tmp_path)
+    assert main(["control", "predict", str(run / "plant.pcap"), str(run / "controller.pcap"), "--rig",
+                 str(run / "rig.toml")]) == 2
+    assert "--trajectory" in _one_error(capsys)
+    w = tmp_path / "w"
+    assert main(["whatif", str(pair / "plant.pcap"), str(pair / "controller.pcap"), "--rig", str(pair / "rig.toml"),
+                 "--controller-buffer", "3", "--out", str(w), "--quiet"]) == 0
+    assert json.loads((w / "whatif.json").read_text())["changes"] == {"controller_buffer": 3}

@@ -339,6 +339,8 @@ def _analyze(
             out_, in_ = ("plant out", "plant in") if role == "plant" else ("controller in", "controller out")
             checks.payload_fits(cap, "plant->controller", p, c, profile.plant_to_controller, str(cap.path))
             checks.payload_fits(cap, "controller->plant", c, p, profile.controller_to_plant, str(cap.path))
+            checks.counter_layout(cap, "plant->controller", p, c, profile.plant_to_controller, str(cap.path))
+            checks.counter_layout(cap, "controller->plant", c, p, profile.controller_to_plant, str(cap.path))
             fwd = select_direction(cap, out_, p, c, profile.plant_to_controller, dedupe_window_ns=win, replies=False)
             rev = select_direction(cap, in_, c, p, profile.controller_to_plant, dedupe_window_ns=win, replies=True)
             # a stray round or timestamp must not size the arrays or the clock windows;
@@ -562,5 +564,5 @@ def report_data(a: Analysis, title: str | None = None) -> Any:
         rounds=df,
         clock=clock,
         exec_ns=a.exec_ns,
-        notes=list(a.notes) + list(a.timeline.notes),
+        notes=[f"warning: {w}" for w in a.warnings] + list(a.notes) + list(a.timeline.notes),
     )

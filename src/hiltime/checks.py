@@ -199,3 +199,56 @@ def plausible_pair(cols: dict[str, npt.NDArray[Any]], sample_time_ns: int, drift
             f"(|drift| > {MAX_PLAUSIBLE_DRIFT_PPM:g} ppm): check that both captures are of the same run",
             HiltimeWarning, stacklevel=2,
         )
+
+
+def _counter_like(values: npt.NDArray[Any]) -> bool:
+    v = values.astype(np.float64)
+    if v.size < 8:
+        return False
+    steps = np.diff(v)
+    return bool(np.isin(steps, (0.0, 1.0)).mean() >= 0.8 and np.ptp(v) > 0)
+
+
+def counter_layout(cap: Any, direction: str, src: Any, dst: Any, layout: Any, path: str) -> None:
+    """Name a round counter read at the wrong byte order or offset, with the fix.
+
+    When the profile's ``round`` field does not count up but the same type at another byte
+    order, or at another offset of the payload, does, say which (a wrong layout otherwise
+    only shows as nonsense rounds).  Silent when the field counts, or when nothing does.
+    """
+    spec = layout.get("round")
+    if spec is None or spec.is_float:
+        return
+    sel = np.flatnonzero((np.asarray(cap.sport) == src.port) & (np.asarray(cap.dport) == dst.port))
+    if sel.size < 8:
+        return
+    idx = sel[np.argsort(np.asarray(cap.ts_ns)[sel], kind="stable")][:4000]
+    dt = spec.dtype
+
+    def counts(offset: int, dtype: np.dtype[Any]) -> bool:
+        vals, ok = cap.udp_field(idx, offset, dtype)
+        return bool(ok.mean() > 0.9) and _counter_like(np.asarray(vals)[np.asarray(ok)])
+
+    if counts(spec.offset, dt):
+        return
+    what = f"{path}: {direction}: the round counter ('round' at offset {spec.offset}, {spec.type} {spec.endian}-endian)"
+    other = "big" if spec.endian == "little" else "little"
+    if dt.itemsize > 1 and counts(spec.offset, dt.newbyteorder()):
+        raise AnalysisError(f"{what} does not count up, but reads as a counter {other}-endian: "
+                            f"set endian = \"{other}\" for it in the rig profile")
+    plen = np.asarray(cap.payload_len)[idx]
+    longest = int(plen.max()) if plen.size else 0
+    k = dt.itemsize
+    # the bytes of the other declared fields are not the round's
+    taken = [(int(f.offset), int(f.offset) + int(f.size)) for name in ("seq", "consumed") if (f := layout.get(name)) is not None]
+    found: list[tuple[int, str]] = []
+    for off in range(0, max(longest - k + 1, 0)):
+        if off == spec.offset or any(off < b and a < off + k for a, b in taken + [(o, o + k) for o, _ in found]):
+            continue
+        for d, endian in ((dt, spec.endian), (dt.newbyteorder(), other)):
+            if len(found) < 3 and counts(off, d):
+                found.append((off, endian))
+    if found:
+        alts = " or ".join(f"offset = {off}" + (f", endian = \"{e}\"" if e != spec.endian else "") for off, e in found)
+        raise AnalysisError(f"{what} does not count up, but a {spec.type} at another place does: set {alts} "
+                            f"for it in the rig profile")
