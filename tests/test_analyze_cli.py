@@ -100,7 +100,8 @@ def test_wrong_layout(pair: Path, tmp_path: Path, capsys: pytest.CaptureFixture[
                       'round = { offset = 0, type = "u32", endian = "big" }', 1)
     (tmp_path / "rig.toml").write_text(rig)
     assert main(["analyze", str(pair / "plant.pcap"), str(pair / "controller.pcap"), "--rig", str(tmp_path / "rig.toml")]) == 2
-    assert "round counter makes no sense" in _err(capsys)
+    err = _err(capsys)  # the mistake named with its fix
+    assert "the round counter" in err and "does not count up" in err and 'set endian = "little"' in err
 
 
 def test_pair_that_cannot_belong_together(pair: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
