@@ -17,6 +17,7 @@ import pytest
 from hiltime.cli import main
 from hiltime.errors import HiltimeWarning, InputFileError, ScopeFormatError
 from hiltime.io.scope import extract_pulses, parse_scope, read_scope
+from hiltime.io.scope._table import CHUNK_BYTES
 from hiltime.synth.scope import pulse_transitions, saleae_digital_bytes
 from hiltime.synth.scope_analog import analog_export, analog_gpio, pulse_train
 
@@ -126,7 +127,8 @@ def test_memory_follows_the_rows_kept_not_the_bytes(tmp_path: Path) -> None:
     kept = a.analog["Channel 0"][0].nbytes + a.analog["Channel 0"][1].nbytes
     # The whole file in memory would cost len(long) (~33 MB) besides the arrays kept (~5 MB):
     assert p_long < len(long) / 2
-    assert p_long < 1.3 * p_short + (1 << 20) and p_short < 3 * kept + (12 << 20)
+    # and besides the values kept (twice while a column's blocks are joined), one block's work
+    assert p_long < 1.3 * p_short + (1 << 20) and p_short < 3 * kept + 8 * CHUNK_BYTES
 
 
 def test_rows_out_of_time_order_are_sorted_with_a_warning(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

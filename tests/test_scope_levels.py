@@ -206,3 +206,20 @@ def test_docstring_examples_hold() -> None:
     for mod in (levels, scope_analog):
         res = doctest.testmod(mod)
         assert res.failed == 0 and res.attempted > 0, mod.__name__
+
+
+def test_scope_rows_out_of_time_order_are_named_in_the_summary(analog_pair: tuple[Path, float, int], tmp_path: Path) -> None:
+    import shutil
+
+    d, truth, interval = analog_pair
+    e = tmp_path / "run"
+    shutil.copytree(d, e)
+    lines = (d / "scope.csv").read_bytes().split(b"\n")
+    head, body = lines[:2], [x for x in lines[2:] if x]  # rigol: names and units rows
+    k = len(body) // 2
+    (e / "scope.csv").write_bytes(b"\n".join([*head, *body[k:], *body[:k]]) + b"\n")
+    js = tmp_path / "s.json"
+    assert main(["analyze", str(e), "--json", str(js), "--no-validate", "--quiet"]) == 0
+    s = json.loads(js.read_text())
+    assert any("rows out of time order" in w and "sorted by time" in w for w in s["warnings"])
+    assert abs(s["exec_s"]["median"] * 1e9 - truth) <= 2 * interval
