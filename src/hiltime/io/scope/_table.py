@@ -259,10 +259,28 @@ class Table:
                 return
 
     def _column(self, get: Callable[[Block], Any]) -> Any:
-        parts = [get(b) for b in self._blocks() if b.nrows]
-        n = sum(int(p.shape[0]) for p in parts)
-        self._nrows = n
-        return parts
+        """One column over every block, joined (into one array sized once the row count is known)."""
+        if self._nrows is None:
+            parts = [get(b) for b in self._blocks() if b.nrows]
+            n = sum(int(p.shape[0]) for p in parts)
+            self._nrows = n
+            return np.concatenate(parts) if parts else None
+        out: Any = None
+        pos = 0
+        for b in self._blocks():
+            if not b.nrows:
+                continue
+            x = get(b)
+            if out is None:
+                out = np.empty(self._nrows, dtype=x.dtype)
+            if pos + x.shape[0] > out.shape[0]:
+                pos += x.shape[0]
+                break
+            out[pos : pos + x.shape[0]] = x
+            pos += x.shape[0]
+        if pos != self._nrows:  # each column is a pass over the file
+            raise InputFileError(f"{self.path}: the file changed while it was read ({self._nrows} rows, then {pos} or more)")
+        return out
 
     # -- shape ---------------------------------------------------------------------------------------
     @property
@@ -281,8 +299,8 @@ class Table:
         return self._nrows
 
     # -- columns -------------------------------------------------------------------------------------
-    def _cat(self, parts: list[Any], dtype: Any) -> Any:
-        out = np.concatenate(parts) if parts else np.zeros(0, dtype)
+    def _cat(self, col: Any, dtype: Any) -> Any:
+        out = col if col is not None else np.zeros(0, dtype)
         return out if self._perm is None else out[self._perm]
 
     def _order(self, t: I64) -> I64:
@@ -312,14 +330,15 @@ class Table:
 
     def times_ns(self, col: int, shift: int, decimal: int = ord("."), what: str = "time") -> I64:
         """Column ``col`` as exact int64 ``round(value * 10**shift)``; any bad field is an error."""
-        return self._order(np.concatenate(self._column(lambda b: b.times_ns(col, shift, decimal, what)) or [np.zeros(0, np.int64)]))
+        t = self._column(lambda b: b.times_ns(col, shift, decimal, what))
+        return self._order(t if t is not None else np.zeros(0, np.int64))
 
     def integers(self, col: int, what: str = "sample number", key: bool = True) -> I64:
         """Column ``col`` as exact integers (no fraction allowed); a ``key`` column orders the rows like a time."""
-        parts = self._column(lambda b: b.integers(col, what))
+        v = self._column(lambda b: b.integers(col, what))
         if key:
-            return self._order(np.concatenate(parts or [np.zeros(0, np.int64)]))
-        return self._cat(parts, np.int64)  # type: ignore[no-any-return]
+            return self._order(v if v is not None else np.zeros(0, np.int64))
+        return self._cat(v, np.int64)  # type: ignore[no-any-return]
 
     def floats(self, col: int, decimal: int = ord("."), what: str = "value") -> F64:
         """Column ``col`` as float64; blanks and gap/overrange words become NaN/±inf."""

@@ -90,14 +90,38 @@ def transitions(t: I64, level: npt.NDArray[np.int8]) -> tuple[I64, U8]:
 
 
 def uniform_interval(t: I64) -> int | None:
-    """The sample interval if ``t`` is (nearly) uniformly sampled, else None."""
+    """The sample interval if ``t`` is (nearly) uniformly sampled, else None.
+
+    The median step, if every step is within 1 % of it (at least 1 ns).  Steps are
+    counted by value a million at a time, so that a long record costs no copies of itself.
+
+    Examples
+    --------
+    >>> uniform_interval(np.array([0, 10, 20, 31, 40])), uniform_interval(np.array([0, 10, 50]))
+    (10, None)
+    """
     if t.size < 2:
         return None
-    d = np.diff(t)
-    med = int(np.median(d))
+    counts: dict[int, int] = {}
+    step = 1 << 20
+    for i in range(0, t.size - 1, step):
+        vals, cnt = np.unique(np.diff(t[i : i + step + 1]), return_counts=True)
+        for v, c in zip(vals.tolist(), cnt.tolist(), strict=True):
+            counts[v] = counts.get(v, 0) + c
+        if len(counts) > 100_000:
+            return None  # far too many different steps to be uniform
+    vals_s = sorted(counts)
+    cum = np.cumsum([counts[v] for v in vals_s])
+    n = int(cum[-1])
+
+    def nth(k: int) -> int:
+        return vals_s[int(np.searchsorted(cum, k, side="right"))]
+
+    med = int((nth(n // 2) + nth((n - 1) // 2)) / 2)  # as int(np.median(steps))
     if med <= 0:
         return None
-    return med if np.all(np.abs(d - med) <= max(1, med // 100)) else None
+    tol = max(1, med // 100)
+    return med if abs(vals_s[0] - med) <= tol and abs(vals_s[-1] - med) <= tol else None
 
 
 @dataclass
