@@ -23,6 +23,7 @@ import pandas as pd
 
 from . import checks
 from .errors import AnalysisError, InputFileError
+from .outdir import atomic_path, atomic_write_text
 from .rig import RigProfile, load_rig
 from .timeline.layout import layout_of
 from .timeline.outliers import round_range, set_aside_outliers
@@ -138,20 +139,19 @@ class Analysis:
         }
 
     def write_json(self, path: str | Path) -> Path:
-        p = Path(path)
-        p.write_text(json.dumps(self.summary(), indent=2) + "\n")
-        return p
+        return atomic_write_text(path, json.dumps(self.summary(), indent=2) + "\n")
 
     def write_rounds(self, path: str | Path) -> Path:
         """Write the per-round table as Parquet (``.parquet``) or CSV (``.csv``)."""
         p = Path(path)
-        df = self.to_pandas()
-        if p.suffix == ".parquet":
-            df.to_parquet(p, index=False)
-        elif p.suffix == ".csv":
-            df.to_csv(p, index=False)
-        else:
+        if p.suffix not in (".parquet", ".csv"):
             raise AnalysisError(f"{p}: --rounds-out must end in .parquet or .csv")
+        df = self.to_pandas()
+        with atomic_path(p) as tmp:  # the temporary file keeps the suffix
+            if p.suffix == ".parquet":
+                df.to_parquet(tmp, index=False)
+            else:
+                df.to_csv(tmp, index=False)
         return p
 
 

@@ -88,6 +88,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except HiltimeError as exc:
         print(f"hiltime: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError:  # the options or the input ask for more than this machine has
+        print("hiltime: error: out of memory: the input or the options need more memory than is available "
+              "(fewer rounds, a shorter run or a smaller file)", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("hiltime: interrupted", file=sys.stderr)
         return 130

@@ -17,6 +17,7 @@ Examples
 from __future__ import annotations
 
 import ipaddress
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,12 @@ FIELD_TYPES: dict[str, tuple[str, int]] = {
     "f64": ("f8", 8),
 }
 ENDIANS = {"little": "<", "big": ">"}
+#: Longest sample time a profile may give (one day): a HIL rig ticks far faster.
+MAX_SAMPLE_TIME_S = 86_400.0
+#: Highest SCHED_FIFO priority ``hiltime rig run`` asks for: 99 is the kernel's own (migration, watchdog).
+MAX_RT_PRIORITY = 98
+#: Most sample times one ``rig run`` may last (its endpoints keep per-tick arrays in memory).
+MAX_RUN_TICKS = 10_000_000
 
 # Optional fields per direction; "round" is required in both.
 DIRECTION_FIELDS = {
@@ -132,11 +139,11 @@ class RigProfile:
 
     def to_toml(self) -> str:
         """Serialise back to the profile format (round-trips through :func:`load_rig`)."""
-        lines = [f'name = "{self.name}"', f"sample_time = {self.sample_time_ns / 1e9!r}", ""]
+        lines = [f"name = {toml_string(self.name)}", f"sample_time = {self.sample_time_ns / 1e9!r}", ""]
         for role, host in (("plant", self.plant), ("controller", self.controller)):
             lines += [
                 f"[{role}]",
-                f'address = "{host.address}"',
+                f"address = {toml_string(host.address)}",
                 f"port = {host.port}",
                 f"receive_buffer = {host.receive_buffer}",
             ]
@@ -153,6 +160,28 @@ class RigProfile:
         return "\n".join(lines)
 
 
+_TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+
+
+def toml_string(text: str) -> str:
+    r"""``text`` as a TOML basic string: quotes, backslashes and control characters escaped.
+
+    Examples
+    --------
+    >>> print(toml_string('a"b\\c\n'))
+    "a\"b\\c\n"
+    """
+    out = []
+    for ch in text:
+        if ch in _TOML_ESCAPES:
+            out.append(_TOML_ESCAPES[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
 def _fail(source: str, key: str, problem: str) -> RigProfileError:
     return RigProfileError(f"{source}: {key}: {problem}")
 
@@ -162,7 +191,9 @@ def _positive_seconds(value: Any, source: str, key: str) -> int:
         raise _fail(source, key, f"must be a number of seconds, got {value!r}")
     if not value > 0:
         raise _fail(source, key, f"must be > 0, got {value!r}")
-    ns = s_to_ns(value)
+    if not math.isfinite(value) or value > MAX_SAMPLE_TIME_S:
+        raise _fail(source, key, f"must be a finite number of seconds in (0, {MAX_SAMPLE_TIME_S:g}], got {value!r}")
+    ns = s_to_ns(value, key)
     if ns < 1:
         raise _fail(source, key, f"is below one nanosecond: {value!r}")
     return ns
@@ -254,16 +285,41 @@ def parse_rig(doc: dict[str, Any], source: str = "<memory>") -> RigProfile:
     if (plant.address, plant.port) == (controller.address, controller.port):
         raise _fail(source, "controller.port", "plant and controller use the same address and port")
     extra = {k: v for k, v in doc.items() if k not in {"name", "sample_time", "plant", "controller", "payload"}}
-    return RigProfile(
+    layouts = {d: _layout(doc, d, source) for d in DIRECTION_FIELDS}
+    rig = RigProfile(
         name=name,
         sample_time_ns=ts,
         plant=plant,
         controller=controller,
-        plant_to_controller=_layout(doc, "plant_to_controller", source),
-        controller_to_plant=_layout(doc, "controller_to_plant", source),
+        plant_to_controller=layouts["plant_to_controller"],
+        controller_to_plant=layouts["controller_to_plant"],
         source=source,
         extra=extra,
     )
+    check_payload_sizes(rig)
+    return rig
+
+
+def check_payload_sizes(rig: RigProfile) -> None:
+    """Refuse a payload that does not fit one UDP datagram (its IP/UDP lengths would wrap)."""
+    version = min(rig.plant.ip_version, rig.controller.ip_version)
+    limit = max_udp_payload(version)
+    for direction in DIRECTION_FIELDS:
+        size = getattr(rig, direction).size
+        if size > limit:
+            raise _fail(rig.source, f"payload.{direction}.size",
+                        f"{size:,} bytes do not fit one UDP datagram over IPv{version} (at most {limit:,} bytes)")
+
+
+def max_udp_payload(ip_version: int) -> int:
+    """Largest UDP payload of one datagram: 65,535 minus the UDP header and, for IPv4, the IP header.
+
+    Examples
+    --------
+    >>> max_udp_payload(4), max_udp_payload(6)
+    (65507, 65527)
+    """
+    return 65_535 - 8 - (20 if ip_version == 4 else 0)
 
 
 def load_rig(path: str | Path) -> RigProfile:

@@ -7,17 +7,46 @@ a rig profile or a CLI option, and writing JSON or plot axes.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
+
+from .errors import ParameterError
 
 NS_PER_S = 1_000_000_000
 NS_PER_MS = 1_000_000
 NS_PER_US = 1_000
 
+#: Largest duration or time (either sign) accepted from a user: 1e9 s, about 31.7 years.
+#: Far beyond any rig run, and small enough that sums and differences of a few such values
+#: stay inside int64 nanoseconds (which end at 9.2e18 ns = 292 years).
+MAX_DURATION_S = 1e9
+MAX_DURATION_NS = int(MAX_DURATION_S) * NS_PER_S
+RANGE_TEXT = f"a finite number of seconds within +-{MAX_DURATION_S:g} s"
 
-def s_to_ns(seconds: float) -> int:
-    """Convert seconds (a user-facing float) to integer nanoseconds, rounding to nearest."""
-    return int(round(float(seconds) * NS_PER_S))
+
+def s_to_ns(seconds: float, what: str = "time") -> int:
+    """Convert seconds (a user-facing float) to integer nanoseconds, rounding to nearest.
+
+    Raises :class:`~hiltime.errors.ParameterError` (naming ``what``, the value and
+    the allowed range) for NaN, infinity, or more than :data:`MAX_DURATION_S`.
+
+    Examples
+    --------
+    >>> s_to_ns(0.005)
+    5000000
+    >>> s_to_ns(float("inf"), "sample_time")
+    Traceback (most recent call last):
+    hiltime.errors.ParameterError: sample_time: inf: must be a finite number of seconds within +-1e+09 s
+    """
+    try:
+        x = float(seconds)
+    except (TypeError, ValueError, OverflowError):
+        raise ParameterError(f"{what}: {seconds!r}: not a number of seconds") from None
+    if not math.isfinite(x) or abs(x) > MAX_DURATION_S:
+        raise ParameterError(f"{what}: {seconds!r}: must be {RANGE_TEXT}")
+    return int(round(x * NS_PER_S))
 
 
 def ns_to_s(ns: int | float | np.integer | np.floating) -> float:
@@ -33,23 +62,32 @@ def ns_array_to_s(ns: npt.ArrayLike) -> npt.NDArray[np.float64]:
 def parse_duration_ns(text: str) -> int:
     """Parse ``'1ms'``, ``'300us'``, ``'0.2 ms'``, ``'5e-3'`` (seconds) into ns.
 
+    Raises :class:`~hiltime.errors.ParameterError` (a ``ValueError``) naming the
+    text and the allowed form and range: a finite number with an optional unit
+    (ns, us, ms, s), at most :data:`MAX_DURATION_S` either way.
+
     Examples
     --------
     >>> parse_duration_ns("1ms"), parse_duration_ns("300us"), parse_duration_ns("2")
     (1000000, 300000, 2000000000)
+    >>> parse_duration_ns("inf")
+    Traceback (most recent call last):
+    hiltime.errors.ParameterError: not a duration: 'inf' (must be a finite number of seconds within +-1e+09 s, or with a unit: 5ms, 300us)
     """
-    t = text.strip().lower().replace(" ", "")
-    for suffix, scale in (("ns", 1), ("us", NS_PER_US), ("µs", NS_PER_US), ("ms", NS_PER_MS), ("s", NS_PER_S)):
+    bad = f"not a duration: {text!r} (must be {RANGE_TEXT}, or with a unit: 5ms, 300us)"
+    t = str(text).strip().lower().replace(" ", "")
+    num, scale = t, NS_PER_S
+    for suffix, sc in (("ns", 1), ("us", NS_PER_US), ("µs", NS_PER_US), ("ms", NS_PER_MS), ("s", NS_PER_S)):
         if t.endswith(suffix):
-            num = t[: -len(suffix)]
-            try:
-                return int(round(float(num) * scale))
-            except ValueError:
-                raise ValueError(f"not a duration: {text!r}") from None
+            num, scale = t[: -len(suffix)], sc
+            break
     try:
-        return int(round(float(t) * NS_PER_S))
-    except ValueError:
-        raise ValueError(f"not a duration: {text!r}") from None
+        x = float(num)
+    except (ValueError, OverflowError):
+        raise ParameterError(bad) from None
+    if not math.isfinite(x) or abs(x) * scale > MAX_DURATION_NS:
+        raise ParameterError(bad)
+    return int(round(x * scale))
 
 
 def format_duration(ns: int | float | np.integer | np.floating, digits: int = 4) -> str:

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
-from ..outdir import check_output_file
+from ..outdir import Outputs
 from ..warnlog import collect_warnings
 from ._inputs import add_input_args, resolve_inputs
 from ._scope_options import add_scope_options, analyze_scope_kwargs
@@ -64,13 +64,17 @@ def run(args: argparse.Namespace) -> int:
     inp = resolve_inputs(args)
     plant, ctrl, rig, scope = inp.plant, inp.controller, inp.rig, inp.scope
     scope_kw = analyze_scope_kwargs(args)
-    outputs = [o for o in (args.json, args.html, args.pdf, args.rounds_out) if o]
-    for o in outputs:  # refuse before doing the work
-        check_output_file(o, args.force)
     if args.rounds_out and Path(args.rounds_out).suffix not in (".parquet", ".csv"):
         raise ParameterError(f"{args.rounds_out}: --rounds-out must end in .parquet or .csv")
+    # every output is written aside and moved into place only when all are complete:
+    # a failure or Ctrl-C leaves none of them (and old files intact)
+    outs = Outputs(force=args.force)
+    tmp = {opt: outs.add(path, f"--{opt.replace('_', '-')}")  # refused here, before the work
+           for opt, path in (("json", args.json), ("rounds_out", args.rounds_out), ("html", args.html), ("pdf", args.pdf))
+           if path}
+    outputs = [str(p) for p in outs.paths]
     steps = Steps(total=4 + bool(args.html) + bool(args.pdf), quiet=args.quiet)
-    with steps:
+    with outs, steps:
         a = analyze(plant, ctrl, rig, scope, **scope_kw, backend=args.backend, progress=steps.step)
         control = None
         validation = None
@@ -95,9 +99,9 @@ def run(args: argparse.Namespace) -> int:
                 validation = validate(m, fit_model(m).config)
                 a.extra_summary["validation"] = validation.to_dict()
         if args.json:
-            a.write_json(args.json)
+            a.write_json(tmp["json"])
         if args.rounds_out:
-            a.write_rounds(args.rounds_out)
+            a.write_rounds(tmp["rounds_out"])
         if args.html or args.pdf:
             from ..report import build_figures, render_html, render_pdf
 
@@ -109,10 +113,10 @@ def run(args: argparse.Namespace) -> int:
             figures = build_figures(data)  # drawn once, for both formats
             if args.html:
                 steps.step("writing the HTML report")
-                render_html(data, args.html, figures=figures)
+                render_html(data, tmp["html"], figures=figures)
             if args.pdf:
                 steps.step("writing the PDF report")
-                render_pdf(data, args.pdf, figures=figures)
+                render_pdf(data, tmp["pdf"], figures=figures)
     if not args.quiet:
         print(format_summary(a.summary()))
         for o in outputs:

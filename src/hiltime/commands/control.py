@@ -15,8 +15,9 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ..argtypes import seed
 from ..errors import ParameterError
-from ..outdir import prepare_output_dir
+from ..outdir import Outputs, prepare_output_dir
 from ..rig import load_rig
 from ..units import NS_PER_S, parse_duration_ns
 from ._inputs import Inputs, add_input_args, default_output, resolve_inputs
@@ -53,7 +54,7 @@ def register(subparsers: Any) -> None:
         "--jitter", default="0", metavar="TIME",
         help="mean of a random (exponential) extra delivery time added to each command, e.g. 2ms (default 0)",
     )
-    sil.add_argument("--seed", type=int, default=0, help="seed of the IMU noise and the jitter (default 0)")
+    sil.add_argument("--seed", type=seed, default=0, help="seed of the IMU noise and the jitter (default 0)")
     sil.add_argument("--force", action="store_true", help="overwrite existing output files")
     sil.set_defaults(func=run_sil_command)
     pred = sub.add_parser(
@@ -111,6 +112,8 @@ def run_sil_command(args: argparse.Namespace) -> int:
             f"--duration: {args.duration!r}: must exceed the first pulse at {reference.trains[0].start_ns / NS_PER_S:g} s"
         )
     out = prepare_output_dir(args.out, SIL_FILES, args.force)
+    outs = Outputs(force=args.force)  # all files appear together, when complete, or none
+    tmp = {name: outs.add(out / name, name) for name in SIL_FILES}
     curve = sil_curve(
         params, latencies, duration_ns=duration_ns, reference=reference, seed=args.seed,
         jitter_ns=jitter_ns, keep_runs=True,
@@ -118,9 +121,10 @@ def run_sil_command(args: argparse.Namespace) -> int:
     four = run_sil(params, latencies[0], duration_ns=20 * NS_PER_S, reference=PulseReference.all_axes(),
                    seed=args.seed, jitter_ns=jitter_ns)
     df = curve.to_pandas()
-    df.to_csv(out / "sil.csv", index=False)
-    plot_responses(curve, four, out / "sil_responses.png")
-    plot_latency(curve, out / "sil_latency.png")
+    with outs:
+        df.to_csv(tmp["sil.csv"], index=False)
+        plot_responses(curve, four, tmp["sil_responses.png"])
+        plot_latency(curve, tmp["sil_latency.png"])
     print(f"hiltime control sil: {rig.name}, sample time {rig.sample_time_ns / 1e6:g} ms, "
           f"roll pulses of {args.amplitude:g} rad, {duration_ns / NS_PER_S:g} s per latency")
     print(df[["latency_samples", "rise_time_s", "overshoot_pct", "stable"]].to_string(index=False))
@@ -139,7 +143,6 @@ def run_predict_command(args: argparse.Namespace) -> int:
 
     from ..analysis import analyze
     from ..errors import InputFileError
-    from ..outdir import prepare_output_dir
     from ..quad.plots import plot_prediction
     from ..quad.predict import predict_control
     from ..quad.sil import parse_latencies
@@ -164,13 +167,16 @@ def run_predict_command(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ParameterError(f"--latency: {exc}") from None
     out = prepare_output_dir(out_dir, PREDICT_FILES, args.force)
+    outs = Outputs(force=args.force)  # all files appear together, when complete, or none
+    tmp = {name: outs.add(out / name, name) for name in PREDICT_FILES}
     caught: list[str] = []
     with collect_warnings(caught):
         a = analyze(inp.plant, inp.controller, inp.rig, None)
         pred = predict_control(inp.directory, a, trajectory=traj, latencies=lats)
-    pred.to_pandas().to_csv(out / "predict.csv", index=False)
-    (out / "predict.json").write_text(json.dumps({**pred.summary(), "warnings": caught}, indent=2) + "\n")
-    plot_prediction(pred, out / "predict_responses.png", out / "predict_vs_measured.png")
+    with outs:
+        pred.to_pandas().to_csv(tmp["predict.csv"], index=False)
+        tmp["predict.json"].write_text(json.dumps({**pred.summary(), "warnings": caught}, indent=2) + "\n")
+        plot_prediction(pred, tmp["predict_responses.png"], tmp["predict_vs_measured.png"])
     print(format_prediction(pred))
     for f in PREDICT_FILES:
         print(f"wrote {out / f}")

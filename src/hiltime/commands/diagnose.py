@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from ..argtypes import seed
 from ..outdir import check_output_file
 from ..warnlog import collect_warnings
 from ._inputs import add_input_args, measure, resolve_inputs
@@ -36,7 +37,7 @@ def register(sub: Any) -> None:
     p.add_argument("--base", default="thesis", metavar="MODEL",
                    help="base model: thesis (default), no-drift, or a model file")
     p.add_argument("--json", metavar="FILE", help="write the ledger as JSON")
-    p.add_argument("--seed", type=int, default=1, metavar="K", help="seed of the model simulations (default: 1)")
+    p.add_argument("--seed", type=seed, default=1, metavar="K", help="seed of the model simulations (default: 1)")
     add_scope_options(p, analyze_names=True)
     p.add_argument("--force", action="store_true", help="overwrite an existing JSON file")
     p.add_argument("--quiet", "-q", action="store_true", help="do not print the ledger")

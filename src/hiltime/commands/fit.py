@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from ..argtypes import seed
 from ..outdir import check_output_file
 from ..units import format_duration
 from ..warnlog import collect_warnings
@@ -38,7 +39,7 @@ def register(sub: Any) -> None:
                        description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_input_args(p)
     p.add_argument("--out", metavar="FILE", help="model file to write (JSON; default: model.json in the current directory)")
-    p.add_argument("--seed", type=int, default=1, metavar="K", help="seed of the model simulations (default: 1)")
+    p.add_argument("--seed", type=seed, default=1, metavar="K", help="seed of the model simulations (default: 1)")
     add_scope_options(p, analyze_names=True)
     p.add_argument("--force", action="store_true", help="overwrite an existing model file")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")

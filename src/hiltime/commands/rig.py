@@ -6,7 +6,9 @@ import argparse
 import sys
 from typing import Any
 
+from ..argtypes import float_in, int_in, seed
 from ..errors import ParameterError
+from ..rig import MAX_RT_PRIORITY
 from ..units import parse_duration_ns
 
 HELP = """\
@@ -64,7 +66,7 @@ def register(subparsers: Any) -> None:
                    help="per-direction impairment, e.g. delay=1ms,jitter=0.3ms,loss=0.1%%,spikes=0.5%%@3ms,seed=1")
     p.add_argument("--impair-engine", choices=("auto", "netem", "bridge"), default="auto",
                    help="auto: netem if the kernel has it, else the userspace bridge (default auto)")
-    p.add_argument("--drift-ppm", type=float, default=0.0, metavar="X",
+    p.add_argument("--drift-ppm", type=float_in(-1e5, 1e5), default=0.0, metavar="X",
                    help="controller clock rate error in ppm (positive: it runs fast; default 0)")
     p.add_argument("--clock-offset", type=_signed_duration, default=0, metavar="T",
                    help="controller clock minus plant clock at its first tick (e.g. 2.5ms; negative "
@@ -75,11 +77,12 @@ def register(subparsers: Any) -> None:
                    help="controller's first tick after the plant's (default half a sample time)")
     p.add_argument("--spin", type=_duration_or_zero, default=200_000, metavar="T",
                    help="busy-wait before each deadline (default 200us; 0 = sleep only)")
-    p.add_argument("--rt-priority", type=int, default=50, metavar="N",
-                   help="SCHED_FIFO priority to ask for, 0 for none (default 50)")
-    p.add_argument("--socket-buffer", type=int, default=16384, metavar="BYTES",
+    p.add_argument("--rt-priority", type=int_in(0, MAX_RT_PRIORITY), default=50, metavar="N",
+                   help=f"SCHED_FIFO priority to ask for, 0..{MAX_RT_PRIORITY}, 0 for none; 99 is left to the "
+                        "kernel's own threads (default 50)")
+    p.add_argument("--socket-buffer", type=int_in(1, 2**30), default=16384, metavar="BYTES",
                    help="SO_RCVBUF of each endpoint's socket, in front of the app FIFO (default 16384)")
-    p.add_argument("--seed", type=int, default=0, metavar="N",
+    p.add_argument("--seed", type=seed, default=0, metavar="N",
                    help="seed of the quadcopter plant's IMU noise (default 0)")
     p.add_argument("--stall", action="append", default=[], metavar="HOST:PROB:LENGTH",
                    help="stop HOST (plant or controller) for LENGTH at a tick with probability PROB, "

@@ -9,12 +9,14 @@ the controller's GPIO pin would have recorded, plus the truth
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import shlex
 from datetime import UTC, datetime
 from decimal import Decimal, InvalidOperation
 from typing import Any
 
+from ..argtypes import SEED_MAX
 from ..errors import ParameterError
 from ..rig import RigProfile, load_rig
 from ..units import NS_PER_S, parse_duration_ns
@@ -26,6 +28,10 @@ DEFAULT_EXEC = "normal:mean=27us,std=1us"
 DEFAULT_PLANT_EXEC = "normal:mean=50us,std=5us"
 DEFAULT_START = "2025-06-02T10:00:00Z"
 DEFAULT_PHASE = 0.0025
+#: Most rounds one simulation may ask for: about 2.5 KB of memory each (10^7: ~14 h at 5 ms, ~25 GB).
+MAX_ROUNDS = 10_000_000
+#: Largest receive-buffer capacity (packets) an option may give.
+MAX_BUFFER = 1_000_000
 
 DESCRIPTION = """\
 Simulate a HIL rig with the latency model and write a synthetic capture pair
@@ -68,9 +74,12 @@ def _nonneg_int(text: str) -> int:
 
 def _float(text: str) -> float:
     try:
-        return float(text)
+        x = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return x
 
 
 def register(subparsers: Any) -> None:
@@ -82,8 +91,8 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("rig", metavar="RIG.toml", help="rig profile (addresses, ports, buffers, sample time, payload layout)")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created if missing)")
-    p.add_argument("--rounds", metavar="N", type=_nonneg_int, default=12000, help="plant rounds to simulate, >= 1 (default: 12000 = 60 s at 5 ms)")
-    p.add_argument("--seed", metavar="K", type=_nonneg_int, default=0, help="random seed; same seed and options give identical files (default: 0)")
+    p.add_argument("--rounds", metavar="N", type=_nonneg_int, default=12000, help=f"plant rounds to simulate, 1..{MAX_ROUNDS:,} (default: 12000 = 60 s at 5 ms)")
+    p.add_argument("--seed", metavar="K", type=_nonneg_int, default=0, help=f"random seed in 0..{SEED_MAX}; same seed and options give identical files (default: 0)")
     p.add_argument("--model", metavar="FILE", default=None, help="run this model file (JSON, as `hiltime fit` writes it) instead of the model the options below describe; the rig profile still gives addresses, ports and payload layout; the clock, network, execution and buffer options given beside it change the model (--sample-time and --spikes are refused) (default: none)")
 
     g = p.add_argument_group("controller clock (relative to the plant clock, which is true time)")
@@ -106,8 +115,8 @@ def register(subparsers: Any) -> None:
     g.add_argument("--sample-time", metavar="S", default=argparse.SUPPRESS, help="sample time of both hosts, seconds or a duration, > 0 (default: the profile's)")
     g.add_argument("--exec", metavar="DIST", default=argparse.SUPPRESS, help=f"controller execution time, tick to reply send (default: {DEFAULT_EXEC}, thesis §4.2.1)")
     g.add_argument("--plant-exec", metavar="DIST", default=argparse.SUPPRESS, help=f"plant execution time, tick to send (default: {DEFAULT_PLANT_EXEC})")
-    g.add_argument("--controller-buffer", metavar="L", type=_nonneg_int, default=argparse.SUPPRESS, help="controller receive-buffer capacity in packets, >= 1 (default: the profile's)")
-    g.add_argument("--plant-buffer", metavar="L", type=_nonneg_int, default=argparse.SUPPRESS, help="plant receive-buffer capacity in packets, >= 1 (default: the profile's)")
+    g.add_argument("--controller-buffer", metavar="L", type=_nonneg_int, default=argparse.SUPPRESS, help=f"controller receive-buffer capacity in packets, 1..{MAX_BUFFER:,} (default: the profile's)")
+    g.add_argument("--plant-buffer", metavar="L", type=_nonneg_int, default=argparse.SUPPRESS, help=f"plant receive-buffer capacity in packets, 1..{MAX_BUFFER:,} (default: the profile's)")
 
     g = p.add_argument_group("output")
     g.add_argument("--format", choices=("pcap", "pcapng"), default="pcap", help="capture file format (default: pcap)")
@@ -159,8 +168,8 @@ def parse_start_ns(text: str) -> int:
 def _duration(text: str, option: str) -> int:
     try:
         return parse_duration_ns(text)
-    except ValueError:
-        raise ParameterError(f"{option}: not a duration: {text!r}") from None
+    except ValueError as exc:
+        raise ParameterError(f"{option}: {exc}") from None
 
 
 def _pairs(items: list[str], option: str, second: str) -> list[tuple[int, Any]]:
@@ -251,8 +260,9 @@ def apply_to_model(cfg: Any, args: argparse.Namespace, given: list[str], model: 
         change["exec_plant"] = dist(args.plant_exec, "--plant-exec")
     for k in ("plant_buffer", "controller_buffer"):
         if k in given:
-            if getattr(args, k) < 1:
-                raise ParameterError(f"--{k.replace('_', '-')}: buffer capacity must be >= 1, got {getattr(args, k)}")
+            if not 1 <= getattr(args, k) <= MAX_BUFFER:
+                raise ParameterError(f"--{k.replace('_', '-')}: buffer capacity must be within 1..{MAX_BUFFER:,}, "
+                                     f"got {getattr(args, k)}")
             change[k] = getattr(args, k)
     return dataclasses.replace(cfg, **change) if change else cfg
 
@@ -284,8 +294,8 @@ def build_config(args: argparse.Namespace, rig: RigProfile) -> tuple[RigProfile,
             controller=dataclasses.replace(rig.controller, sample_time_ns=ts),
         )
     for option, value in (("--plant-buffer", args.plant_buffer), ("--controller-buffer", args.controller_buffer)):
-        if value is not None and value < 1:
-            raise ParameterError(f"{option}: buffer capacity must be >= 1, got {value}")
+        if value is not None and not 1 <= value <= MAX_BUFFER:
+            raise ParameterError(f"{option}: buffer capacity must be within 1..{MAX_BUFFER:,}, got {value}")
     if args.plant_buffer is not None or args.controller_buffer is not None:
         rig = dataclasses.replace(
             rig,
@@ -345,8 +355,10 @@ def run(args: argparse.Namespace) -> int:
     from ..synth import SynthOptions, simulate_to_dir
 
     rig = load_rig(args.rig)
-    if args.rounds < 1:
-        raise ParameterError(f"--rounds: must be >= 1, got {args.rounds}")
+    if not 1 <= args.rounds <= MAX_ROUNDS:
+        raise ParameterError(f"--rounds: must be within 1..{MAX_ROUNDS:,}, got {args.rounds}")
+    if not 0 <= args.seed <= SEED_MAX:
+        raise ParameterError(f"--seed: must be within 0..{SEED_MAX}, got {args.seed}")
     given = given_options(args)
     rig, cfg = build_config(args, rig)
     if getattr(args, "model", None):

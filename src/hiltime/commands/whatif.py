@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from ..argtypes import int_in, seed
 from ..errors import InputFileError, ParameterError
 from ..outdir import prepare_output_dir
 from ..units import parse_duration_ns
@@ -37,8 +38,8 @@ def register(sub: Any) -> None:
     p.add_argument("--trajectory", metavar="FILE",
                    help="the quadcopter run's trajectory.parquet (default: DIR/trajectory.parquet if present)")
     p.add_argument("--model", metavar="FILE", help="use this model file instead of fitting one")
-    p.add_argument("--controller-buffer", type=int, metavar="L", help="controller receive-buffer capacity")
-    p.add_argument("--plant-buffer", type=int, metavar="L", help="plant receive-buffer capacity")
+    p.add_argument("--controller-buffer", type=int_in(1, 1_000_000), metavar="L", help="controller receive-buffer capacity")
+    p.add_argument("--plant-buffer", type=int_in(1, 1_000_000), metavar="L", help="plant receive-buffer capacity")
     p.add_argument("--plant-sample-time", metavar="S", help="plant sample time (e.g. 0.0049 or 4.9ms)")
     p.add_argument("--controller-sample-time", metavar="S", help="controller sample time")
     p.add_argument("--stall-max", metavar="S", help="every process stall lasts at most S (e.g. 2ms; 0: no stalls)")
@@ -46,8 +47,8 @@ def register(sub: Any) -> None:
                    help="after a stall run the missed ticks back to back (catch-up) or drop them (skip)")
     p.add_argument("--stall-host", choices=("plant", "controller", "both"),
                    help="whose stalls --stall-max / --stall-policy change (default: both)")
-    p.add_argument("--rounds", type=int, metavar="N", help="rounds to simulate (default: as many as DIR has)")
-    p.add_argument("--seed", type=int, default=1, metavar="K", help="seed (default: 1)")
+    p.add_argument("--rounds", type=int_in(10, 10_000_000), metavar="N", help="rounds to simulate (default: as many as DIR has)")
+    p.add_argument("--seed", type=seed, default=1, metavar="K", help="seed (default: 1)")
     p.add_argument("--out", metavar="OUTDIR", help="write whatif.json and whatif.png here")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
@@ -59,8 +60,8 @@ def _dur(text: str | None, option: str) -> int | None:
         return None
     try:
         v = parse_duration_ns(text)
-    except ValueError:
-        raise ParameterError(f"{option}: not a duration: {text!r}") from None
+    except ValueError as exc:
+        raise ParameterError(f"{option}: {exc}") from None
     if v <= 0:
         raise ParameterError(f"{option}: sample time must be > 0, got {text!r}")
     return v

@@ -31,6 +31,7 @@ from typing import Any
 import pandas as pd
 
 from ..model import ModelConfig
+from ..outdir import atomic_write_text
 from .catalog import CATALOG, Candidate, Context, Proposal
 from .fit import Basics, base_model, estimate_basics, evaluate, with_phase
 from .gap import Gap, where_series_differ
@@ -161,9 +162,7 @@ class Ledger:
                               "evidence": s.evidence, "params": json.dumps(s.params)} for s in self.steps])
 
     def write_json(self, path: str | Path) -> Path:
-        p = Path(path)
-        p.write_text(json.dumps(self.to_dict(), indent=2, default=str) + "\n")
-        return p
+        return atomic_write_text(path, json.dumps(self.to_dict(), indent=2, default=str) + "\n")
 
     def text(self) -> str:
         """The ledger as printed by ``hiltime diagnose``."""

@@ -27,6 +27,7 @@ import numpy.typing as npt
 
 from ..errors import InputFileError, ParameterError
 from ..model import ClockModel, Distribution, ModelConfig, generate_trace, run_engine
+from ..outdir import atomic_write_text
 from .gap import Gap, compute_gap, count_term, robust_sigma, tail_threshold
 from .observe import Measurement, Observables, observe_result
 
@@ -312,9 +313,7 @@ class FittedModel:
         }
 
     def save(self, path: str | Path) -> Path:
-        p = Path(path)
-        p.write_text(json.dumps(self.to_dict(), indent=2, default=_jsonable) + "\n")
-        return p
+        return atomic_write_text(path, json.dumps(self.to_dict(), indent=2, default=_jsonable) + "\n")
 
 
 def _jsonable(x: Any) -> Any:

@@ -28,6 +28,7 @@ import pandas as pd
 from ..errors import HiltimeWarning, ParameterError
 from ..model import Distribution, ModelConfig
 from ..model.effects import STALL_POLICIES, BufferDepth, Stall
+from ..outdir import Outputs
 from .observe import Observables
 
 STATS = ("T_r_median_ns", "T_r_p99_ns", "D_q1_mean_ns", "D_q2_mean_ns", "ctrl_dropped", "plant_dropped",
@@ -251,8 +252,15 @@ class WhatIf:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        j = out_dir / "whatif.json"
-        j.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        j, png = out_dir / "whatif.json", out_dir / "whatif.png"
+        outs = Outputs(force=True)  # the caller checked; both files appear together or neither
+        j_tmp, png_tmp = outs.add(j, "whatif.json"), outs.add(png, "whatif.png")
+        with outs:
+            j_tmp.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+            self._plot(plt, png_tmp)
+        return [j, png]
+
+    def _plot(self, plt: Any, png: Path) -> None:
         fig, ax = plt.subplots(figsize=(7, 4))
         for y, label in ((self.current_T_r, "current"), (self.predicted_T_r, "predicted")):
             x = np.sort(y[np.isfinite(y)]) / 1e6
@@ -262,10 +270,8 @@ class WhatIf:
         ax.set_title("what-if: " + ", ".join(f"{k}={v}" for k, v in self.changes.items()), fontsize=9)
         ax.legend()
         fig.tight_layout()
-        png = out_dir / "whatif.png"
-        fig.savefig(png, dpi=100)
+        fig.savefig(png, dpi=100, format="png")
         plt.close(fig)
-        return [j, png]
 
 
 def _nulls(d: dict[str, float] | None) -> dict[str, float | None] | None:

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..outdir import save_figure  # noqa: E402
 from ..units import ns_array_to_s  # noqa: E402
 from .metrics import pulse_segments  # noqa: E402
 from .params import REFERENCE_FIELDS  # noqa: E402
@@ -68,7 +69,7 @@ def plot_responses(curve: SilCurve, all_axes: SilRun | None, path: str | Path) -
             a.legend(fontsize="small")
             a.set_title(f"{name} pulse, latency {all_axes.latency_samples} sample(s)", fontsize="medium")
     out = Path(path)
-    fig.savefig(out, dpi=110)
+    save_figure(fig, out, dpi=110)
     plt.close(fig)
     return out
 
@@ -90,7 +91,7 @@ def plot_latency(curve: SilCurve, path: str | Path) -> Path:
     a1.set_title("Overshoot against latency")
     a2.set_title("Rise time against latency")
     out = Path(path)
-    fig.savefig(out, dpi=110)
+    save_figure(fig, out, dpi=110)
     plt.close(fig)
     return out
 
@@ -127,7 +128,7 @@ def plot_prediction(pred: Any, responses_path: str | Path, predicted_path: str |
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(responses_path, dpi=110)
+    save_figure(fig, responses_path, dpi=110)
     plt.close(fig)
 
     p = pred.pulses
@@ -143,6 +144,6 @@ def plot_prediction(pred: Any, responses_path: str | Path, predicted_path: str |
     axes[0].set_title("Overshoot (Fig. 4.12)")
     axes[1].set_title("Rise time (Fig. 4.12)")
     fig.tight_layout()
-    fig.savefig(predicted_path, dpi=110)
+    save_figure(fig, predicted_path, dpi=110)
     plt.close(fig)
     return Path(responses_path), Path(predicted_path)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from matplotlib.transforms import Bbox
 
-from ..errors import OutputError
+from ..outdir import atomic_write_text
 from .data import ReportData
 from .figures import ReportFigure, build_figures
 from .meta import front_matter
@@ -126,7 +126,7 @@ def render_html(
     data : ReportData
         What the analyzer measured.
     path : str or Path
-        Output file; overwritten (callers check with :func:`hiltime.outdir.check_output_file`).
+        Output file; replaced atomically (callers check with :func:`hiltime.outdir.check_output_path`).
     figures : list of ReportFigure, optional
         Figures from :func:`build_figures`, to share them with :func:`render_pdf`.
     generated : datetime, optional
@@ -144,8 +144,5 @@ def render_html(
     """
     out = Path(path)
     text = html_document(data, figures if figures is not None else build_figures(data), generated)
-    try:
-        out.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise OutputError(f"{out}: cannot write report: {exc.strerror or exc}") from None
+    atomic_write_text(out, text, what="report")  # a temporary file beside it, moved into place when complete
     return out

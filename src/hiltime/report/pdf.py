@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from matplotlib.text import Text
 
 from .. import __version__
-from ..errors import OutputError
+from ..outdir import atomic_path
 from .data import ReportData
 from .figures import ReportFigure, build_figures
 from .meta import front_matter
@@ -138,7 +138,7 @@ def render_pdf(
     data : ReportData
         What the analyzer measured.
     path : str or Path
-        Output file; overwritten (callers check with :func:`hiltime.outdir.check_output_file`).
+        Output file; replaced atomically (callers check with :func:`hiltime.outdir.check_output_path`).
     figures : list of ReportFigure, optional
         Figures from :func:`build_figures`, to share them with :func:`render_html`.
     generated : datetime, optional
@@ -157,25 +157,23 @@ def render_pdf(
     out = Path(path)
     figs = figures if figures is not None else build_figures(data)
     meta = {"Title": data.title, "Creator": f"hiltime {__version__}", "Subject": f"rig {data.rig_name}"}
-    try:
-        with matplotlib.rc_context(RC), PdfPages(out, metadata=meta) as pdf:  # type: ignore[arg-type]
-            pdf.savefig(_title_page(data, figs, generated))
-            page = 2
-            if data.notes:
-                pdf.savefig(_notes_page(data))
-                page += 1
-            number = 0
-            for rf in figs:
-                number += 1
-                if rf.figure is None:
-                    continue
-                added = _decorate(rf.figure, number, rf, page, data.title)
-                try:
-                    pdf.savefig(rf.figure, dpi=RASTER_DPI)
-                finally:
-                    for artist in added:
-                        artist.remove()
-                page += 1
-    except OSError as exc:
-        raise OutputError(f"{out}: cannot write report: {exc.strerror or exc}") from None
+    # all pages go to a temporary file beside ``out``: an interrupted run never leaves a short PDF
+    with atomic_path(out, what="report") as tmp, matplotlib.rc_context(RC), PdfPages(tmp, metadata=meta) as pdf:  # type: ignore[arg-type]
+        pdf.savefig(_title_page(data, figs, generated))
+        page = 2
+        if data.notes:
+            pdf.savefig(_notes_page(data))
+            page += 1
+        number = 0
+        for rf in figs:
+            number += 1
+            if rf.figure is None:
+                continue
+            added = _decorate(rf.figure, number, rf, page, data.title)
+            try:
+                pdf.savefig(rf.figure, dpi=RASTER_DPI)
+            finally:
+                for artist in added:
+                    artist.remove()
+            page += 1
     return out

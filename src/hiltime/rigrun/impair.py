@@ -22,6 +22,9 @@ import numpy as np
 from ..errors import ParameterError
 from ..units import parse_duration_ns
 
+#: Longest delay, jitter or spike ``--impair`` takes: the rig waits this long for held frames.
+MAX_IMPAIR_NS = 60 * 10**9
+
 
 @dataclass(frozen=True)
 class Impairment:
@@ -83,10 +86,10 @@ def _percent_or_fraction(text: str, key: str) -> float:
 def _duration(text: str, key: str) -> int:
     try:
         ns = parse_duration_ns(text)
-    except ValueError:
-        raise ParameterError(f"--impair {key}={text}: not a duration (use 1ms, 300us)") from None
-    if ns < 0:
-        raise ParameterError(f"--impair {key}={text}: must be >= 0")
+    except ValueError as exc:
+        raise ParameterError(f"--impair {key}={text}: {exc}") from None
+    if not 0 <= ns <= MAX_IMPAIR_NS:
+        raise ParameterError(f"--impair {key}={text}: must be within 0..{MAX_IMPAIR_NS // 10**9} s")
     return ns
 
 
@@ -117,6 +120,8 @@ def parse_impairment(text: str | None) -> Impairment:
                 values["seed"] = int(val)
             except ValueError:
                 raise ParameterError(f"--impair seed={val}: not an integer") from None
+            if not 0 <= values["seed"] <= 2**32 - 1:
+                raise ParameterError(f"--impair seed={val}: must be within 0..{2**32 - 1}")
         else:
             raise ParameterError(f"--impair {key}: unknown key (known: delay, jitter, loss, spikes, seed)")
     return Impairment(**values)  # type: ignore[arg-type]

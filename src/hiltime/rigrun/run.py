@@ -43,8 +43,9 @@ import pandas as pd
 
 from .. import __version__
 from ..errors import HiltimeError, ParameterError, RigError
-from ..outdir import prepare_output_dir
-from ..rig import Host, RigProfile, load_rig
+from ..outdir import Outputs, prepare_output_dir, remove_stale_temps
+from ..rig import MAX_RT_PRIORITY, MAX_RUN_TICKS, Host, RigProfile, load_rig
+from ..units import MAX_DURATION_NS
 from .behave import check_quad_layouts
 from .clockemu import EmulatedClock
 from .impair import Impairment
@@ -68,6 +69,42 @@ NETWORKS = ("auto", "netns", "loopback")
 ENGINES = ("auto", "netem", "bridge")
 OUTPUT_FILES = ("rig.toml", "plant.pcap", "controller.pcap", "scope.csv", "manifest.json", "trajectory.parquet")
 SCOPE_PRETRIGGER_NS = 1_000_000  # the scope's zero: 1 ms before the first rising edge
+WORK_PREFIX = "hiltime-rig-"  # + pid + "-": the run's work directory in /tmp, its private one in --out
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_work_dirs(out: Path, tmp_dir: str | Path | None = None) -> list[str]:
+    """Remove what runs killed with SIGKILL left: work directories and temporary outputs.
+
+    ``/tmp/hiltime-rig-<pid>-*`` and ``<out>/.hiltime-rig-<pid>-*`` whose
+    process ``pid`` no longer exists, and hiltime's temporary files in ``out``
+    (:func:`hiltime.outdir.remove_stale_temps`).  Returns what was removed.
+    """
+    import re
+
+    removed: list[str] = []
+    for where, prefix in ((Path(tmp_dir or tempfile.gettempdir()), WORK_PREFIX), (out, f".{WORK_PREFIX}")):
+        try:
+            entries = list(where.iterdir())
+        except OSError:
+            continue
+        for p in entries:
+            m = re.fullmatch(re.escape(prefix) + r"(\d+)-.*", p.name)
+            if m is None or _pid_alive(int(m.group(1))) or p.is_symlink() or not p.is_dir():
+                continue
+            shutil.rmtree(p, ignore_errors=True)
+            if not p.exists():
+                removed.append(str(p))
+    return removed + remove_stale_temps(out)
 
 
 @dataclass(frozen=True)
@@ -306,10 +343,29 @@ def _validate(cfg: RigRunConfig, rig: RigProfile) -> None:
         raise ParameterError(f"--network {cfg.network}: must be one of {', '.join(NETWORKS)}")
     if cfg.impair_engine not in ENGINES:
         raise ParameterError(f"--impair-engine {cfg.impair_engine}: must be one of {', '.join(ENGINES)}")
-    if cfg.duration_ns < 2 * rig.sample_time_ns:
-        raise ParameterError(f"--duration: must be at least two sample times ({2 * rig.sample_time_ns} ns)")
-    if not -1e5 < cfg.drift_ppm < 1e5:
+    ts = rig.sample_time_ns
+    if cfg.duration_ns < 2 * ts:
+        raise ParameterError(f"--duration: must be at least two sample times ({2 * ts} ns)")
+    if cfg.duration_ns // ts > MAX_RUN_TICKS:
+        raise ParameterError(f"--duration {cfg.duration_ns / 1e9:g} s: at most {MAX_RUN_TICKS:,} sample times "
+                             f"({MAX_RUN_TICKS * ts / 3.6e12:g} h at {ts / 1e6:g} ms)")
+    if not -1e5 < cfg.drift_ppm < 1e5:  # also refuses NaN
         raise ParameterError(f"--drift-ppm {cfg.drift_ppm}: must be within +-100000")
+    if not 0 <= cfg.rt_priority <= MAX_RT_PRIORITY:
+        raise ParameterError(f"--rt-priority {cfg.rt_priority}: must be within 0..{MAX_RT_PRIORITY} (0: no SCHED_FIFO)")
+    # a busy-wait as long as the period never sleeps: at SCHED_FIFO that takes a core from everything else
+    spin_max = ts // 2 if cfg.rt_priority > 0 else ts - 1
+    if not 0 <= cfg.spin_ns <= spin_max:
+        raise ParameterError(
+            f"--spin {cfg.spin_ns / 1e6:g} ms: must be within 0..{spin_max / 1e6:g} ms ("
+            + ("half the sample time with --rt-priority > 0: a SCHED_FIFO busy-wait over the whole run starves the machine)"
+               if cfg.rt_priority > 0 else "below the sample time)"))
+    if not 1 <= cfg.socket_buffer <= 2**30:
+        raise ParameterError(f"--socket-buffer {cfg.socket_buffer}: must be within 1..{2**30}")
+    if not 0 <= cfg.seed <= 2**32 - 1:
+        raise ParameterError(f"--seed {cfg.seed}: must be within 0..{2**32 - 1}")
+    if abs(cfg.clock_offset_ns) > MAX_DURATION_NS or (cfg.phase_ns is not None and not 0 <= cfg.phase_ns < cfg.duration_ns):
+        raise ParameterError("--clock-offset / --phase: out of range (offset within +-1e9 s, phase within the run)")
     if rig.plant.sample_time_ns != rig.controller.sample_time_ns:
         raise ParameterError(f"{rig.source}: the rig runner needs one sample time for both hosts")
     if cfg.mode == "quadcopter":
@@ -370,11 +426,21 @@ def run_rig(cfg: RigRunConfig, verbose: bool = True) -> RigRunResult:
     files = [f for f in OUTPUT_FILES if cfg.mode == "quadcopter" or f != "trajectory.parquet"]
     out = prepare_output_dir(cfg.out, files, cfg.force)
     notes: list[str] = []
+    stale = remove_stale_work_dirs(out)
+    if stale:
+        notes.append(f"removed files left by killed runs: {', '.join(stale)}")
     sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     old_handlers = {s: signal.getsignal(s) for s in sigs}
     procs = _Processes()
     net: Network | None = None
-    work = Path(tempfile.mkdtemp(prefix=f"hiltime-rig-{os.getpid()}-"))
+    work = Path(tempfile.mkdtemp(prefix=f"{WORK_PREFIX}{os.getpid()}-"))
+    # every output (tcpdump's too) is written into a private directory (mode 0700) inside --out
+    # and moved into place with os.replace at the end: nothing is written through a link planted
+    # in --out, and a failed or interrupted run leaves no output
+    stage = Path(tempfile.mkdtemp(prefix=f".{WORK_PREFIX}{os.getpid()}-", dir=out))
+    outs = Outputs(force=cfg.force)
+    for f in files:
+        outs.add(out / f, f, temp=stage / f)
     try:
         with _signals_unwind():
             network, engine = _choose_network(cfg, notes)
@@ -386,16 +452,17 @@ def run_rig(cfg: RigRunConfig, verbose: bool = True) -> RigRunResult:
                 net = Network(kind="loopback", plant_addr=pa, ctrl_addr=ca)
             eff = _effective_profile(rig, pa, ca)
             (work / "rig.toml").write_text(eff.to_toml(), encoding="utf-8")
-            (out / "rig.toml").write_text(eff.to_toml(), encoding="utf-8")
+            (stage / "rig.toml").write_text(eff.to_toml(), encoding="utf-8")
             if verbose:
                 print(f"hiltime rig: network {net.kind}, impairment {engine}"
                       + "".join(f"; {n}" for n in notes), flush=True)
-            return _run(cfg, eff, net, engine, notes, procs, work, out, files, verbose)
+            return _run(cfg, eff, net, engine, notes, procs, work, out, files, verbose, stage, outs)
     finally:
         procs.stop_all()
         if net is not None:
             net.teardown()
         shutil.rmtree(work, ignore_errors=True)
+        shutil.rmtree(stage, ignore_errors=True)  # after a commit it is empty; else the run's partial files
         _restore_signals(old_handlers)
 
 
@@ -441,6 +508,7 @@ def _start(prefix: list[str], module: str, config: Path, registry: list[subproce
 def _run(
     cfg: RigRunConfig, eff: RigProfile, net: Network, engine: str, notes: list[str],
     procs: _Processes, work: Path, out: Path, files: list[str], verbose: bool,
+    stage: Path, outs: Outputs,
 ) -> RigRunResult:
     ts = eff.sample_time_ns
     phase = ts // 2 if cfg.phase_ns is None else cfg.phase_ns
@@ -456,7 +524,7 @@ def _run(
     else:
         bpf = "udp"
     for role, iface in (("plant", net.plant_if), ("controller", net.ctrl_if)):
-        cap = Capture(out / f"{role}.pcap", iface, bpf, net.exec_prefix(role))
+        cap = Capture(stage / f"{role}.pcap", iface, bpf, net.exec_prefix(role))
         procs.captures.append(cap)
         cap.start()
 
@@ -523,15 +591,15 @@ def _run(
 
     # the controller's clock domain: its first deadline, in the capture's time base, is t_ref
     clock = dataclasses.replace(clock0, t_ref_ns=t0c + rt_off)
-    n_ctrl_records = rewrite_pcap_file(out / "controller.pcap", clock.to_local)
-    n_plant_records = len(pcap_timestamps((out / "plant.pcap").read_bytes(), str(out / "plant.pcap")))
+    n_ctrl_records = rewrite_pcap_file(stage / "controller.pcap", clock.to_local)
+    n_plant_records = len(pcap_timestamps((stage / "plant.pcap").read_bytes(), str(out / "plant.pcap")))
     starts = clock.to_local(arrays["controller"]["wake"] + rt_off, with_steps=False)
     ends = clock.to_local(arrays["controller"]["end"] + rt_off, with_steps=False)
     scope_zero = int(starts[0]) - SCOPE_PRETRIGGER_NS if starts.size else 0
-    write_scope_csv(out / "scope.csv", starts, ends, scope_zero)
+    write_scope_csv(stage / "scope.csv", starts, ends, scope_zero)
 
     if cfg.mode == "quadcopter":
-        _write_trajectory(out / "trajectory.parquet", arrays["plant"], rt_off)
+        _write_trajectory(stage / "trajectory.parquet", arrays["plant"], rt_off)
     stalls = _stall_record(cfg, arrays, rt_off, clock)
 
     tcp_drops = {r: s.get("dropped_by_kernel") for r, s in tcpdump.items()}
@@ -565,7 +633,8 @@ def _run(
         "command_line": list(cfg.command_line) or [sys.argv[0], *sys.argv[1:]],
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2), encoding="utf-8")
+    (stage / "manifest.json").write_text(json.dumps(manifest, indent=2), encoding="utf-8")
+    outs.commit()  # every file into place at once
     result = RigRunResult(
         out_dir=out, files=[f for f in files if (out / f).exists()], network_kind=net.kind,
         impairment_engine=engine_name, notes=notes, endpoints=endpoints,

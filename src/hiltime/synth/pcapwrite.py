@@ -19,6 +19,7 @@ from __future__ import annotations
 import io
 import os
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
@@ -26,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import OutputError, ParameterError
+from ..outdir import atomic_path
 from ._kernels import assemble_records
 
 PCAP_MAGIC_US = 0xA1B2C3D4
@@ -51,13 +53,14 @@ def _as_arrays(ts_ns: npt.ArrayLike, frames: Frames, offsets: npt.ArrayLike) -> 
     return ts, buf, off
 
 
-def _open(path_or_file: str | os.PathLike[str] | BinaryIO) -> tuple[BinaryIO, bool]:
+@contextmanager
+def _open(path_or_file: str | os.PathLike[str] | BinaryIO) -> Iterator[BinaryIO]:
+    """A file object; a path is written atomically (temporary file beside it, then os.replace)."""
     if isinstance(path_or_file, str | os.PathLike):
-        try:
-            return open(path_or_file, "wb"), True  # noqa: SIM115 - closed by the caller below
-        except OSError as exc:
-            raise OutputError(f"{path_or_file}: cannot write: {exc.strerror or exc}") from None
-    return path_or_file, False
+        with atomic_path(path_or_file) as tmp, open(tmp, "wb") as f:
+            yield f
+    else:
+        yield path_or_file
 
 
 def _records(
@@ -136,16 +139,13 @@ def write_pcap(
     words = np.stack([sec, frac, caplen, origlen], axis=1).astype(np.uint32)
     magic = PCAP_MAGIC_NS if precision == "ns" else PCAP_MAGIC_US
     header = np.array([magic, 0x00040002, 0, 0, snaplen, linktype], dtype="<u4")
-    f, owned = _open(path_or_file)
-    try:
-        f.write(header.tobytes())
-        for chunk in _records(words, buf, off, caplen, 4, 1, trailer=False):
-            f.write(chunk)
-    except OSError as exc:
-        raise OutputError(f"{getattr(f, 'name', '<file>')}: cannot write: {exc.strerror or exc}") from None
-    finally:
-        if owned:
-            f.close()
+    with _open(path_or_file) as f:
+        try:
+            f.write(header.tobytes())
+            for chunk in _records(words, buf, off, caplen, 4, 1, trailer=False):
+                f.write(chunk)
+        except OSError as exc:
+            raise OutputError(f"{getattr(f, 'name', '<file>')}: cannot write: {exc.strerror or exc}") from None
 
 
 def _option(code: int, value: bytes) -> bytes:
@@ -212,16 +212,13 @@ def write_pcapng(
     shb = _block(0x0A0D0D0A, (0x1A2B3C4D).to_bytes(4, "little") + (1).to_bytes(2, "little") + (0).to_bytes(2, "little") + (2**64 - 1).to_bytes(8, "little") + shb_opts)
     idb_opts = (_option(2, if_name.encode()) if if_name else b"") + _option(9, bytes([tsresol])) + _option(0, b"")
     idb = _block(1, linktype.to_bytes(2, "little") + b"\x00\x00" + snaplen.to_bytes(4, "little") + idb_opts)
-    f, owned = _open(path_or_file)
-    try:
-        f.write(shb + idb)
-        for chunk in _records(words, buf, off, caplen, 7, 4, trailer=True):
-            f.write(chunk)
-    except OSError as exc:
-        raise OutputError(f"{getattr(f, 'name', '<file>')}: cannot write: {exc.strerror or exc}") from None
-    finally:
-        if owned:
-            f.close()
+    with _open(path_or_file) as f:
+        try:
+            f.write(shb + idb)
+            for chunk in _records(words, buf, off, caplen, 7, 4, trailer=True):
+                f.write(chunk)
+        except OSError as exc:
+            raise OutputError(f"{getattr(f, 'name', '<file>')}: cannot write: {exc.strerror or exc}") from None
 
 
 def pcap_bytes(ts_ns: npt.ArrayLike, frames: Frames, offsets: npt.ArrayLike, **kwargs: object) -> bytes:

@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..errors import OutputError, ParameterError
-from ..outdir import prepare_output_dir
-from ..rig import RigProfile
+from ..errors import ParameterError
+from ..outdir import Outputs, atomic_write_text, prepare_output_dir
+from ..rig import RigProfile, check_payload_sizes
 from .pair import CapturePair, SynthOptions, build_capture_pair
 from .pcapwrite import save
 from .scope import write_saleae_digital
@@ -130,7 +130,6 @@ def simulate_to_dir(
     -------
     SimulationOutput
     """
-    from ..model import simulate
 
     opt = options or SynthOptions()
     if isinstance(n_rounds, bool) or not isinstance(n_rounds, int | np.integer) or n_rounds < 1:
@@ -139,9 +138,25 @@ def simulate_to_dir(
         raise ParameterError(f"precision: must be 'ns' or 'us', got {opt.precision!r}")
     if opt.fmt not in ("pcap", "pcapng"):
         raise ParameterError(f"format: must be 'pcap' or 'pcapng', got {opt.fmt!r}")
+    check_payload_sizes(rig)  # a larger payload's IP/UDP length fields would wrap
     names = output_files(opt)
-    out = prepare_output_dir(out_dir, names.values(), force)
+    out = prepare_output_dir(out_dir, (), force)
     files = {role: out / name for role, name in names.items()}
+    # each file is written aside and all are moved into place at the end: a failure or
+    # Ctrl-C leaves no partial pair, and --force keeps the old files until the new are complete
+    outs = Outputs(force=force)
+    tmp = {role: outs.add(path, name) for (role, name), path in zip(names.items(), files.values(), strict=True)}
+    with outs:
+        result, pair, summary = _write_all(rig, config, int(n_rounds), int(seed), opt, command, names, tmp)
+    return SimulationOutput(out_dir=out, files=files, result=result, pair=pair, summary=summary)
+
+
+def _write_all(
+    rig: RigProfile, config: Any, n_rounds: int, seed: int, opt: SynthOptions, command: str | None,
+    names: dict[str, str], files: dict[str, Path],
+) -> tuple[Any, CapturePair, dict[str, Any]]:
+    """Simulate and write every file to ``files`` (the run's temporary files)."""
+    from ..model import simulate
 
     result = simulate(config, int(n_rounds), int(seed))
     pair = build_capture_pair(rig, result, int(seed), opt)
@@ -156,10 +171,7 @@ def simulate_to_dir(
         save(files[role], frames.ts_ns, frames.buf, frames.offsets, fmt=opt.fmt, precision=opt.precision)
     if opt.scope:
         write_saleae_digital(files["scope"], pair.scope_t_ns, pair.scope_level)
-    try:
-        files["rig"].write_text(rig.to_toml(), encoding="utf-8")
-    except OSError as exc:
-        raise OutputError(f"{files['rig']}: cannot write: {exc.strerror or exc}") from None
+    atomic_write_text(files["rig"], rig.to_toml())
     write_parquet(files["truth"], result.rounds)
     write_parquet(files["truth_ticks"], result.controller_ticks)
     summary = run_summary(result)
@@ -196,4 +208,4 @@ def simulate_to_dir(
         "counts": {**pair.counts, **summary},
     }
     write_truth_json(files["truth_json"], doc)
-    return SimulationOutput(out_dir=out, files=files, result=result, pair=pair, summary=summary)
+    return result, pair, summary

@@ -28,7 +28,8 @@ from typing import TextIO
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import OutputError, ParameterError
+from ..errors import ParameterError
+from ..outdir import atomic_write_bytes
 
 I64 = npt.NDArray[np.int64]
 
@@ -121,10 +122,6 @@ def write_saleae_digital(path_or_file: str | os.PathLike[str] | TextIO, t_ns: np
     """Write transitions ``(t_ns, level)`` as a Logic 2 digital export."""
     data = saleae_digital_bytes(t_ns, level, channel)
     if isinstance(path_or_file, str | os.PathLike):
-        try:
-            with open(path_or_file, "wb") as f:
-                f.write(data)
-        except OSError as exc:
-            raise OutputError(f"{path_or_file}: cannot write: {exc.strerror or exc}") from None
+        atomic_write_bytes(path_or_file, data)
     else:
         path_or_file.write(data.decode("ascii"))

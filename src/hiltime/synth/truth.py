@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
-from ..errors import OutputError
+from ..outdir import atomic_path, atomic_write_text
 
 
 def _jsonable(x: Any) -> Any:
@@ -45,10 +45,7 @@ def table_frame(table: dict[str, np.ndarray]) -> pd.DataFrame:
 def write_truth_json(path: Path, doc: dict[str, Any]) -> None:
     """Write ``doc`` (plus ``hiltime_version``) as indented JSON."""
     full = {"hiltime_version": __version__, **doc}
-    try:
-        path.write_text(json.dumps(_jsonable(full), indent=2, sort_keys=False) + "\n", encoding="utf-8")
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    atomic_write_text(path, json.dumps(_jsonable(full), indent=2, sort_keys=False) + "\n")
 
 
 def write_parquet(path: Path, table: dict[str, np.ndarray]) -> None:
@@ -67,14 +64,12 @@ def write_parquet(path: Path, table: dict[str, np.ndarray]) -> None:
 
     df = table_frame(table)
     ints = [c for c in df.columns if df[c].dtype.kind in "iu"]
-    try:
+    with atomic_path(path) as tmp:
         pq.write_table(
             pa.Table.from_pandas(df, preserve_index=False),
-            path,
+            tmp,
             compression="zstd",
             compression_level=9,
             use_dictionary=[c for c in df.columns if c not in ints],
             column_encoding={c: "DELTA_BINARY_PACKED" for c in ints},
         )
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
