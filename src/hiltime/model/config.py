@@ -366,7 +366,7 @@ class Distribution:
                 name = name.strip().lower()
                 params.append((name, float(value) if name in _DIMENSIONLESS else parse_duration_ns(value)))
         except ValueError as exc:
-            if isinstance(exc, ParameterError):
+            if isinstance(exc, ParameterError) and str(exc).startswith("distribution:"):
                 raise
             raise ParameterError(f"distribution: cannot parse {text!r}: {exc}") from None
         return cls(kind, tuple(params))

@@ -82,6 +82,27 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def stage_outputs(out: Path, files: list[str], force: bool) -> tuple[Path, Outputs]:
+    """The private directory (mode 0700, inside ``out``) that a run writes every output into.
+
+    tcpdump (as root, ``-Z root``) and hiltime write there, never into ``out``
+    itself, so nothing is written through a link planted in ``out``; the
+    returned :class:`~hiltime.outdir.Outputs` moves each file onto
+    ``out/<name>`` with ``os.replace`` at the end (replacing a link, never
+    following it), and a failed or interrupted run leaves no output.  The
+    caller removes the directory afterwards.
+    """
+    stage = Path(tempfile.mkdtemp(prefix=f".{WORK_PREFIX}{os.getpid()}-", dir=out))
+    outs = Outputs(force=force)
+    try:
+        for f in files:
+            outs.add(out / f, f, temp=stage / f)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    return stage, outs
+
+
 def remove_stale_work_dirs(out: Path, tmp_dir: str | Path | None = None) -> list[str]:
     """Remove what runs killed with SIGKILL left: work directories and temporary outputs.
 
@@ -433,14 +454,8 @@ def run_rig(cfg: RigRunConfig, verbose: bool = True) -> RigRunResult:
     old_handlers = {s: signal.getsignal(s) for s in sigs}
     procs = _Processes()
     net: Network | None = None
+    stage, outs = stage_outputs(out, files, cfg.force)
     work = Path(tempfile.mkdtemp(prefix=f"{WORK_PREFIX}{os.getpid()}-"))
-    # every output (tcpdump's too) is written into a private directory (mode 0700) inside --out
-    # and moved into place with os.replace at the end: nothing is written through a link planted
-    # in --out, and a failed or interrupted run leaves no output
-    stage = Path(tempfile.mkdtemp(prefix=f".{WORK_PREFIX}{os.getpid()}-", dir=out))
-    outs = Outputs(force=cfg.force)
-    for f in files:
-        outs.add(out / f, f, temp=stage / f)
     try:
         with _signals_unwind():
             network, engine = _choose_network(cfg, notes)
