@@ -27,6 +27,7 @@ from hiltime.cli import main
 from hiltime.errors import OutputError
 from hiltime.outdir import (
     Outputs,
+    abort_pending,
     atomic_path,
     atomic_write_bytes,
     check_output_path,
@@ -117,6 +118,17 @@ def test_an_exception_or_ctrl_c_leaves_no_output_and_the_old_file(tmp_path: Path
             raise exc
         assert old.read_text() == "old" and not (tmp_path / "b.parquet").exists()
         assert _temps(tmp_path) == []
+
+
+def test_an_interrupt_between_staging_and_the_block_leaves_nothing(tmp_path: Path) -> None:
+    """Ctrl-C after ``add`` returned but before ``with outs`` (a command's preamble): the CLI's
+    way out removes every staged temporary file."""
+    outs = Outputs(force=False)
+    outs.add(tmp_path / "a.json", "--json")
+    outs.add(tmp_path / "b.pdf", "--pdf")
+    assert len(_temps(tmp_path)) == 2
+    abort_pending()
+    assert _temps(tmp_path) == [] and list(tmp_path.iterdir()) == []
 
 
 def test_new_files_get_the_umask_mode_not_mkstemp_s(tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ from typing import NoReturn
 
 from . import __version__
 from .errors import HiltimeError, HiltimeWarning
+from .outdir import abort_pending
 
 COMMANDS: tuple[str, ...] = (
     "analyze",
@@ -102,6 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     finally:
         warnings.formatwarning = old_format
+        abort_pending()  # a run that did not commit its outputs leaves none (not even temporary files)
 
 
 def console_main() -> None:

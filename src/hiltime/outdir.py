@@ -229,8 +229,12 @@ def _unlink(path: Path) -> None:
 
 
 @contextmanager
-def _sigint_deferred() -> Iterator[list[int]]:
-    """Hold Ctrl-C for a few system calls (a replace): the handler runs after, in the caller's hands."""
+def _sigint_deferred(redeliver: bool = True) -> Iterator[list[int]]:
+    """Hold Ctrl-C for a few system calls (a replace, a registration).
+
+    A SIGINT that arrives meanwhile is noted in the yielded list and, with
+    ``redeliver``, raised again once the block is done (so it is never lost).
+    """
     got: list[int] = []
     if threading.current_thread() is not threading.main_thread():
         yield got
@@ -249,6 +253,8 @@ def _sigint_deferred() -> Iterator[list[int]]:
         yield got
     finally:
         signal.signal(signal.SIGINT, old)
+    if got and redeliver:
+        signal.raise_signal(signal.SIGINT)
 
 
 def _rewrite(exc: BaseException, tmp: Path, final: Path) -> str:
@@ -332,6 +338,17 @@ def atomic_write_text(
     return atomic_write_bytes(path, text.encode(encoding), force=force, what=what)
 
 
+#: Runs whose outputs are staged but neither committed nor aborted (see :func:`abort_pending`).
+_PENDING: set[Outputs] = set()  # strong references: a dropped traceback must not drop a run
+
+
+def abort_pending() -> None:
+    """Remove the temporary files of every run not committed: the CLI calls this on its way out,
+    so an interrupt that lands between staging and the ``with`` block leaves nothing either."""
+    for outs in list(_PENDING):
+        outs.abort()
+
+
 class Outputs:
     """All the output files of one run: written aside, moved into place together at the end.
 
@@ -373,11 +390,13 @@ class Outputs:
         """
         try:
             p = self.check(path, option)
-            tmp = Path(temp) if temp is not None else _new_temp(p)
+            with _sigint_deferred():  # a temporary file is never created without being registered
+                tmp = Path(temp) if temp is not None else _new_temp(p)
+                self._staged.append((p, tmp, option))
+                _PENDING.add(self)
         except BaseException:
             self.abort()  # a refused output: the caller never enters the block, so clean up here
             raise
-        self._staged.append((p, tmp, option))
         return tmp
 
     def temp(self, path: str | Path) -> Path:
@@ -394,8 +413,12 @@ class Outputs:
         return [final for final, _, _ in self._staged]
 
     def commit(self) -> list[Path]:
-        """Move every staged file into place; returns the outputs written."""
-        with _sigint_deferred() as got:
+        """Move every staged file into place; returns the outputs written.
+
+        Ctrl-C is held meanwhile: one that came before the first move aborts the
+        run (no output); one during the moves is dropped, the run being complete.
+        """
+        with _sigint_deferred(redeliver=False) as got:
             try:
                 for _, tmp, _ in self._staged:
                     if os.path.lexists(tmp):
@@ -417,13 +440,15 @@ class Outputs:
                     raise OutputError(f"{final}: cannot write: {_why(exc)}") from None
                 done.append(final)
         self.committed = True
+        _PENDING.discard(self)
         return done
 
     def abort(self) -> None:
         """Remove every temporary file that was not moved into place."""
-        with _sigint_deferred():
+        with _sigint_deferred(redeliver=False):  # already unwinding
             for _, tmp, _ in self._staged:
                 _unlink(tmp)
+        _PENDING.discard(self)
 
     def __enter__(self) -> Outputs:
         return self
