@@ -337,7 +337,9 @@ def test_sigint_at_any_moment_of_analyze_leaves_all_or_nothing(tmp_path: Path) -
             assert "hiltime: interrupted" in text
             assert left == [], (name, left)  # no partial, no complete leftover, no temporary file
         else:
-            assert proc.returncode == 0, (name, proc.returncode, text)
+            # 0: the signal came after the outputs were in place; -SIGINT: it came while the
+            # interpreter was shutting down after main() returned (its handler already gone)
+            assert proc.returncode in (0, -signal.SIGINT), (name, proc.returncode, text)
             assert left == ["r.parquet", "r.pdf", "s.json"], (name, left)
             assert json.loads((out / "s.json").read_text()) == json.loads((ref / "s.json").read_text())
             assert len(pd.read_parquet(out / "r.parquet")) == len(pd.read_parquet(ref / "r.parquet"))
