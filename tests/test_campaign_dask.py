@@ -23,6 +23,7 @@ from hiltime.analysis import analyze, find_capture_dir
 from hiltime.campaign import process_run, run_batch
 from hiltime.campaign.sweep import simulate_point
 from hiltime.cli import main
+from hiltime.errors import HiltimeWarning
 
 ROOT = Path(__file__).resolve().parents[1]
 CAPTURES = ROOT / "captures"
@@ -123,7 +124,8 @@ def test_batch_on_a_real_cluster_equals_the_local_cluster_and_the_library(cluste
     assert list(remote["status"]) == ["ok"] * (len(RUNS) + 1) + ["error"]
     # the doubtful run's warnings are the analyzer's, the correct runs have none
     f = find_capture_dir(tmp_path / "trunc")
-    a = analyze(f["plant"], f["controller"], f["rig"], f["scope"])
+    with pytest.warns(HiltimeWarning, match="truncated record"):
+        a = analyze(f["plant"], f["controller"], f["rig"], f["scope"])
     assert a.warnings and list(remote["warnings"].iloc[len(RUNS)]) == a.warnings
     assert all(len(w) == 0 for w in remote["warnings"].iloc[:len(RUNS)])
     meta = json.loads((tmp_path / "remote" / "campaign.json").read_text())
@@ -150,9 +152,11 @@ def test_batch_on_a_real_cluster_equals_the_local_cluster_and_the_library(cluste
         drift = truth["model"]["clock"]["drift_ppm"]
         got = remote.set_index("run").loc[name, "drift_ppm"]
         assert abs(got - drift) < 0.5
-    # each run's JSON is the analysis summary
+    # each run's JSON has the summary `hiltime analyze DIR --json --no-validate` writes
     doc = json.loads((tmp_path / "remote" / "runs" / "sim-fast.json").read_text())
-    assert doc["status"] == "ok" and doc["summary"]["rounds"] == 12000 and doc["summary"]["warnings"] == []
+    assert main(["analyze", str(CAPTURES / "sim-fast"), "--json", str(tmp_path / "a.json"), "--no-validate", "-q"]) == 0
+    assert doc["status"] == "ok" and doc["summary"] == json.loads((tmp_path / "a.json").read_text())
+    assert doc["summary"]["rounds"] == 12000 and doc["summary"]["warnings"] == []
 
 
 @pytest.mark.slow

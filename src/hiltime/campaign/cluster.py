@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -87,6 +88,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                 have = len(client.scheduler_info().get("workers", {}))
                 raise ClusterError(f"{scheduler}: {have} worker(s) connected to the scheduler, waited "
                                    f"{CONNECT_TIMEOUT_S:g} s for {workers or 1} (start them with `dask worker {scheduler}`)") from None
+            check_hiltime_on_workers(client, scheduler)
         yield client
     finally:
         if client is not None:
@@ -99,6 +101,29 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                 cluster.close(timeout=20)
             except Exception:  # noqa: BLE001
                 pass
+
+
+def _hiltime_version() -> str:
+    import hiltime
+
+    return str(hiltime.__version__)
+
+
+def check_hiltime_on_workers(client: Any, scheduler: str) -> None:
+    """Every worker must import hiltime; another version than ours is worth a warning."""
+    from .. import __version__
+    from ..errors import HiltimeWarning
+
+    try:
+        versions = client.run(_hiltime_version)
+    except ImportError as exc:
+        raise ClusterError(f"{scheduler}: a worker cannot import hiltime ({_one_line(exc)}): install it on every "
+                           "worker machine, in the same version") from None
+    other = {w: v for w, v in versions.items() if v != __version__}
+    if other:
+        w, v = next(iter(other.items()))
+        warnings.warn(f"{scheduler}: {len(other)} worker(s) run hiltime {v} (e.g. {w}), this is {__version__}: "
+                      "results may differ from a local run", HiltimeWarning, stacklevel=2)
 
 
 @contextmanager

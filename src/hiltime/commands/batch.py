@@ -30,7 +30,10 @@ Without --scheduler a local cluster of --workers processes is started and stoppe
 by the command; with --scheduler tcp://host:8786 an existing cluster is used (the
 run directories must be readable by its workers under the same paths).  A broken run
 is a row with status 'error' and the campaign goes on.  Giving the same command again
-skips the runs already done (resume after Ctrl-C or a lost cluster) unless --force.
+skips the runs already done (resume after Ctrl-C or a lost cluster) unless --force;
+failed runs are tried again.  Each run's summary is that of `hiltime analyze DIR --json
+--no-validate` (without the quadcopter's control prediction; the model side is --diagnose);
+a run's warnings are in its row, in C/campaign.json and on stderr.
 """
 
 
