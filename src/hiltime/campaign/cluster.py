@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import os
-import signal
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -69,9 +68,9 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     try:
         if scheduler is None:
             try:
-                with _workers_ignore_sigint():
-                    cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                                           processes=True, dashboard_address=":0", silence_logs=logging.ERROR)
+                cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                                       processes=True, dashboard_address=":0", silence_logs=logging.ERROR,
+                                       preload=["hiltime.campaign._worker_init"])  # workers ignore Ctrl-C
             except (OSError, RuntimeError) as exc:
                 raise ClusterError(f"cannot start a local Dask cluster: {_one_line(exc)}") from None
             client = Client(cluster)
@@ -124,22 +123,6 @@ def check_hiltime_on_workers(client: Any, scheduler: str) -> None:
         w, v = next(iter(other.items()))
         warnings.warn(f"{scheduler}: {len(other)} worker(s) run hiltime {v} (e.g. {w}), this is {__version__}: "
                       "results may differ from a local run", HiltimeWarning, stacklevel=2)
-
-
-@contextmanager
-def _workers_ignore_sigint() -> Iterator[None]:
-    """Start the local workers with SIGINT ignored (inherited across their exec): Ctrl-C in a
-    terminal reaches the whole process group, and only this process should act on it, by
-    stopping the cluster; otherwise every worker prints a KeyboardInterrupt traceback."""
-    try:
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:  # not the main thread: leave signals alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
 
 
 def _one_line(exc: BaseException) -> str:
