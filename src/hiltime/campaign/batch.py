@@ -34,7 +34,7 @@ from .. import __version__
 from ..analysis import CAPTURE_NAMES
 from ..errors import OutputError, ParameterError
 from ._files import check_target, write_atomic, write_text_atomic
-from .runs import COLUMNS, COUNTS, DIAGNOSE_COLUMNS, RunResult, process_run
+from .runs import COLUMNS, COUNTS, DIAGNOSE_COLUMNS, RunResult, empty_row, process_run
 
 MARKER = "campaign.json"
 #: A run is given this many extra tries when the task itself fails (not counting worker losses,
@@ -280,12 +280,11 @@ def run_batch(
             if client is not None:
                 _run_tasks(client, todo, diagnose, seed, c, force, results, progress, total)
             else:
-                local_n = min(workers, len(todo)) if workers else None
-                if scheduler is None:
-                    from .cluster import default_workers
+                from .cluster import default_workers
 
-                    local_n = min(workers or default_workers(), len(todo))
-                with dask_client(scheduler, workers if scheduler else local_n) as cl:
+                # a local cluster: no more workers than runs; an existing one: wait for --workers
+                size = workers if scheduler else min(workers or default_workers(), len(todo))
+                with dask_client(scheduler, size) as cl:
                     _run_tasks(cl, todo, diagnose, seed, c, force, results, progress, total)
         except KeyboardInterrupt:
             interrupted = True
@@ -319,12 +318,10 @@ def _run_tasks(client: Any, todo: list[tuple[str, str]], diagnose: bool, seed: i
             try:
                 r = fut.result()
             except Exception as exc:  # noqa: BLE001 - the task itself failed on every try (e.g. workers killed)
-                r = RunResult(name=n, path=p, status="error", error=f"task failed on the cluster: {type(exc).__name__}: "
-                              + " ".join(str(exc).split()), row={}, diagnose=diagnose, seed=seed)
-                from .runs import _empty_row
-
-                r.row = _empty_row(n, p, diagnose)
-                r.row.update(status="error", error=r.error)
+                error = f"task failed on the cluster: {type(exc).__name__}: " + " ".join(str(exc).split())
+                row = empty_row(n, p, diagnose)
+                row.update(status="error", error=error)
+                r = RunResult(name=n, path=p, status="error", error=error, row=row, diagnose=diagnose, seed=seed)
             fut.release()
             results[n] = r
             write_run(c, r, force=True)

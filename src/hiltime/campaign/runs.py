@@ -93,7 +93,7 @@ class RunResult:
                    quantiles=dict(doc.get("quantiles") or {}), elapsed_s=float(doc.get("elapsed_s", 0.0)))
 
 
-def _empty_row(name: str, path: str, diagnose: bool) -> dict[str, Any]:
+def empty_row(name: str, path: str, diagnose: bool) -> dict[str, Any]:
     row: dict[str, Any] = dict.fromkeys(COLUMNS)
     row.update(run=name, path=path, status="ok", error="", warnings=[])
     if diagnose:
@@ -165,7 +165,7 @@ def process_run(path: str | Path, name: str | None = None, diagnose: bool = Fals
 
     p = Path(path)
     name = name or p.name
-    row = _empty_row(name, str(p), diagnose)
+    row = empty_row(name, str(p), diagnose)
     summary: dict[str, Any] | None = None
     ledger: dict[str, Any] | None = None
     status, error = "ok", ""
