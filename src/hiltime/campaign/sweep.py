@@ -38,6 +38,8 @@ MAX_TASKS = 100_000
 #: Rounds per simulation: at least (statistics need some) and at most (a worker's memory).
 MIN_ROUNDS, MAX_ROUNDS = 10, 5_000_000
 MAX_REPLICATIONS = 10_000
+#: Controller ticks one simulation may need (a controller much faster than the plant ticks many times a round).
+MAX_TICKS = 20_000_000
 
 #: Metrics of a row (seconds, or per 1,000 rounds).
 METRICS = ("T_r_median_s", "T_r_p99_s", "D_q1_mean_s", "D_q2_mean_s", "ctrl_dropped_per_1000",
@@ -281,6 +283,28 @@ def check_sweep(axes: Sequence[Axis], replications: int, rounds: int) -> None:
 Progress = Callable[[int, int, int], Any]
 
 
+def _describe(axes: Sequence[Axis], point: dict[str, Any]) -> str:
+    return ", ".join(f"{a.name}={a.texts[a.values.index(point[a.name])]}" for a in axes)
+
+
+def grid_configs(base: ModelConfig, axes: Sequence[Axis], rounds: int) -> tuple[list[dict[str, Any]], list[ModelConfig]]:
+    """Every grid point and its model, each checked (raises :class:`ParameterError` naming the point)."""
+    points = grid_points(axes)
+    configs = []
+    for i, pt in enumerate(points):
+        try:
+            cfg = apply_point(base, pt)
+        except ParameterError as exc:
+            raise ParameterError(f"--grid: point {i} ({_describe(axes, pt)}): {exc}") from None
+        # a worker's memory follows the ticks simulated, not only the rounds
+        ticks = rounds * cfg.plant_period_ns / cfg.controller_period_ns * (1 + max(cfg.clock.drift_ppm, 0.0) / 1e6)
+        if ticks > MAX_TICKS:
+            raise ParameterError(f"--grid: point {i} ({_describe(axes, pt)}): the controller would tick {ticks:,.0f} times "
+                                 f"in {rounds:,} plant rounds, more than {MAX_TICKS:,}; use fewer --rounds or closer sample times")
+        configs.append(cfg)
+    return points, configs
+
+
 def run_sweep(
     base: ModelConfig,
     axes: Sequence[Axis],
@@ -320,14 +344,7 @@ def run_sweep(
     check_workers(workers)
     check_sweep(axes, replications, rounds)
     heat = choose_heat_axes(axes, heat_axes)
-    points = grid_points(axes)
-    configs = []
-    for i, pt in enumerate(points):  # every point's model checked before the cluster starts
-        try:
-            configs.append(apply_point(base, pt))
-        except ParameterError as exc:
-            desc = ", ".join(f"{k}={v}" for k, v in pt.items())
-            raise ParameterError(f"--grid: point {i} ({desc}): {exc}") from None
+    points, configs = grid_configs(base, axes, rounds)
     tasks = [(i, r) for i in range(len(points)) for r in range(replications)]
     rows: dict[tuple[int, int], dict[str, Any]] = {}
     interrupted = False

@@ -66,7 +66,14 @@ def base_config(rig: str | None, model: str | None) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..campaign.sweep import check_sweep, choose_heat_axes, parse_grid, run_sweep, write_sweep
+    from ..campaign.sweep import (
+        check_sweep,
+        choose_heat_axes,
+        grid_configs,
+        parse_grid,
+        run_sweep,
+        write_sweep,
+    )
     from ..outdir import prepare_output_dir
     from .batch import progress_bar
 
@@ -75,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     wanted = args.axes.split(",") if args.axes else None
     choose_heat_axes(axes, wanted)  # refuse a wrong --axes before the work
     cfg = base_config(args.rig, args.model)
+    grid_configs(cfg, axes, args.rounds)  # every point's model checked before anything is written
     names = ("sweep.parquet", "sweep.json", "sweep.html", "sweep.pdf")
     out = prepare_output_dir(args.out, names, args.force)
     from ..campaign._files import check_target
