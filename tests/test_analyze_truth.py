@@ -83,17 +83,12 @@ def test_every_packet_is_accounted_for(pairs: dict[str, Path], case: str) -> Non
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_counts_match_the_truth(pairs: dict[str, Path], case: str) -> None:
-    t, truth = _truth(pairs[case])
+    """Each count exactly, its README definition (capture windows, "before the last ...")
+    applied to the truth's per-packet tables."""
+    from test_layouts import Truth
+
     s = _analyze(pairs[case]).summary()
-    c = s["counts"]
-    tc = truth["counts"]
-    body = t.iloc[: len(t) - END_MARGIN]
-    assert c["wire_loss_fwd"] == int(body.fwd_lost.sum())
-    assert c["controller_buffer_drops"] == int(body.ctrl_dropped.sum())
-    assert c["controller_empty_reads"] == tc["ctrl_empty"]
-    assert c["plant_empty_reads"] == tc["plant_empty"]
-    assert abs(c["plant_buffer_drops"] - tc["plant_dropped"]) <= 2  # the last ones may still be queued
-    assert abs(c["wire_loss_rev"] - tc["rev_lost"]) <= 1
+    assert s["counts"] == Truth(pairs[case]).counts()
 
 
 @pytest.mark.parametrize("case", list(CASES))

@@ -89,6 +89,7 @@ class Truth:
         tc = np.asarray(read_capture(d / "controller.pcap").ts_ns) - self.epoch
         lo, hi = clock.to_true(np.array([tc.min(), tc.max()], dtype=np.int64))
         self.ctrl_cov = (int(lo), int(hi))
+        self.ts = int(self.doc["model"]["plant_period_ns"])
 
     def counts(self) -> dict[str, int]:
         r, c = self.r, self.c
@@ -99,9 +100,9 @@ class Truth:
         last_applied = int(applied.max())
         return {
             # plant packets sent while the controller captured (up to 2 periods before its end), never there
-            "wire_loss_fwd": int((r.fwd_lost & (po >= self.ctrl_cov[0]) & (po <= self.ctrl_cov[1] - 2 * TS)).sum()),
+            "wire_loss_fwd": int((r.fwd_lost & (po >= self.ctrl_cov[0]) & (po <= self.ctrl_cov[1] - 2 * self.ts)).sum()),
             # every reply (stale ones too) sent while the plant captured (up to 4 periods before its end), never there
-            "wire_loss_rev": int((c.rev_lost & (send >= self.plant_cov[0]) & (send <= self.plant_cov[1] - 4 * TS)).sum()),
+            "wire_loss_rev": int((c.rev_lost & (send >= self.plant_cov[0]) & (send <= self.plant_cov[1] - 4 * self.ts)).sum()),
             # rounds that reached the controller and no reply carries, before the last round a reply carries
             "controller_buffer_drops": int((r.ctrl_dropped & (r["round"] < last_used)).sum()),
             # replies that reached the plant and were never applied, before the last reply applied
@@ -293,3 +294,22 @@ def test_match_by_round_counts_every_loss(chain: list[tuple[int, bool, int]]) ->
     assert np.unique(p).size == p.size
     assert len(send_round) - p.size == lost
     assert (a(arr_t)[p >= 0] >= a(send_t)[p]).all() if p.size else True
+
+
+@pytest.mark.parametrize("layout", ["round", "round+consumed"])
+def test_plant_capture_alone(dirs: dict[str, Path], analyses: dict[str, object], layout: str) -> None:
+    """One capture, the plant's: with 'consumed' the round trip is still measured, round by
+    round the same as with both captures; nothing is claimed that needs the other one."""
+    d = dirs[layout]
+    a = analyze(d / "plant.pcap", None, d / "rig.toml")
+    s = a.summary()
+    both = analyses[layout].to_pandas()  # type: ignore[attr-defined]
+    df = a.to_pandas()
+    known = both["dt_P"].notna()  # where the first reply was lost, the plant sees only a later one
+    assert df["dt_P"][known].equals(both["dt_P"][known]) and known.sum() > 0.8 * ROUNDS
+    if "consumed" in layout:
+        assert df["T_r"].equals(both["T_r"]) and df["T_r"].notna().sum() > 0.8 * ROUNDS
+    else:
+        assert df["T_r"].isna().all()
+    assert all(v is None for v in s["counts"].values())
+    assert not any("counted from the replies" in n or "matched to a send" in n for n in s["notes"])

@@ -66,9 +66,9 @@ class Layout:
                 out[q] = ROUND_CONSUMED
         return out
 
-    def notes(self) -> list[str]:
-        """The analyzer's notes for this layout (reasons for every unknown, and how
-        seq-less replies are matched)."""
+    def notes(self, matched: bool = True) -> list[str]:
+        """The analyzer's notes for this layout: the reason for every unknown, and (with
+        ``matched``: both captures have replies) how seq-less replies are matched."""
         out: list[str] = []
         unk = self.unknown()
         by_reason: dict[str, list[str]] = {}
@@ -76,7 +76,7 @@ class Layout:
             by_reason.setdefault(why, []).append(q)
         for why, qs in by_reason.items():
             out.append(f"payload layout '{self.name}': {', '.join(qs)} unknown: {why}")
-        if not self.has_seq:
+        if not self.has_seq and matched:
             out.append(f"payload layout '{self.name}': replies carry no 'seq': each arrival is matched to a send "
                        "carrying the same round, in order (per round, the last arrival to the last send before it)")
         return out

@@ -243,7 +243,7 @@ def build_timeline(
     if has_seq is None:
         has_seq = bo.seq is not None or bd.seq is not None
     lay = Layout(has_seq=bool(has_seq), consumed=consumed)
-    notes: list[str] = list(lay.notes())
+    notes: list[str] = list(lay.notes(matched=not bo.empty and not bd.empty))
     have = [d.round[d.round >= 0] for d in (po, pd_) if not d.empty]
     if not have or all(h.size == 0 for h in have):
         raise AnalysisError("no plant-to-controller datagram carries a round counter")
@@ -419,7 +419,7 @@ def build_timeline(
         "controller_empty_reads": int(rep.stale.sum()) if (rev_complete or (bd.seq is not None and ctrl_known)) else None,
         "plant_empty_reads": plant_empty_reads,
     }
-    if not rev_complete and ctrl_known:
+    if not rev_complete and ctrl_known and counts["controller_empty_reads"] is not None:
         notes.append("controller capture missing: controller empty reads counted from the replies that reached the plant")
 
     cols: dict[str, npt.NDArray[Any]] = {
