@@ -27,6 +27,10 @@ def test_control_sil_writes_csv_and_plots(tmp_path: Path, capsys: pytest.Capture
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
     text = capsys.readouterr().out
     assert "unstable at latency 14" in text
+    # every printed quantity has its unit: the rise time of latency 1 in ms, as the CSV has it in s
+    assert "rise time [ms]" in text and "overshoot [%]" in text
+    row = next(line.split() for line in text.splitlines() if line.split()[:1] == ["1"])
+    assert abs(float(row[1]) - 1e3 * float(df.rise_time_s[0])) < 1e-3
 
 
 def test_control_sil_never_overwrites_without_force(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

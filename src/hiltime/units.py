@@ -106,3 +106,39 @@ def format_duration(ns: int | float | np.integer | np.floating, digits: int = 4)
         if a >= scale:
             return f"{v / scale:.{digits}g} {unit}"
     return f"{v:.{digits}g} ns"
+
+
+def format_params(params: object) -> str:
+    """Effect parameters as text with units: ``*_ns`` keys as durations, ``*_ppm`` as ppm.
+
+    Examples
+    --------
+    >>> format_params({"size_ns": 1_000_000, "at_ns": 3e9, "drift_ppm": -40.0, "host": "plant", "prob": 0.01})
+    'size=1 ms, at=3 s, drift=-40 ppm, host=plant, prob=0.01'
+    >>> format_params({"fwd": {"prob": 0.002, "extra_median_ns": 2.3e6}})
+    'fwd: (prob=0.002, extra_median=2.3 ms)'
+    >>> format_params({"steps": [{"time_s": 30.0, "size_ns": -1_000_000}]})
+    'steps: (time=30 s, size=-1 ms)'
+    """
+    if isinstance(params, dict):
+        parts = []
+        for k, v in params.items():
+            key = str(k)
+            if isinstance(v, dict | list | tuple):
+                parts.append(f"{key}: ({format_params(v)})")
+            elif key.endswith("_ns") and isinstance(v, int | float) and not isinstance(v, bool):
+                parts.append(f"{key[:-3]}={format_duration(v)}")
+            elif key.endswith("_s") and isinstance(v, int | float) and not isinstance(v, bool):
+                parts.append(f"{key[:-2]}={format_duration(v * NS_PER_S)}")
+            elif key.endswith("_ppm") and isinstance(v, int | float):
+                parts.append(f"{key[:-4]}={v:.4g} ppm")
+            elif key.endswith("_pct") and isinstance(v, int | float):
+                parts.append(f"{key[:-4]}={v:.4g} %")
+            elif isinstance(v, float):
+                parts.append(f"{key}={v:.4g}")
+            else:
+                parts.append(f"{key}={v}")
+        return ", ".join(parts)
+    if isinstance(params, list | tuple):
+        return "; ".join(format_params(p) if isinstance(p, dict | list | tuple) else str(p) for p in params)
+    return str(params)

@@ -63,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
 
     inp = resolve_inputs(args)
     plant, ctrl, rig, scope = inp.plant, inp.controller, inp.rig, inp.scope
+    if args.validate and (plant is None or ctrl is None):
+        raise ParameterError("--validate: fitting and validating the model needs both captures (plant and controller)")
     scope_kw = analyze_scope_kwargs(args)
     if args.rounds_out and Path(args.rounds_out).suffix not in (".parquet", ".csv"):
         raise ParameterError(f"{args.rounds_out}: --rounds-out must end in .parquet or .csv")

@@ -127,7 +127,10 @@ def run_sil_command(args: argparse.Namespace) -> int:
         plot_latency(curve, tmp["sil_latency.png"])
     print(f"hiltime control sil: {rig.name}, sample time {rig.sample_time_ns / 1e6:g} ms, "
           f"roll pulses of {args.amplitude:g} rad, {duration_ns / NS_PER_S:g} s per latency")
-    print(df[["latency_samples", "rise_time_s", "overshoot_pct", "stable"]].to_string(index=False))
+    table = df[["latency_samples", "rise_time_s", "overshoot_pct", "stable"]].rename(columns={
+        "latency_samples": "latency [samples]", "rise_time_s": "rise time [ms]", "overshoot_pct": "overshoot [%]"})
+    table["rise time [ms]"] = table["rise time [ms]"] * 1e3
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     unstable = df.latency_samples[~df.stable].tolist()
     if unstable:
         print(f"unstable at latency {', '.join(str(n) for n in unstable)} sample(s)")

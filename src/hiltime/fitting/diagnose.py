@@ -32,6 +32,7 @@ import pandas as pd
 
 from ..model import ModelConfig
 from ..outdir import atomic_write_text
+from ..units import format_params
 from .catalog import CATALOG, Candidate, Context, Proposal
 from .fit import Basics, base_model, estimate_basics, evaluate, with_phase
 from .gap import Gap, where_series_differ
@@ -177,9 +178,9 @@ class Ledger:
             if s.remedy:
                 lines.append(f"  remedy: {s.remedy}")
             lines.append(f"  evidence: {s.evidence}")
-            lines.append(f"  params: {json.dumps(s.params, default=str)}")
+            lines.append(f"  params: {format_params(s.params)}")
             for r in s.refit:
-                lines.append(f"  refit {r['effect']}: {json.dumps(r['from'])} -> {json.dumps(r['to'])}")
+                lines.append(f"  refit {r['effect']}: {format_params(r['from'])} -> {format_params(r['to'])}")
             if s.rejected:
                 lines.append("  rejected: " + "; ".join(f"{r['effect']}{_host(r)} (gap {r['gap']:.3f})"
                                                         for r in s.rejected[:4]))
