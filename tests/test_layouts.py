@@ -313,3 +313,29 @@ def test_plant_capture_alone(dirs: dict[str, Path], analyses: dict[str, object],
         assert df["T_r"].isna().all()
     assert all(v is None for v in s["counts"].values())
     assert not any("counted from the replies" in n or "matched to a send" in n for n in s["notes"])
+
+
+@pytest.mark.parametrize("run", ["rig-echo-impaired", "rig-quadcopter"])
+def test_real_rig_runs_read_as_every_layout(tmp_path: Path, run: str) -> None:
+    """Real captures (the impaired link: spikes, a clock step; the quadcopter: stalls),
+    read once with their full profile and once with a profile that omits seq and consumed:
+    matching replies by round and order gives what joining them by seq gives, round by
+    round and count by count."""
+    import re
+
+    d = Path(__file__).resolve().parents[1] / "captures" / run
+    rig = tmp_path / "round-only.toml"
+    rig.write_text(re.sub(r"(?m)^(seq|consumed) = .*\n", "", (d / "rig.toml").read_text()))
+    full = analyze(d / "plant.pcap", d / "controller.pcap", d / "rig.toml")
+    bare = analyze(d / "plant.pcap", d / "controller.pcap", rig)
+    assert bare.timeline.layout.name == "round" and full.timeline.layout.name == "round+seq+consumed"
+    a, b = full.to_pandas(), bare.to_pandas()
+    for name in ("t_BO", "t_BD", "dt_P", "dt_B_corr", "d_rev", "T_d", "D_q1"):
+        assert b[name].equals(a[name]), name
+    sa, sb = full.summary(), bare.summary()
+    for name, value in sb["counts"].items():
+        assert value == (None if name in sb["layout"]["unknown"] else sa["counts"][name]), name
+    assert sb["warnings"] == sa["warnings"]
+    seq, _ = reply_ticks(bare.timeline)
+    rep = full.timeline.replies
+    assert np.array_equal(np.sort(seq[seq >= 0]), np.sort(rep.seq[rep.t_BO >= 0]) - rep.seq[rep.t_BO >= 0].min())

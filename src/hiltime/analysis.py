@@ -565,4 +565,7 @@ def report_data(a: Analysis, title: str | None = None) -> Any:
         clock=clock,
         exec_ns=a.exec_ns,
         notes=[f"warning: {w}" for w in a.warnings] + list(a.notes) + list(a.timeline.notes),
+        # what the payload layout cannot determine, and why (the sections say so instead of a plot)
+        reasons={q: f"{q} is not measurable with payload layout '{a.timeline.layout.name}': {why}"
+                 for q, why in a.timeline.layout.unknown().items()},
     )
