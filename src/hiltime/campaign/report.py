@@ -40,6 +40,7 @@ th { background: #f0f4f8; }
 table.sortable th { cursor: pointer; user-select: none; }
 table.sortable th.asc::after { content: " \\25B2"; } table.sortable th.desc::after { content: " \\25BC"; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
+div.wide { overflow-x: auto; }
 tr.error td { background: #fdecea; }
 figure { margin: 0.5em 0 1em; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 p.na { background: #fff8e1; border-left: 4px solid #f0b400; padding: 0.5em 0.8em; }
@@ -105,17 +106,22 @@ def _cell(v: Any, digits: int = 4) -> tuple[str, str]:
 
 
 def _sortable(df: pd.DataFrame, columns: Sequence[tuple[str, str]], row_class: Any = None) -> str:
+    """A table that sorts on a click; a column labelled ``(ms)`` shows its seconds in ms."""
     head = "".join(f"<th>{escape(label)}</th>" for _, label in columns)
     body = []
     for _, r in df.iterrows():
         cls = row_class(r) if row_class else ""
         cells = []
-        for c, _ in columns:
-            text, key = _cell(r[c])
+        for c, label in columns:
+            v = r[c]
+            if label.endswith("(ms)") and v is not None and v is not pd.NA:
+                v = float(v) * 1e3
+            text, key = _cell(v)
             num = ' class="num"' if key and key.lstrip("-").replace(".", "", 1).replace("e-", "").replace("e+", "").isdigit() else ""
             cells.append(f'<td{num} data-v="{escape(key)}">{escape(text)}</td>')
         body.append(f'<tr{f" class={chr(34)}{cls}{chr(34)}" if cls else ""}>' + "".join(cells) + "</tr>")
-    return f'<table class="sortable"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+    return (f'<div class="wide"><table class="sortable"><thead><tr>{head}</tr></thead>'
+            f'<tbody>{"".join(body)}</tbody></table></div>')
 
 
 def _document(title: str, intro: str, sections: list[tuple[str, str]]) -> str:
@@ -256,10 +262,10 @@ def fig_effects(camp: Campaign) -> Any | None:
 
 
 _RUN_COLUMNS = [("run", "run"), ("status", "status"), ("rounds", "rounds"), ("drift_ppm", "drift (ppm)"),
-                ("offset_s", "offset (s)"), ("delivery_median_s", "T_d median (s)"), ("delivery_p99_s", "T_d p99 (s)"),
-                ("roundtrip_median_s", "T_r median (s)"), ("roundtrip_p99_s", "T_r p99 (s)"),
-                ("queue_controller_median_s", "D_q1 median (s)"), ("queue_plant_median_s", "D_q2 median (s)"),
-                ("exec_median_s", "T_e median (s)"), ("wire_loss_fwd", "lost fwd"), ("wire_loss_rev", "lost rev"),
+                ("offset_s", "offset (s)"), ("delivery_median_s", "T_d median (ms)"), ("delivery_p99_s", "T_d p99 (ms)"),
+                ("roundtrip_median_s", "T_r median (ms)"), ("roundtrip_p99_s", "T_r p99 (ms)"),
+                ("queue_controller_median_s", "D_q1 median (ms)"), ("queue_plant_median_s", "D_q2 median (ms)"),
+                ("exec_median_s", "T_e median (ms)"), ("wire_loss_fwd", "lost fwd"), ("wire_loss_rev", "lost rev"),
                 ("controller_buffer_drops", "ctrl drops"), ("plant_buffer_drops", "plant drops"),
                 ("controller_empty_reads", "ctrl empty"), ("plant_empty_reads", "plant empty")]
 
@@ -426,8 +432,8 @@ def write_sweep_reports(sw: Sweep, html: Path, pdf: Path, force: bool = False) -
              + "</p>")
     cols = [("point", "point"), ("replication", "replication"), ("seed", "seed"),
             *((a.column, a.column) for a in sw.axes),
-            ("T_r_median_s", "T_r median (s)"), ("T_r_p99_s", "T_r p99 (s)"), ("D_q1_mean_s", "D_q1 mean (s)"),
-            ("D_q2_mean_s", "D_q2 mean (s)"), ("ctrl_dropped_per_1000", "ctrl drops/1000"),
+            ("T_r_median_s", "T_r median (ms)"), ("T_r_p99_s", "T_r p99 (ms)"), ("D_q1_mean_s", "D_q1 mean (ms)"),
+            ("D_q2_mean_s", "D_q2 mean (ms)"), ("ctrl_dropped_per_1000", "ctrl drops/1000"),
             ("plant_dropped_per_1000", "plant drops/1000"), ("ctrl_empty_per_1000", "ctrl empty/1000"),
             ("plant_empty_per_1000", "plant empty/1000"), ("status", "status"), ("error", "error")]
     sections = [(t, _fig_html(f, t, "")) for t, f in figs]
