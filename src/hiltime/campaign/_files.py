@@ -1,30 +1,29 @@
-"""Atomic output files for campaigns: a temp file beside the target, then ``os.replace``.
+"""Campaign outputs, written through :mod:`hiltime.outdir`'s atomic writer.
 
-A reader of ``C/runs.parquet`` (or an interrupted campaign) never sees half a file, and
-an output path that is a symbolic link is refused unless ``force`` (and then the link
-itself is replaced, never the file it points to).
+A campaign directory is rewritten on purpose (a rerun resumes it and refreshes
+``runs.parquet`` and the reports), so an existing regular file there is replaced; a
+symbolic link is refused unless ``force`` (and then the link itself is replaced, never
+the file it points to), as is anything that is not a regular file.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from ..errors import OutputError
+from ..outdir import atomic_path, check_output_path
 
 
 def check_target(path: Path, force: bool) -> None:
-    """Refuse a target that is a symlink or a directory (a symlink only without ``force``)."""
+    """Refuse a target that is a symlink (without ``force``), a directory, device or FIFO."""
     if path.is_symlink() and not force:
-        raise OutputError(f"{path}: is a symbolic link; refusing to write through it (use --force to replace the link)")
-    if path.is_dir() and not path.is_symlink():
-        raise OutputError(f"{path}: is a directory")
+        check_output_path(path, force=False)  # raises the shared one-line message
+    if path.exists() or path.is_symlink():
+        check_output_path(path, force=True)  # a directory, device or FIFO: always refused
 
 
 def write_atomic(path: str | Path, write: Callable[[Path], object], force: bool = False) -> Path:
-    """Call ``write(tmp)`` on a temp file in ``path``'s directory, then move it onto ``path``.
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then move it onto ``path``.
 
     Examples
     --------
@@ -35,16 +34,8 @@ def write_atomic(path: str | Path, write: Callable[[Path], object], force: bool 
     """
     p = Path(path)
     check_target(p, force)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+    with atomic_path(p, force=True) as tmp:
         write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return p
 
 

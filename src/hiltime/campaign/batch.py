@@ -33,6 +33,7 @@ import pandas as pd
 from .. import __version__
 from ..analysis import CAPTURE_NAMES
 from ..errors import OutputError, ParameterError
+from ..outdir import remove_stale_temps
 from ._files import check_target, write_atomic, write_text_atomic
 from .runs import COLUMNS, COUNTS, DIAGNOSE_COLUMNS, RunResult, empty_row, process_run
 
@@ -180,6 +181,8 @@ def prepare_campaign_dir(out: str | Path, force: bool) -> Path:
         raise OutputError(f"{c}: cannot create directory: {exc.strerror or exc}") from None
     if (c / "runs").is_symlink() and not force:
         raise OutputError(f"{c / 'runs'}: is a symbolic link; refusing to write through it (use --force)")
+    for d in (c, c / "runs"):  # what a campaign killed with SIGKILL left half-written
+        remove_stale_temps(d)
     return c
 
 

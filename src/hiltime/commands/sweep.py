@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
 HELP = """\
@@ -84,11 +83,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = base_config(args.rig, args.model)
     grid_configs(cfg, axes, args.rounds)  # every point's model checked before anything is written
     names = ("sweep.parquet", "sweep.json", "sweep.html", "sweep.pdf")
-    out = prepare_output_dir(args.out, names, args.force)
-    from ..campaign._files import check_target
-
-    for n in names:
-        check_target(Path(out) / n, args.force)
+    out = prepare_output_dir(args.out, names, args.force)  # also refuses symlinks (without --force)
     state: dict[str, Any] = {"bar": None}
 
     def progress(done: int, total: int, failed: int) -> None:
