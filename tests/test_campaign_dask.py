@@ -359,3 +359,18 @@ def test_sweep_of_a_model_file_over_one_axis(cluster: Cluster, tmp_path: Path) -
     assert slow["ctrl_dropped_per_1000"].mean() > 2 * fast["ctrl_dropped_per_1000"].mean()
     assert fast["ctrl_empty_per_1000"].mean() > 2 * slow["ctrl_empty_per_1000"].mean()
     assert (out / "sweep.html").stat().st_size > 10_000 and (out / "sweep.pdf").exists()
+
+
+def test_force_replaces_a_symlinked_output_never_its_target(cluster: Cluster, tmp_path: Path) -> None:
+    c = tmp_path / "c"
+    c.mkdir()
+    (c / "campaign.json").write_text("{}")
+    target = tmp_path / "precious.parquet"
+    target.write_bytes(b"keep me")
+    (c / "runs.parquet").symlink_to(target)
+    run = str(CAPTURES / "rig-echo-fast")
+    assert main(["batch", run, "--out", str(c), "--scheduler", cluster.address, "--quiet"]) == 2
+    assert main(["batch", run, "--out", str(c), "--scheduler", cluster.address, "--quiet", "--force"]) == 0
+    assert target.read_bytes() == b"keep me" and not (c / "runs.parquet").is_symlink()
+    assert list(_frame(c)["status"]) == ["ok"]
+    assert not [p for p in c.rglob(".hiltime-*")]  # no temporary file left
