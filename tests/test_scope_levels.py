@@ -223,3 +223,18 @@ def test_scope_rows_out_of_time_order_are_named_in_the_summary(analog_pair: tupl
     s = json.loads(js.read_text())
     assert any("rows out of time order" in w and "sorted by time" in w for w in s["warnings"])
     assert abs(s["exec_s"]["median"] * 1e9 - truth) <= 2 * interval
+
+
+@settings(max_examples=30, deadline=None)
+@given(low=st.floats(-0.5, 0.5), swing=st.floats(1.0, 5.0), noise=st.floats(0.0, 0.03), duty=st.floats(0.005, 0.5),
+       interval=st.sampled_from([500, 1000, 2000, 4000]), ring=st.floats(0.0, 0.3), glitches=st.integers(0, 6),
+       seed=st.integers(0, 10**6))
+def test_any_pulse_train_with_no_threshold(low: float, swing: float, noise: float, duty: float, interval: int, ring: float,
+                                           glitches: int, seed: int) -> None:
+    """End to end, whatever the offset, swing, noise, duty cycle, rate, ringing and glitches: every pulse, within 2 samples."""
+    width = int(PERIOD * duty)
+    s, e, t, v = gpio(interval, width, count=8, seed=seed, low=low, high=low + swing, noise_v=noise * swing, ring=ring,
+                      glitches=glitches, quantum_v=swing / 200)
+    p = extract_pulses(ScopeTrace("h.csv", "rigol", ["CH1"], analog={"CH1": (t, v)}, sample_interval_ns=interval))
+    assert len(p) == s.size
+    assert np.abs(p.width_ns - (e - s)).max() <= 2 * interval

@@ -69,7 +69,8 @@ def analog_gpio(
     ring_period_ns, ring_tau_ns
         Ringing period and decay time (default: 3 and 2 sample intervals).
     glitches
-        Number of one- or two-sample spikes to the other level, placed away from the edges.
+        Number of one- or two-sample spikes to the other level, placed away from the edges and
+        from each other (at most that many: spikes closer than 8 samples are dropped).
     quantum_v
         ADC step; samples are rounded to it (default: none).
     seed
@@ -116,7 +117,10 @@ def analog_gpio(
             far = nearest > 2 * guard
         cand = np.flatnonzero(far[:-1] & far[1:])
         if cand.size:
-            at = rng.choice(cand, size=min(glitches, cand.size), replace=False)
+            at = np.sort(rng.choice(cand, size=min(glitches, cand.size), replace=False))
+            if at.size > 1:  # glitches apart from each other too: two side by side would be a pulse
+                apart = np.concatenate(([True], np.diff(at) > 8))
+                at = at[apart]
             wide = rng.random(at.size) < 0.5
             for idx, w in zip(at.tolist(), wide.tolist(), strict=True):
                 lv = high if k[idx] % 2 == 0 else low

@@ -4,11 +4,12 @@ A scope export of a GPIO pin is a two-level signal seen through noise, a finite
 rise time and ringing.  Its amplitude histogram has two modes, one per level,
 whatever the duty cycle (a 27 µs step every 5 ms is high for 0.5 % of the
 samples, so percentiles of the whole trace both land on the low level).  The
-levels are found by splitting the samples in two (Otsu's split of the
-histogram, then moving the split to the midpoint of the two classes' medians
-until it stays put) and are accepted only when they are *clear*: each class
+levels are found by splitting the samples in two (from several starting
+splits on the histogram, Otsu's among them, the split is moved to the midpoint
+of the two classes' medians until it stays put; the one that separates the
+levels by the most noise deviations wins) and are accepted only when they are *clear*: each class
 holds samples, the levels are apart by many times the noise (estimated from
-each class's median absolute deviation) and few samples sit in between.  A
+the median absolute deviation from each sample's level) and few samples sit in between.  A
 sine, a triangle, noise alone or a flat line has no two clear levels and is
 refused rather than turned into pulses.
 
@@ -53,7 +54,8 @@ class Levels:
     low, high : float
         Median of the samples below and above the split.
     noise : float
-        Standard deviation of the samples about their level (the larger of the two, robust).
+        Standard deviation of the samples about their level (robust: 1.4826 x the median absolute
+        deviation, pooled over both levels).
     middle_fraction : float
         Fraction of samples in the middle half between the levels (edges, ringing).
     counts : tuple of int
@@ -92,22 +94,67 @@ class Levels:
         return None
 
 
-def _otsu(v: F64) -> float:
-    lo, hi = (float(x) for x in np.percentile(v, [0.01, 99.99]))
-    if not hi > lo:
-        lo, hi = float(v.min()), float(v.max())
+_BINS = 4096
+
+
+def _wmedian(c: F64, h: F64) -> float:
+    """Median of a histogram (bin centres ``c``, counts ``h``)."""
+    cum = np.cumsum(h)
+    return float(c[min(int(np.searchsorted(cum, cum[-1] / 2)), c.size - 1)])
+
+
+def _settle(c: F64, h: F64, split: float) -> tuple[float, float]:
+    """From ``split``, move to the midpoint of the two classes' medians until it stays; (split, score).
+
+    The score is the levels' distance in noise deviations (pooled), the figure a clear pair maximises.
+    """
+    for _ in range(30):
+        low = c < split
+        if not (h[low].any() and h[~low].any()):
+            return split, 0.0
+        new = (_wmedian(c[low], h[low]) + _wmedian(c[~low], h[~low])) / 2
+        if new == split:
+            break
+        split = new
+    low = c < split
+    if not (h[low].any() and h[~low].any()):
+        return split, 0.0
+    lo, hi = _wmedian(c[low], h[low]), _wmedian(c[~low], h[~low])
+    dev = np.where(low, np.abs(c - lo), np.abs(c - hi))
+    order = np.argsort(dev)
+    noise = _MAD_TO_SIGMA * _wmedian(dev[order], h[order])
+    bin_w = float(c[1] - c[0]) if c.size > 1 else 0.0
+    return split, (hi - lo) / max(noise, bin_w / 2, 1e-300)
+
+
+def _best_split(x: F64) -> float:
+    """A split between the two levels, found on the amplitude histogram from several starts.
+
+    Otsu's split alone fails when one level holds a small share of the samples under noise (a
+    27 µs step every 5 ms: 0.5 %); the midpoints between the median and the far quantiles on
+    either side start right for such a trace.  The start whose settled split separates the
+    levels by the most noise deviations wins.
+    """
+    lo, hi = float(x.min()), float(x.max())
     if not hi > lo:
         return lo
-    hist, edges = np.histogram(np.clip(v, lo, hi), bins=1024, range=(lo, hi))
+    h, edges = np.histogram(x, bins=_BINS, range=(lo, hi))
+    h = h.astype(np.float64)
     c = (edges[:-1] + edges[1:]) / 2
-    w0 = np.cumsum(hist, dtype=np.float64)
-    s0 = np.cumsum(hist * c)
-    n, s = w0[-1], s0[-1]
+    w0 = np.cumsum(h)
+    s0 = np.cumsum(h * c)
+    n, tot = w0[-1], s0[-1]
     w1 = n - w0
     with np.errstate(divide="ignore", invalid="ignore"):
-        between = w0 * w1 * (s0 / w0 - (s - s0) / w1) ** 2
+        between = w0 * w1 * (s0 / w0 - (tot - s0) / w1) ** 2
     between[~np.isfinite(between)] = -1.0
-    return float(edges[int(np.argmax(between)) + 1])
+    starts = [float(edges[int(np.argmax(between)) + 1])]  # Otsu
+    med = _wmedian(c, h)
+    for q in (1e-5, 1e-4, 1e-3, 1e-2, 0.1, 0.9, 0.99, 0.999, 0.9999, 0.99999):
+        k = min(int(np.searchsorted(w0, q * n)), c.size - 1)
+        starts.append((med + float(c[k])) / 2)
+    best = max((_settle(c, h, st) for st in starts), key=lambda r: r[1])
+    return best[0]
 
 
 def _sigma(x: F64, m: float) -> float:
@@ -120,23 +167,24 @@ def measure_levels(v: npt.ArrayLike) -> Levels | None:
     x = x[np.isfinite(x)]
     if x.size < 4:
         return None
-    split = _otsu(x)
-    lo = hi = split
-    for _ in range(20):  # midpoint of the class medians: robust to a small class and its noise
-        a, b = x[x < split], x[x >= split]
-        if a.size == 0 or b.size == 0:
+    split = _best_split(x)
+    for _ in range(5):  # the same settling on the samples themselves (the histogram's bins are coarse)
+        low = x < split
+        if low.all() or not low.any():
             break
-        lo, hi = float(np.median(a)), float(np.median(b))
-        new = (lo + hi) / 2
+        new = (float(np.median(x[low])) + float(np.median(x[~low]))) / 2
         if new == split:
             break
         split = new
-    a, b = x[x < split], x[x >= split]
+    low = x < split
+    a, b = x[low], x[~low]
     if a.size == 0 or b.size == 0:
         m = float(np.median(x))
         return Levels(m, m, _sigma(x, m), 0.0, (int(a.size), int(b.size)))
     lo, hi = float(np.median(a)), float(np.median(b))
-    noise = max(_sigma(a, lo), _sigma(b, hi))
+    # Pooled over both classes: a short level's few samples (ringing after each edge) must not
+    # pass for noise, and a long one's many samples give the noise of the line itself.
+    noise = float(_MAD_TO_SIGMA * np.median(np.where(low, np.abs(x - lo), np.abs(x - hi))))
     q = (hi - lo) / 4
     middle = float(np.count_nonzero((x > lo + q) & (x < hi - q))) / x.size
     return Levels(lo, hi, noise, middle, (int(a.size), int(b.size)))
