@@ -5,8 +5,8 @@ The pair: ``hiltime simulate rigs/thesis-bbb.toml --model M`` for 12,000 rounds 
 plant at 4.9 ms (packets pile up at the controller) and delivery-time spikes.  Stages
 timed: analyze (reading the captures, clock fit, timeline), fit (``fit_model``: the
 thesis base plus every effect with evidence), diagnose (the ledger from the thesis base),
-validate (replay + stochastic).  Target: fit + diagnose (including the analysis)
-<= 60 s on this machine.
+validate (replay + stochastic).  Target (issue 10): fit + diagnose (including the analysis)
+<= 10 s on this machine.
 
 Peer in the same run: each candidate is judged by simulating the model; the simulation
 runs on the numba queue core (:func:`hiltime.model.run_engine`).  The same simulation on
@@ -33,7 +33,7 @@ from hiltime.fitting.validate import validate
 from hiltime.model import ClockModel, ModelConfig, generate_trace, run_engine, run_oracle
 from hiltime.model.effects import BufferDepth, DeliveryTail
 
-TARGET_S = 60.0
+TARGET_S = 10.0  # issue 10: fit + diagnose of a 60 s pair <= 10 s
 RIG = Path(__file__).resolve().parents[1] / "rigs" / "thesis-bbb.toml"
 
 

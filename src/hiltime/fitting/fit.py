@@ -28,7 +28,7 @@ import numpy.typing as npt
 from ..errors import InputFileError, ParameterError
 from ..model import ClockModel, Distribution, ModelConfig, generate_trace, run_engine
 from ..outdir import atomic_write_text
-from .gap import Gap, compute_gap, count_term, robust_sigma, tail_threshold
+from .gap import Gap, count_term, replicated_gap, robust_sigma, tail_threshold
 from .observe import Measurement, Observables, observe_result
 
 F64 = npt.NDArray[np.float64]
@@ -244,13 +244,27 @@ def simulate_observables(cfg: ModelConfig, n_rounds: int, seed: int, has_scope: 
     return observe_result(res, has_scope=has_scope)
 
 
-def evaluate(cfg: ModelConfig, m: Measurement, seed: int = 1) -> Gap:
-    """The gap between the measurement and one simulation of ``cfg`` (seed ``seed``),
+#: runs of the model the measurement is judged against (seeds ``seed + 500 i``)
+REPLICATIONS = 2
+
+
+def evaluate(cfg: ModelConfig, m: Measurement, seed: int = 1, reps: int = REPLICATIONS) -> Gap:
+    """The gap between the measurement and ``reps`` or more simulations of ``cfg`` (seeds ``seed``,
+    ``seed + 500`` ...), judged against their spread (:func:`hiltime.fitting.gap.replicated_gap`:
+    a history-dependent state that one run has and another lacks is not a missing effect; more
+    runs are drawn while the runs disagree on such a term),
     with the replay terms (:func:`hiltime.fitting.validate.replay`) added."""
     from .validate import replay
 
-    sim = simulate_observables(cfg, m.n_rounds, seed, m.has_scope)
-    gap = compute_gap(m.obs, sim, m.plant_period_ns)
+    reps = max(int(reps), 1)
+    sims = [simulate_observables(cfg, m.n_rounds, seed + 500 * i, m.has_scope) for i in range(reps)]
+    drawn = [reps]
+
+    def more() -> Observables:
+        drawn[0] += 1
+        return simulate_observables(cfg, m.n_rounds, seed + 500 * (drawn[0] - 1), m.has_scope)
+
+    gap = replicated_gap(m.obs, sims, m.plant_period_ns, more=more if reps > 1 else None)
     rep = replay(m, cfg)
     for name, k in rep.mismatch.items():
         gap.terms[f"replay:{name}"] = count_term(k, 0)

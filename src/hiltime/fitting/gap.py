@@ -65,15 +65,25 @@ def ks_statistic(a: npt.ArrayLike, b: npt.ArrayLike) -> float:
     >>> ks_statistic([1, 2, 3], [1, 2, 3]), ks_statistic([1, 2], [5, 6])
     (0.0, 1.0)
     """
-    x = np.sort(np.asarray(a, dtype=np.float64))
-    y = np.sort(np.asarray(b, dtype=np.float64))
-    x, y = x[np.isfinite(x)], y[np.isfinite(y)]
+    return ks_sorted(_sorted_finite(np.asarray(a, dtype=np.float64)), _sorted_finite(np.asarray(b, dtype=np.float64)))
+
+
+def _sorted_finite(v: F64) -> F64:
+    return np.sort(v[np.isfinite(v)])
+
+
+def ks_sorted(x: F64, y: F64) -> float:
+    """:func:`ks_statistic` of two sorted arrays of finite values."""
     if x.size == 0 or y.size == 0:
         return 0.0
+    # one merge: the running difference of the two empirical CDFs, read at the last of each run of ties
     z = np.concatenate([x, y])
-    fx = np.searchsorted(x, z, side="right") / x.size
-    fy = np.searchsorted(y, z, side="right") / y.size
-    return float(np.max(np.abs(fx - fy)))
+    o = np.argsort(z, kind="stable")
+    zs = z[o]
+    cx = np.cumsum(o < x.size)  # values of x up to here (exact counts, as searchsorted gives)
+    cy = np.arange(1, z.size + 1) - cx
+    last = np.concatenate([zs[1:] != zs[:-1], [True]])
+    return float(np.max(np.abs(cx[last] / x.size - cy[last] / y.size)))
 
 
 def effective_n(x: F64) -> float:
@@ -188,9 +198,54 @@ class Gap:
         return pd.DataFrame({"term": list(self.terms), "distance": list(self.terms.values())})
 
 
-def _medians(a: F64, b: F64) -> dict[str, float]:
-    """Median (ns) of each side, for the findings in words."""
-    return {"measured_median_ns": float(np.nanmedian(a)), "simulated_median_ns": float(np.nanmedian(b))}
+def _memo(obs: Observables, key: tuple[Any, ...], fn: Any) -> Any:
+    """Per-observables cache of what a side contributes to every comparison (the measurement is
+    compared with many simulations, a simulation with the measurement and with another run)."""
+    cache = obs.__dict__.setdefault("_gap_memo", {})
+    if key not in cache:
+        cache[key] = fn()
+    return cache[key]
+
+
+def _side(obs: Observables, kind: str, name: str, v: F64, serial: bool) -> tuple[F64, float, float]:
+    """(sorted finite values, size for the critical value, median) of one side's quantity."""
+    def make() -> tuple[F64, float, float]:
+        x = _sorted_finite(v)
+        size = max(effective_n(v), 2.0) if serial and x.size >= 10 else float(x.size)
+        return x, size, float(np.median(x)) if x.size else float("nan")
+    return _memo(obs, ("side", kind, name, v.size, serial), make)  # type: ignore[no-any-return]
+
+
+def _ks_obs(meas: Observables, sim: Observables, kind: str, name: str, a: F64, b: F64,
+            serial: bool) -> tuple[float | None, dict[str, float]]:
+    """:func:`ks_term` with each side's preparation cached on its observables."""
+    x, n, med_a = _side(meas, kind, name, a, serial)
+    y, m, med_b = _side(sim, kind, name, b, serial)
+    if x.size < 10 or y.size < 10:
+        return None, {}
+    c = min(1.63 * np.sqrt((n + m) / (n * m)), 0.99)
+    t = float(max(0.0, ks_sorted(x, y) - c) / (1 - c))
+    return t, {"measured_median_ns": med_a, "simulated_median_ns": med_b}
+
+
+def _series_obs(meas: Observables, sim: Observables, name: str, how: str, window: int, scale: float,
+                n: int) -> float | None:
+    """:func:`series_term` with each side's filtered series cached on its observables."""
+    a, b = meas.values[name][:n], sim.values[name][:n]
+    if np.isfinite(a).sum() < 2 * window or np.isfinite(b).sum() < 2 * window:
+        return None
+
+    def filt(obs: Observables, v: F64) -> Any:
+        def make() -> tuple[F64, float]:
+            f = lowpass(v, how, window)
+            return f, robust_sigma(v - f)
+        return _memo(obs, ("series", name, how, window, n), make)
+
+    fa, na = filt(meas, a)
+    fb, nb = filt(sim, b)
+    rms = float(np.sqrt(np.mean((fa - fb) ** 2)))
+    floor = 3.0 * (na + nb) * (1.25 if how == "median" else 1.0) / np.sqrt(window)
+    return float(min(1.0, max(0.0, rms - floor) / scale))
 
 
 def compute_gap(meas: Observables, sim: Observables, sample_time_ns: int) -> Gap:
@@ -213,22 +268,22 @@ def compute_gap(meas: Observables, sim: Observables, sample_time_ns: int) -> Gap
     for name in DIST_TERMS:
         if name in unknown:
             continue
-        t = ks_term(meas.values[name][:n], sim.values[name][:n], serial=True)
+        t, det = _ks_obs(meas, sim, "v", name, meas.values[name][:n], sim.values[name][:n], serial=True)
         if t is not None:
             terms[f"ks:{name}"] = t
-            detail[f"ks:{name}"] = _medians(meas.values[name][:n], sim.values[name][:n])
+            detail[f"ks:{name}"] = det
     for name in SAMPLE_TERMS:
         a, b = meas.samples.get(name, np.empty(0)), sim.samples.get(name, np.empty(0))
-        t = ks_term(a, b)
+        t, det = _ks_obs(meas, sim, "s", name, a, b, serial=False)
         if t is not None:
             terms[f"ks:{name}"] = t
-            detail[f"ks:{name}"] = _medians(a, b)
+            detail[f"ks:{name}"] = det
     for name in TAIL_TERMS:
         a = meas.values[name][:n] if name in meas.values else meas.samples.get(name, np.empty(0))
         b = sim.values[name][:n] if name in sim.values else sim.samples.get(name, np.empty(0))
         if name == "tick_interval":
             a, b = np.abs(a), np.abs(b)
-        thr = tail_threshold(a)
+        thr = _memo(meas, ("thr", name, a.size), lambda a=a: tail_threshold(a))
         if thr is None or np.isfinite(b).sum() < 10:
             continue
         ca, cb = int((a > thr).sum()), int((b > thr).sum())
@@ -238,8 +293,7 @@ def compute_gap(meas: Observables, sim: Observables, sample_time_ns: int) -> Gap
         terms[f"tail:{name}"] = count_term(ca, cb_s)
         detail[f"tail:{name}"] = {"threshold_ns": thr, "measured": ca, "simulated": cb_s}
     for name, (how, window, scale) in SERIES_TERMS.items():
-        t = series_term(meas.values[name][:n], sim.values[name][:n], how, window,
-                        scale if scale is not None else float(sample_time_ns))
+        t = _series_obs(meas, sim, name, how, window, scale if scale is not None else float(sample_time_ns), n)
         if t is not None:
             terms[f"series:{name}"] = t
     for name in COUNT_TERMS:
@@ -248,6 +302,61 @@ def compute_gap(meas: Observables, sim: Observables, sample_time_ns: int) -> Gap
         ka, kb = int(meas.counts.get(name, 0)), int(sim.counts.get(name, 0))
         terms[f"count:{name}"] = count_term(ka, kb)
         detail[f"count:{name}"] = {"measured": ka, "simulated": kb}
+    value = float(np.mean(list(terms.values()))) if terms else 0.0
+    return Gap(value=value, terms=terms, detail=detail)
+
+
+#: terms a history-dependent state of the queues (a standing reply) moves as a whole
+HISTORY_TERMS = ("ks:T_r", "ks:D_q1", "ks:D_q2", "ks:dt_P", "series:dt_P", "series:offset")
+MAX_REPLICATIONS = 6
+
+
+def replicated_gap(meas: Observables, sims: list[Observables], sample_time_ns: int,
+                   more: Any = None, max_reps: int = MAX_REPLICATIONS) -> Gap:
+    """The gap of a measurement against several runs of one model, judged against their spread.
+
+    Each term is the smallest distance of the measurement to any run, less the largest
+    distance between the first run and another (what the model's own randomness and its
+    history-dependent states — a standing queue that one run has and another lacks —
+    account for), at least 0.  When the measurement still differs in a term of
+    :data:`HISTORY_TERMS`, ``more()`` (if given) adds a third run, and further runs while the
+    runs disagree among themselves on such a term, up to ``max_reps``: the measurement may be
+    in a state the first runs all missed.
+    With one run and no ``more`` this is :func:`compute_gap`.  The details are the closest run's.
+    """
+    runs = list(sims)
+    gaps = [compute_gap(meas, s, sample_time_ns) for s in runs]
+    if len(runs) == 1 and more is None:
+        return gaps[0]
+    spreads: list[Gap] = []
+
+    def combine() -> tuple[dict[str, float], dict[str, float]]:
+        spread: dict[str, float] = {}
+        for sp in spreads:
+            for k, v in sp.terms.items():
+                spread[k] = max(spread.get(k, 0.0), v)
+        terms = {}
+        for name in gaps[0].terms:
+            vals = [g.terms[name] for g in gaps if name in g.terms]
+            terms[name] = max(0.0, min(vals) - spread.get(name, 0.0))
+        return terms, spread
+
+    while True:
+        while len(spreads) < len(runs) - 1:
+            spreads.append(compute_gap(runs[0], runs[len(spreads) + 1], sample_time_ns))
+        terms, spread = combine()
+        differs = [k for k in HISTORY_TERMS if terms.get(k, 0.0) > 0]
+        unsettled = any(spread.get(k, 0.0) > 0 for k in differs)
+        # a third run whenever the measurement differs in such a term (the first two may both have
+        # missed its state); more while the runs disagree among themselves
+        if more is None or len(runs) >= max_reps or not differs or (len(runs) >= 3 and not unsettled):
+            break
+        runs.append(more())
+        gaps.append(compute_gap(meas, runs[-1], sample_time_ns))
+    closest = min(gaps, key=lambda g: g.value)
+    detail = dict(closest.detail)
+    detail["spread"] = {k: round(v, 4) for k, v in spread.items() if v > 0}
+    detail["replications"] = {"runs": len(runs)}
     value = float(np.mean(list(terms.values()))) if terms else 0.0
     return Gap(value=value, terms=terms, detail=detail)
 
