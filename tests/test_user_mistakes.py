@@ -65,6 +65,10 @@ def test_fit_and_diagnose_take_explicit_files_and_write_their_warnings(
     wd.mkdir()
     shutil.copy(pair / "plant.pcap", wd / "bbb-eth0.pcapng")
     shutil.copy(pair / "controller.pcap", wd / "pc-enp3s0.pcapng")
+    # the directory form cannot know which is which: it says so and how to give them
+    assert main(["analyze", str(wd), "--rig", str(pair / "rig.toml"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "bbb-eth0.pcapng, pc-enp3s0.pcapng: give them by name" in err and err.count("\n") == 1
     out_dir = tmp_path / "cwd"
     out_dir.mkdir()
     monkeypatch.chdir(out_dir)

@@ -205,7 +205,9 @@ def find_capture_dir(directory: str | Path, require_rig: bool = True) -> dict[st
     if (d / "scope.csv").exists():
         found["scope"] = d / "scope.csv"
     if found["plant"] is None and found["controller"] is None:
-        raise InputFileError(f"{d}: no plant.pcap(ng) or controller.pcap(ng) in this directory")
+        others = sorted(p.name for p in d.iterdir() if p.suffix in (".pcap", ".pcapng", ".cap") and p.is_file())[:4]
+        hint = (f"; it has {', '.join(others)}: give them by name (PLANT CONTROLLER --rig RIG.toml)" if others else "")
+        raise InputFileError(f"{d}: no plant.pcap(ng) or controller.pcap(ng) in this directory{hint}")
     if found["rig"] is None and require_rig:
         raise InputFileError(f"{d}: no rig.toml in this directory (give --rig)")
     return found
