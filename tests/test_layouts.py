@@ -130,6 +130,17 @@ def test_every_count_exact_or_unknown(dirs: dict[str, Path], analyses: dict[str,
             assert value == want[name], (name, value, want[name])
     # the case is hard enough to mean something
     assert min(want.values()) >= 20, want
+    # and packet by packet: which replies were lost (stale ones included), which plant packets
+    rep = analyses[layout].timeline.replies.to_pandas()  # type: ignore[attr-defined]
+    rep = rep[rep.t_BO.notna()].sort_values("t_BO")
+    send = truth.c.t_BO_true.to_numpy()
+    in_window = (send >= truth.plant_cov[0]) & (send <= truth.plant_cov[1] - 4 * TS)
+    assert np.array_equal(rep["lost"].to_numpy(), truth.c.rev_lost.to_numpy() & in_window)
+    stale_lost = truth.c.rev_lost.to_numpy() & truth.c["empty"].to_numpy() & in_window
+    assert stale_lost.sum() >= 5  # lost stale replies are among them
+    fate = analyses[layout].to_pandas()["fate"].astype(str).to_numpy()  # type: ignore[attr-defined]
+    assert (fate == "lost_fwd").sum() == want["wire_loss_fwd"]
+    assert set(np.flatnonzero(fate == "lost_fwd")) <= set(np.flatnonzero(truth.r.fwd_lost.to_numpy()))
     expect_unknown = {"round": 4, "round+seq": 4, "round+consumed": 2, "round+seq+consumed": 0}[layout]
     assert len(unknown) == expect_unknown
 

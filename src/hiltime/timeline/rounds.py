@@ -59,9 +59,22 @@ class Replies:
     t_BO: I64  # send, controller clock (-1 not in controller capture)
     t_BD: I64  # arrival, plant clock (-1 not in plant capture)
     stale: B  # repeats the previous reply's round or carries none: the controller read an empty buffer
+    #: counted in ``wire_loss_rev``: sent, never reached the plant host, sent while it captured
+    lost: B = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __len__(self) -> int:
         return int(self.seq.size)
+
+    def to_pandas(self) -> pd.DataFrame:
+        """One row per reply (ns, nullable Int64; ``<NA>`` = not in that capture / no seq)."""
+        data: dict[str, Any] = {}
+        for name in ("seq", "round", "t_BO", "t_BD"):
+            arr = getattr(self, name)
+            data[name] = pd.array(np.where(arr == UNK, 0, arr), dtype="Int64")
+            data[name][arr == UNK] = pd.NA
+        data["stale"] = self.stale
+        data["lost"] = self.lost if self.lost.size == self.seq.size else np.zeros(self.seq.size, dtype=bool)
+        return pd.DataFrame(data)
 
 
 @dataclass
@@ -449,14 +462,19 @@ def build_timeline(
     return Timeline(cols=cols, replies=rep, counts=counts, notes=notes, layout=lay)
 
 
-def _rev_loss(rep: Replies, covered_plant: Callable[[I64], B], to_ref: ClockMap | None) -> int:
+def _rev_loss(rep: Replies, covered_plant: Callable[[I64], B], to_ref: ClockMap | None) -> int | None:
+    """``wire_loss_rev``; marks the replies counted in ``rep.lost``.  None without a clock fit
+    (a send time cannot be placed in the plant capture's span)."""
     sent = rep.t_BO >= 0
-    if to_ref is None or not sent.any():
+    rep.lost = np.zeros(len(rep), dtype=bool)
+    if to_ref is None:
+        return None
+    if not sent.any():
         return 0
     t_ref = np.full(len(rep), UNK, np.int64)
     t_ref[sent] = to_ref(rep.t_BO[sent])
-    lost = sent & (rep.t_BD < 0) & covered_plant(t_ref)
-    return int(lost.sum())
+    rep.lost = sent & (rep.t_BD < 0) & covered_plant(t_ref)
+    return int(rep.lost.sum())
 
 
 __all__ = ["FATES", "Replies", "Timeline", "align_epoch", "build_timeline", "check_counters", "join_replies", "wrap_bits"]
