@@ -7,10 +7,12 @@ counter jumping by 1e9 halfway and counting on from there.  Each runs `hiltime a
 (JSON summary) and `hiltime fit` in a fresh process under an address-space limit (so that a
 run asking for terabytes fails instead of taking the machine) and a timeout; the table gives
 exit code, peak RSS (from the kernel, wait4) and wall seconds, and the ratio to the clean
-capture measured in the same run.  Target: peak memory <= 1.5x and time <= 2x the clean's.
+capture measured in the same run.  Target: peak memory <= 1.5x and time <= 2x the clean's
+(time as CPU seconds, user + system: on a shared machine the wall time says more about the
+neighbours than about hiltime; wall seconds are printed too).
 
 Usage: .venv/bin/python bench/bench_hostile.py [--capture captures/sim-slow] [--limit-gb 6]
-       [--timeout 300] [--commands analyze,fit]
+       [--timeout 300] [--commands analyze,fit] [--repeat 2] [--sigint]
 """
 
 from __future__ import annotations
@@ -32,8 +34,9 @@ from hiltime.synth.hostile import counter_jump, extra_round, timestamp_off  # no
 HILTIME = [sys.executable, "-m", "hiltime.cli"]
 
 
-def run(cmd: list[str], limit_bytes: int, timeout: float) -> tuple[int | str, float, float, str]:
-    """Exit code (or 'timeout'), peak RSS (MB), wall seconds and the last stderr line of one child."""
+def run(cmd: list[str], limit_bytes: int, timeout: float) -> tuple[int | str, float, float, str, float]:
+    """Exit code (or 'timeout'), peak RSS (MB), wall seconds, the last stderr line and CPU seconds
+    (user + system: what the machine's other load does not change much) of one child."""
 
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
@@ -58,7 +61,8 @@ def run(cmd: list[str], limit_bytes: int, timeout: float) -> tuple[int | str, fl
         err.seek(0)
         lines = [ln for ln in err.read().decode(errors="replace").splitlines() if ln.strip()]
     code: int | str = "timeout" if status == -1 else os.waitstatus_to_exitcode(status)
-    return code, usage.ru_maxrss / 1024.0, dt, (lines[-1][:110] if lines else "")
+    cpu = usage.ru_utime + usage.ru_stime
+    return code, usage.ru_maxrss / 1024.0, dt, (lines[-1][:90] if lines else ""), cpu
 
 
 def main() -> int:
@@ -67,6 +71,8 @@ def main() -> int:
     ap.add_argument("--limit-gb", type=float, default=6.0, help="address-space limit per run (GiB)")
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds per run")
     ap.add_argument("--commands", default="analyze,fit")
+    ap.add_argument("--repeat", type=int, default=2, help="runs per case; the least time and memory count")
+    ap.add_argument("--sigint", action="store_true", help="also: Ctrl-C latency of each command on the clean capture")
     args = ap.parse_args()
     src = ROOT / args.capture
     limit = int(args.limit_gb * 2**30)
@@ -85,21 +91,42 @@ def main() -> int:
         for c in cmds:
             run(_cmd(c, cases["clean"], w), limit, args.timeout)
         print(f"capture {args.capture}, RLIMIT_AS {args.limit_gb:g} GiB, timeout {args.timeout:g} s")
-        print(f"{'case':20s} {'command':8s} {'exit':>7s} {'peak MB':>8s} {'x clean':>7s} {'s':>7s} {'x clean':>7s}  last stderr line")
-        base: dict[str, tuple[float, float]] = {}
+        print(f"{'case':20s} {'command':8s} {'exit':>7s} {'peak MB':>8s} {'x clean':>7s} {'wall s':>7s} "
+              f"{'cpu s':>7s} {'x clean':>7s}  last stderr line")
+        base: dict[str, tuple[float, float, float]] = {}
         ok = True
         for name, d in cases.items():
             for c in cmds:
-                code, mb, dt, last = run(_cmd(c, d, w), limit, args.timeout)
+                runs = [run(_cmd(c, d, w), limit, args.timeout) for _ in range(max(args.repeat, 1))]
+                code, last = runs[0][0], runs[0][3]
+                mb, dt, cpu = (min(r[k] for r in runs) for k in (1, 2, 4))  # type: ignore[type-var]
                 if name == "clean":
-                    base[c] = (mb, dt)
-                bm, bt = base[c]
-                rm, rt = mb / bm, dt / bt
-                if name != "clean" and (code not in (0, 2) or rm > 1.5 or rt > 2.0):
+                    base[c] = (mb, dt, cpu)
+                bm, _, bc = base[c]
+                rm, rc = mb / bm, cpu / bc
+                if name != "clean" and (code not in (0, 2) or rm > 1.5 or rc > 2.0):
                     ok = False
-                print(f"{name:20s} {c:8s} {code!s:>7s} {mb:8.0f} {rm:7.2f} {dt:7.2f} {rt:7.2f}  {last}")
-        print("target (peak <= 1.5x, time <= 2x, exit 0 or 2):", "met" if ok else "NOT met")
+                print(f"{name:20s} {c:8s} {code!s:>7s} {mb:8.0f} {rm:7.2f} {dt:7.2f} {cpu:7.2f} {rc:7.2f}  {last}")
+        print("target (peak <= 1.5x, CPU time <= 2x, exit 0 or 2):", "met" if ok else "NOT met")
+        if args.sigint:
+            for c in cmds:
+                full = base[c][1]
+                lat = [_sigint(_cmd(c, cases["clean"], w), f * full) for f in (0.2, 0.4, 0.6, 0.8)]
+                print(f"Ctrl-C {c:8s}: exit codes {[x[0] for x in lat]}, seconds from SIGINT to exit: "
+                      f"{', '.join(f'{x[1]:.2f}' for x in lat)} (target <= 1 s)")
     return 0 if ok else 1
+
+
+def _sigint(cmd: list[str], after_s: float) -> tuple[int, float]:
+    import signal
+
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(after_s)
+    t0 = time.perf_counter()
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    proc.wait()
+    return proc.returncode, time.perf_counter() - t0
 
 
 def _copy(src: Path, dst: Path) -> Path:

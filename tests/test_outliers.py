@@ -175,3 +175,11 @@ def test_counter_jump_keeps_one_side_in_every_direction(tmp_path: Path, clean: o
     # the kept half measures what the clean capture measured there
     assert abs(float(df.T_d.median()) - float(half.T_d.median())) < 2_000
     assert (df.fate == "applied").sum() >= (half.fate == "applied").sum() - 3
+
+
+@pytest.mark.parametrize("name", ["rig-quadcopter", "rig-echo-impaired"])
+def test_real_runs_with_stalls_and_impairments_lose_nothing(name: str) -> None:
+    """Stalled hosts, loss, reordering and delay spikes of real rig runs are not outliers."""
+    d = ROOT / "captures" / name
+    _, warns = _analyze(d)
+    assert not [w for w in warns if "set aside" in w]

@@ -70,7 +70,11 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
-    parser = build_parser()
+    try:
+        parser = build_parser()  # imports every command (numpy, pandas ...): the first second
+    except KeyboardInterrupt:  # Ctrl-C right after starting: a line, not a traceback
+        print("hiltime: interrupted", file=sys.stderr)
+        return 130
     try:
         args = parser.parse_args(list(argv) if argv is not None else None)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
