@@ -24,7 +24,7 @@ on a Dask cluster, and write the campaign into --out C:
   C/runs/<run>.json  each run's JSON summary (and ledger), written as it arrives
   C/campaign.html    the campaign at a glance, with a sortable table
   C/campaign.pdf     the same for print
-  C/campaign.json    what was asked
+  C/campaign.json    what was asked, the failed runs and every warning
 
 Without --scheduler a local cluster of --workers processes is started and stopped
 by the command; with --scheduler tcp://host:8786 an existing cluster is used (the
