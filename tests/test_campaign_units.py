@@ -84,3 +84,46 @@ def test_the_grid_is_the_product_of_its_axes(sizes: dict[str, int]) -> None:
     points = grid_points(axes)
     assert len(points) == math.prod(sizes.values())
     assert len({tuple(sorted(p.items())) for p in points}) == len(points)
+
+
+def test_only_a_summary_travels_back() -> None:
+    import pickle
+
+    from hiltime.campaign import process_run
+
+    run = ROOT / "captures" / "rig-echo-fast"
+    r = process_run(run)
+    data = sum(f.stat().st_size for f in run.iterdir())
+    assert r.status == "ok" and r.row["rounds"] == 12000
+    assert len(pickle.dumps(r)) < 16_000 < data // 100  # a few kB for megabytes of captures and 12,000 rounds
+
+
+def test_the_progress_bar_counts_runs_and_failures(tmp_path: Path) -> None:
+    """On a terminal (a pty with a size) the bar shows runs done / total and the failures."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import subprocess
+    import sys
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 120, 0, 0))
+    hiltime = Path(sys.executable).parent / "hiltime"
+    proc = subprocess.Popen([str(hiltime), "batch", str(ROOT / "captures" / "rig-echo-fast"), str(tmp_path / "missing"),
+                             "--out", str(tmp_path / "c"), "--workers", "1"], stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the other end closed
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.close(master)
+    assert proc.wait(timeout=120) == 0
+    text = out.decode(errors="replace")
+    assert "0/2" in text and "2/2" in text and "failed 1" in text and "Traceback" not in text

@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         if bar:
             bar.set_postfix_str(f"failed {state['failed']}", refresh=False)
             bar.update(done - bar.n)
+            bar.refresh()  # each run shown (runs are far apart next to tqdm's redraw interval)
 
     try:
         camp = run_batch(args.dirs, args.out, scheduler=args.scheduler, workers=args.workers, diagnose=args.diagnose,

@@ -93,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
         if bar:
             bar.set_postfix_str(f"failed {failed}", refresh=False)
             bar.update(done - bar.n)
+            if done == total:
+                bar.refresh()  # the last state shown, whatever tqdm's redraw interval
 
     try:
         sw = run_sweep(cfg, axes, replications=args.replications, rounds=args.rounds, seed=args.seed, heat_axes=wanted,
