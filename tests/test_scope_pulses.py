@@ -202,3 +202,44 @@ def test_million_sample_analog_export_reads_in_seconds(tmp_path: Path) -> None:
     assert np.array_equal(tr.analog["Channel 0"][0], tt)
     assert len(p) == 999 and np.all(np.abs(p.width_ns - 50_000) <= 100)
     assert took < 5.0
+
+
+def _schmitt_reference(t: np.ndarray, v: np.ndarray, thr: float, hys: float) -> tuple[list[int], list[int], int]:
+    """The Schmitt trigger sample by sample, as its docstring states it (a plain loop)."""
+    keep = ~np.isnan(v)
+    t, v = t[keep], v[keep]
+    if v.size == 0:
+        return [], [], 0
+    fin = v[np.isfinite(v)]
+    lo_v, hi_v = (float(fin.min()), float(fin.max())) if fin.size else (thr, thr)
+    v = np.clip(v, min(lo_v, thr), max(hi_v, thr))
+    up, down = thr + hys / 2, thr - hys / 2
+    state = int(v[0] >= up) if (v[0] >= up or v[0] <= down) else int(v[0] >= thr)
+    first, out_t, out_l = state, [], []
+    for i in range(1, v.size):
+        new = 1 if v[i] >= up else 0 if v[i] <= down else state
+        if new == state:
+            continue
+        state = new
+        j = i - 1  # the last sample on the old side of the threshold itself
+        while j >= 0 and (v[j] >= thr if new else v[j] <= thr):
+            j -= 1
+        j = min(max(j, 0), v.size - 2)
+        dv = v[j + 1] - v[j]
+        frac = min(max((thr - v[j]) / dv if dv != 0 else 0.5, 0.0), 1.0)
+        out_t.append(int(t[j] + np.rint(frac * float(t[j + 1] - t[j]))))
+        out_l.append(new)
+    return out_t, out_l, first
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 0.2, 0.45, 0.5, 0.52, 0.55, 0.8, 1.0, float("nan"), float("inf"), float("-inf")]), min_size=1, max_size=40),
+       st.lists(st.integers(1, 9), min_size=40, max_size=40), st.sampled_from([0.45, 0.5, 0.52]), st.sampled_from([0.0, 0.1, 0.3]))
+def test_schmitt_edges_agree_with_a_sample_by_sample_loop(vals: list[float], steps: list[int], thr: float, hys: float) -> None:
+    from hiltime.io.scope.pulses import schmitt_edges
+
+    v = np.array(vals)
+    t = np.cumsum(steps[: v.size]).astype(np.int64)
+    et, el, initial = schmitt_edges(t, v, thr, hys)
+    rt, rl, rinit = _schmitt_reference(t, v, thr, hys)
+    assert et.tolist() == rt and el.tolist() == rl and initial == rinit

@@ -164,7 +164,10 @@ def _sigma(x: F64, m: float) -> float:
 def measure_levels(v: npt.ArrayLike) -> Levels | None:
     """The two levels of the finite samples of ``v`` (clear or not); None for fewer than 4 samples."""
     x = np.asarray(v, dtype=np.float64)
-    x = x[np.isfinite(x)]
+    fin = np.isfinite(x)
+    if not fin.all():  # a copy only when there are gaps or overrange samples
+        x = x[fin]
+    del fin
     if x.size < 4:
         return None
     split = _best_split(x)
@@ -172,22 +175,31 @@ def measure_levels(v: npt.ArrayLike) -> Levels | None:
         low = x < split
         if low.all() or not low.any():
             break
-        new = (float(np.median(x[low])) + float(np.median(x[~low]))) / 2
+        new = (_median_of_copy(x[low]) + _median_of_copy(x[~low])) / 2
         if new == split:
             break
         split = new
     low = x < split
-    a, b = x[low], x[~low]
-    if a.size == 0 or b.size == 0:
+    na = int(np.count_nonzero(low))
+    nb = int(x.size) - na
+    if na == 0 or nb == 0:
         m = float(np.median(x))
-        return Levels(m, m, _sigma(x, m), 0.0, (int(a.size), int(b.size)))
-    lo, hi = float(np.median(a)), float(np.median(b))
+        return Levels(m, m, _sigma(x, m), 0.0, (na, nb))
+    lo, hi = _median_of_copy(x[low]), _median_of_copy(x[~low])
     # Pooled over both classes: a short level's few samples (ringing after each edge) must not
     # pass for noise, and a long one's many samples give the noise of the line itself.
-    noise = float(_MAD_TO_SIGMA * np.median(np.where(low, np.abs(x - lo), np.abs(x - hi))))
+    dev = x - np.where(low, lo, hi)
+    np.abs(dev, out=dev)
+    noise = float(_MAD_TO_SIGMA * _median_of_copy(dev))
+    del dev
     q = (hi - lo) / 4
     middle = float(np.count_nonzero((x > lo + q) & (x < hi - q))) / x.size
-    return Levels(lo, hi, noise, middle, (int(a.size), int(b.size)))
+    return Levels(lo, hi, noise, middle, (na, nb))
+
+
+def _median_of_copy(a: F64) -> float:
+    """Median of an array the caller will not use again (sorted in place: no second copy)."""
+    return float(np.median(a, overwrite_input=True))
 
 
 def find_levels(v: npt.ArrayLike) -> Levels | None:

@@ -109,26 +109,47 @@ def schmitt_edges(t: I64, v: F64, threshold: float, hysteresis: float) -> tuple[
     (array([15, 35]), array([1, 0], dtype=uint8), 0)
     """
     ok = ~np.isnan(v)  # gaps are dropped; ±inf (overrange) is clipped to the rails below
-    t, v = t[ok], v[ok]
+    if not ok.all():  # copies only when there is something to drop
+        t, v = t[ok], v[ok]
+    del ok
     if v.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.uint8), 0
-    fin = v[np.isfinite(v)]
-    lo_v, hi_v = (float(fin.min()), float(fin.max())) if fin.size else (threshold, threshold)
-    v = np.clip(v, min(lo_v, threshold), max(hi_v, threshold))  # overrange (±inf) -> rail
+    inf = np.isinf(v)
+    if inf.any():
+        fin = v[~inf]
+        lo_v, hi_v = (float(fin.min()), float(fin.max())) if fin.size else (threshold, threshold)
+        v = np.clip(v, min(lo_v, threshold), max(hi_v, threshold))  # overrange (±inf) -> rail
+    del inf
     upper, lower = threshold + hysteresis / 2, threshold - hysteresis / 2
     n = v.size
-    idx = np.arange(n)
-    hi, lo = v >= upper, v <= lower
-    last = np.maximum.accumulate(np.where(hi | lo, idx, -1))
     initial = int(v[0] >= threshold)
-    state = np.where(last >= 0, hi[np.maximum(last, 0)], bool(initial))
-    k = np.flatnonzero(state[1:] != state[:-1]) + 1
+    # The state follows the last sample outside the band: find where that changes, using only
+    # the indices of such samples (no per-sample state arrays: memory stays near the input's).
+    hi = v >= upper
+    dec = np.flatnonzero(hi | (v <= lower))
+    ds = hi[dec]
+    del hi
+    if dec.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.uint8), initial
+    state0 = bool(ds[0]) if dec[0] == 0 else bool(initial)
+    chg = np.empty(ds.size, bool)
+    chg[0] = ds[0] != state0
+    chg[1:] = ds[1:] != ds[:-1]
+    k = dec[chg]
+    rising = ds[chg]
+    del dec, ds, chg
     if k.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.uint8), int(state[0])
-    rising = state[k]
-    last_below = np.maximum.accumulate(np.where(v < threshold, idx, -1))
-    last_above = np.maximum.accumulate(np.where(v > threshold, idx, -1))
-    j = np.where(rising, last_below[k - 1], last_above[k - 1])
+        return np.zeros(0, np.int64), np.zeros(0, np.uint8), int(state0)
+    # Each edge is timed at the last crossing of the threshold itself before the switch: walk
+    # back from the sample before the switch (a few steps: only across the hysteresis band).
+    j = k - 1
+    todo = np.flatnonzero(np.where(rising, v[j] >= threshold, v[j] <= threshold) & (j >= 0))
+    while todo.size:
+        j[todo] -= 1
+        jj = j[todo]
+        still = jj >= 0
+        jj = np.maximum(jj, 0)
+        todo = todo[still & np.where(rising[todo], v[jj] >= threshold, v[jj] <= threshold)]
     j = np.clip(j, 0, n - 2)
     v0, v1 = v[j], v[j + 1]
     dv = v1 - v0
@@ -136,7 +157,7 @@ def schmitt_edges(t: I64, v: F64, threshold: float, hysteresis: float) -> tuple[
         frac = np.where(dv != 0, (threshold - v0) / dv, 0.5)
     frac = np.clip(frac, 0.0, 1.0)
     te = t[j] + np.rint(frac * (t[j + 1] - t[j]).astype(np.float64)).astype(np.int64)
-    return te.astype(np.int64), rising.astype(np.uint8), int(state[0])
+    return te.astype(np.int64), rising.astype(np.uint8), int(state0)
 
 
 def remove_glitches(t: I64, level: U8, min_glitch_ns: int) -> tuple[I64, U8]:
