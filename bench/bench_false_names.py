@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"clean: {false} of {args.clean} seeds name something or end unknown")
         bad += false
         for name, (make, effect) in WEAK.items():
-            shrinks, misses = [], 0
+            shrinks, finals, misses = [], [], 0
             for i in range(args.weak):
                 led = run(work / f"weak{i}", make(), 2000 + i)
                 ok = led.named == [effect] and not led.unexplained  # type: ignore[attr-defined]
@@ -109,10 +109,12 @@ def main(argv: list[str] | None = None) -> int:
                 ok = ok and shrink >= 5
                 misses += not ok
                 shrinks.append(shrink)
+                finals.append(led.gap_final)  # type: ignore[attr-defined]
                 if not ok:
                     print(f"  {name} seed {2000 + i}: WRONG named {led.named} shrink {shrink:.1f}x")  # type: ignore[attr-defined]
             print(f"weak {name}: named with shrink >= 5x in {args.weak - misses} of {args.weak} seeds; "
-                  f"smallest shrink {min(shrinks):.1f}x (gap floor 1e-6)", flush=True)
+                  f"smallest shrink {min(shrinks):.1f}x (final gaps <= {max(finals):.4f}; a final gap of 0 "
+                  f"counts as 1e-6)", flush=True)
             bad += misses
     print(f"total {time.perf_counter() - t0:.0f} s; {'all ok' if not bad else f'{bad} failures'}")
     return 1 if bad else 0

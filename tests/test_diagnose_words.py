@@ -21,7 +21,9 @@ from test_diagnose_hidden import MISMATCH, make_capture, true_model
 def test_buffer_depth_in_words(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     cap = make_capture(tmp_path, true_model(plant_period=MISMATCH, effects=(BufferDepth(controller=3),)), seed=71)
     out = tmp_path / "ledger.json"
-    assert main(["diagnose", str(cap), "--json", str(out)]) == 0
+    png = tmp_path / "ledger.png"
+    assert main(["diagnose", str(cap), "--json", str(out), "--figure", str(png)]) == 0
+    assert png.stat().st_size > 1000
     text = capsys.readouterr().out
     st = json.loads(out.read_text())["steps"][0]
     assert st["effect"] == "buffer-depth"
@@ -72,6 +74,10 @@ def test_unknown_effect_says_where_and_what_shape(tmp_path: Path) -> None:
     assert "an unknown effect remains" in led.where["sentence"] and "shaped like a step" in led.where["sentence"]
     assert led.rejected or led.steps  # what was tried last, with its gap
     assert "an unknown effect remains (gap" in led.text()
+    from hiltime.fitting.diagnose import ledger_figure
+
+    fig = ledger_figure(led)  # the gap per step, and the quantity where the unknown effect shows
+    assert len(fig.axes) == 2 and "offset" in fig.axes[1].get_ylabel()
 
 
 @pytest.mark.parametrize(("shape", "series"), [

@@ -37,6 +37,7 @@ def register(sub: Any) -> None:
     p.add_argument("--base", default="thesis", metavar="MODEL",
                    help="base model: thesis (default), no-drift, or a model file")
     p.add_argument("--json", metavar="FILE", help="write the ledger as JSON")
+    p.add_argument("--figure", metavar="PNG", help="write the ledger figure (and where an unknown effect shows)")
     p.add_argument("--seed", type=seed, default=1, metavar="K", help="seed of the model simulations (default: 1)")
     add_scope_options(p, analyze_names=True)
     p.add_argument("--force", action="store_true", help="overwrite an existing JSON file")
@@ -51,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
     inp = resolve_inputs(args)
     if args.json:
         check_output_file(args.json, args.force)
+    if args.figure:
+        check_output_file(args.figure, args.force)
     base: Any = args.base
     if base not in BASES:
         base = load_model(base)
@@ -64,8 +67,18 @@ def run(args: argparse.Namespace) -> int:
         led.base = str(args.base)
     if args.json:
         led.write_json(args.json)
+    if args.figure:
+        import matplotlib.pyplot as plt
+
+        from ..fitting.diagnose import ledger_figure
+        from ..outdir import save_figure
+
+        fig = ledger_figure(led)
+        save_figure(fig, args.figure, dpi=100)
+        plt.close(fig)
     if not args.quiet:
         print(led.text())
-        if args.json:
-            print(f"wrote {args.json}")
+        for f in (args.json, args.figure):
+            if f:
+                print(f"wrote {f}")
     return 0

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from ..model import ModelConfig
@@ -352,15 +353,22 @@ def _explain(steps: list[LedgerStep], m: Measurement, b: Basics) -> None:
 
 def ledger_figure(ledger: Ledger) -> Any:
     """A matplotlib figure of the ledger for the report: the gap after each step (log scale),
-    labelled with the effect named, and the largest remaining terms."""
+    labelled with the effect named; when an unknown effect remains, a second panel with the
+    quantity where it shows (measured against the final model, 1 s moving averages), the
+    rounds where they differ shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .gap import lowpass
+
     labels = [f"base ({ledger.base})"] + [s.effect for s in ledger.steps]
     gaps = [ledger.gap_initial] + [s.gap_after for s in ledger.steps]
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    series = [d for d in ledger.where.get("description", []) if "rounds" in d]
+    show = bool(series) and ledger.observed is not None and ledger.simulated is not None
+    fig, axes = plt.subplots(2 if show else 1, 1, figsize=(7, 6.5 if show else 3.5), squeeze=False)
+    ax = axes[0][0]
     ax.bar(range(len(gaps)), [max(g, 1e-4) for g in gaps], color=["0.6"] + ["C0"] * len(ledger.steps))
     ax.set_yscale("log")
     ax.set_ylim(1e-4, 1.0)
@@ -371,5 +379,18 @@ def ledger_figure(ledger: Ledger) -> Any:
                else "nothing is missing" if not ledger.steps else "explained")
     ax.set_title(f"diagnosis: {verdict}; gap {ledger.gap_initial:.3f} -> {ledger.gap_final:.3f}", fontsize=9)
     ax.legend(fontsize=8)
+    if show:
+        d = series[0]
+        name = d["quantity"]
+        bx = axes[1][0]
+        for obs, label in ((ledger.observed, "measured"), (ledger.simulated, "final model")):
+            v = obs.values[name]
+            bx.plot(np.arange(v.size), lowpass(v, "mean", 200) / 1e6, lw=1, label=label)
+        bx.axvspan(d["rounds"][0], d["rounds"][1], color="C3", alpha=0.15,
+                   label=f"differs ({d['shape']}, {abs(d['difference_ns']) / 1e6:.3g} ms)")
+        bx.set_xlabel("round")
+        bx.set_ylabel(f"{name} (ms, 200-round mean)")
+        bx.set_title(f"where the unknown effect shows: {d['what']}", fontsize=9)
+        bx.legend(fontsize=8)
     fig.tight_layout()
     return fig
