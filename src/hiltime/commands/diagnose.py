@@ -16,10 +16,18 @@ Start from a base model, compare its simulation with the captures (a capture dir
 DIR, or PLANT CONTROLLER --rig RIG.toml [--scope CSV]), and look
 for the effects that explain the difference: try every effect of the catalog
 (clock-drift, clock-step, drift-change, buffer-depth, delivery-tail, wire-loss,
-exec-overrun, tick-jitter, read-policy, reordering), fit its parameters, keep the
-one that lowers the gap most, and repeat until none lowers it by more than the
-complexity penalty.  Prints the ledger: each step's effect, parameters, evidence,
-and the gap before and after.  The gap is a number in [0, 1]: the mean of bounded
+exec-overrun, tick-jitter, read-policy, reordering, stall: a process on either host
+stopped now and then, catching up or skipping the missed ticks), fit its
+parameters, keep the one that lowers the gap most, and repeat until none lowers it
+by more than the complexity penalty (a stall, which nothing else in the model can
+produce, is named on its evidence even when it is too rare to move the gap).
+The model is judged against several runs of itself, so a history-dependent state
+(a standing reply in a buffer that one run has and another lacks) is not taken for a
+missing effect.  Prints the ledger: each step's finding in words with a remedy and
+the `hiltime whatif` command that quantifies it, the evidence, parameters, the
+proposals rejected with the gap they would have given, and the gap before and
+after; an unknown effect that remains is described (rounds, seconds, quantity, size,
+shape: step, burst, periodic, slow drift) and drawn with --figure.  The gap is a number in [0, 1]: the mean of bounded
 distances (above their noise floor) between measured and simulated distributions,
 filtered series, event counts and a replay of the measured times; 0 means
 indistinguishable.

@@ -63,7 +63,7 @@ def _count_evidence(before: dict[str, Any], after: dict[str, Any], terms_before:
     for name, tb in terms_before.items():
         d = tb - terms_after.get(name, tb)
         det_b, det_a = before.get(name), after.get(name)
-        if d > 0 and det_b and det_a and ("measured" in det_b or "measured_median_ns" in det_b) \
+        if d > 0.02 and det_b and det_a and ("measured" in det_b or "measured_median_ns" in det_b) \
                 and (best is None or d > best[0]):
             best = (d, name, det_b, det_a)
     if best is None:
