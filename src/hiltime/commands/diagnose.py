@@ -27,7 +27,8 @@ missing effect.  Prints the ledger: each step's finding in words with a remedy a
 the `hiltime whatif` command that quantifies it, the evidence, parameters, the
 proposals rejected with the gap they would have given, and the gap before and
 after; an unknown effect that remains is described (rounds, seconds, quantity, size,
-shape: step, burst, periodic, slow drift) and drawn with --figure.  The gap is a number in [0, 1]: the mean of bounded
+shape: step, burst, periodic, slow drift) and drawn with --figure.
+The gap is a number in [0, 1]: the mean of bounded
 distances (above their noise floor) between measured and simulated distributions,
 filtered series, event counts and a replay of the measured times; 0 means
 indistinguishable.

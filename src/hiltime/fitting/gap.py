@@ -308,7 +308,7 @@ def compute_gap(meas: Observables, sim: Observables, sample_time_ns: int) -> Gap
 
 #: terms a history-dependent state of the queues (a standing reply) moves as a whole
 HISTORY_TERMS = ("ks:T_r", "ks:D_q1", "ks:D_q2", "ks:dt_P", "series:dt_P", "series:offset")
-MAX_REPLICATIONS = 6
+MAX_REPLICATIONS = 8
 
 
 def replicated_gap(meas: Observables, sims: list[Observables], sample_time_ns: int,
@@ -320,8 +320,8 @@ def replicated_gap(meas: Observables, sims: list[Observables], sample_time_ns: i
     history-dependent states — a standing queue that one run has and another lacks —
     account for), at least 0.  When the measurement still differs in a term of
     :data:`HISTORY_TERMS`, ``more()`` (if given) adds a third run, and further runs while the
-    runs disagree among themselves on such a term, up to ``max_reps``: the measurement may be
-    in a state the first runs all missed.
+    runs disagree among themselves on such a term or nothing else differs, up to ``max_reps``:
+    the measurement may be in a state the first runs all missed.
     With one run and no ``more`` this is :func:`compute_gap`.  The details are the closest run's.
     """
     runs = list(sims)
@@ -347,9 +347,12 @@ def replicated_gap(meas: Observables, sims: list[Observables], sample_time_ns: i
         terms, spread = combine()
         differs = [k for k in HISTORY_TERMS if terms.get(k, 0.0) > 0]
         unsettled = any(spread.get(k, 0.0) > 0 for k in differs)
+        # nothing but such terms differs: the model may well be right, the runs in the wrong state
+        only_history = bool(differs) and all(v <= 0 for k, v in terms.items() if k not in HISTORY_TERMS)
         # a third run whenever the measurement differs in such a term (the first two may both have
-        # missed its state); more while the runs disagree among themselves
-        if more is None or len(runs) >= max_reps or not differs or (len(runs) >= 3 and not unsettled):
+        # missed its state); more while the runs disagree among themselves or nothing else differs
+        if more is None or len(runs) >= max_reps or not differs or (
+                len(runs) >= 3 and not unsettled and not only_history):
             break
         runs.append(more())
         gaps.append(compute_gap(meas, runs[-1], sample_time_ns))
