@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+from numba import njit
 from scipy.ndimage import median_filter
 
 from .observe import Observables
@@ -73,17 +74,32 @@ def _sorted_finite(v: F64) -> F64:
 
 
 def ks_sorted(x: F64, y: F64) -> float:
-    """:func:`ks_statistic` of two sorted arrays of finite values."""
+    """:func:`ks_statistic` of two sorted arrays of finite values (one linear merge, compiled)."""
     if x.size == 0 or y.size == 0:
         return 0.0
-    # one merge: the running difference of the two empirical CDFs, read at the last of each run of ties
-    z = np.concatenate([x, y])
-    o = np.argsort(z, kind="stable")
-    zs = z[o]
-    cx = np.cumsum(o < x.size)  # values of x up to here (exact counts, as searchsorted gives)
-    cy = np.arange(1, z.size + 1) - cx
-    last = np.concatenate([zs[1:] != zs[:-1], [True]])
-    return float(np.max(np.abs(cx[last] / x.size - cy[last] / y.size)))
+    return float(_ks_merge(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64)))
+
+
+@njit(cache=True, nogil=True)
+def _ks_merge(x, y):  # type: ignore[no-untyped-def]
+    # walk both sorted arrays; after each run of equal values, compare the two empirical CDFs
+    nx, ny = x.shape[0], y.shape[0]
+    i = 0
+    j = 0
+    d = 0.0
+    while i < nx or j < ny:
+        if j >= ny or (i < nx and x[i] <= y[j]):
+            v = x[i]
+        else:
+            v = y[j]
+        while i < nx and x[i] == v:
+            i += 1
+        while j < ny and y[j] == v:
+            j += 1
+        diff = abs(i / nx - j / ny)
+        if diff > d:
+            d = diff
+    return d
 
 
 def effective_n(x: F64) -> float:
