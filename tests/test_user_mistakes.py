@@ -272,13 +272,21 @@ def test_controller_only_gives_dt_b(pair: Path, tmp_path: Path) -> None:
     assert "one capture, the controller's" in notes and "matched across the two captures" not in notes
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(p.name for p in CAPTURES.iterdir() if p.is_dir()))
+#: Analysed as a user runs them, with the model fit and validation (and, for the quadcopter run,
+#: the control prediction); the others without validation (its cost is the fit: ~12 s each).
+FULL = ("rig-echo-impaired", "rig-quadcopter")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in FULL else n
+                                  for n in sorted(p.name for p in CAPTURES.iterdir() if p.is_dir())])
 def test_every_bundled_capture_gives_no_warning(name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """No false alarms: analyze as a user runs it (validation, control prediction) warns of nothing."""
+    """No false alarms: analyze warns of nothing on any bundled capture."""
     js = tmp_path / "s.json"
-    assert main(["analyze", str(CAPTURES / name), "--json", str(js), "--quiet"]) == 0
-    assert json.loads(js.read_text())["warnings"] == []
+    extra = [] if name in FULL else ["--no-validate"]
+    assert main(["analyze", str(CAPTURES / name), "--json", str(js), "--quiet", *extra]) == 0
+    s = json.loads(js.read_text())
+    assert s["warnings"] == []
+    assert ("validation" in s) == (name in FULL)
     assert "warning" not in capsys.readouterr().err
 
 
