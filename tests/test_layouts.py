@@ -350,3 +350,30 @@ def test_real_rig_runs_read_as_every_layout(tmp_path: Path, run: str) -> None:
     seq, _ = reply_ticks(bare.timeline)
     rep = full.timeline.replies
     assert np.array_equal(np.sort(seq[seq >= 0]), np.sort(rep.seq[rep.t_BO >= 0]) - rep.seq[rep.t_BO >= 0].min())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("layout", ["round", "round+consumed"])
+def test_hidden_plant_buffer(dirs: dict[str, Path], tmp_path: Path, layout: str) -> None:
+    """The rig profile declares a 64-packet plant buffer; the run had one slot.  With
+    'consumed' the diagnosis finds it from the round trip alone (the plant's drops and empty
+    reads are unknown in this layout); without, nothing in the captures depends on it, and
+    the fit says the plant side is modelled only, instead of naming a capacity."""
+    import shutil
+
+    from hiltime.fitting import diagnose
+
+    d = tmp_path / "declared-64"
+    shutil.copytree(dirs[layout], d)
+    rig = (d / "rig.toml").read_text()
+    (d / "rig.toml").write_text(rig.replace("receive_buffer = 1\n", "receive_buffer = 64\n", 1))
+    a = analyze(d / "plant.pcap", d / "controller.pcap", d / "rig.toml", d / "scope.csv")
+    assert a.rig.plant.receive_buffer == 64
+    led = diagnose(measurement_from_analysis(a, source=str(d)))
+    plant_caps = [s.params.get("plant") for s in led.steps if s.effect == "buffer-depth"]
+    if "consumed" in layout:
+        assert plant_caps == [1], [s.to_dict() for s in led.steps]
+        assert led.gap_final < 0.02
+    else:
+        assert plant_caps == [] and led.config.core_params().plant_buffer == 64
+        assert not led.unexplained

@@ -335,7 +335,9 @@ def measurement_from_analysis(analysis: Any, source: str = "") -> Measurement:
     win = (ref_bo >= tc) & (ref_bo <= (n - 1) * tp)
     counts = {
         "fwd_lost": int(counts_a.get("wire_loss_fwd") or 0),
-        "rev_lost": int(counts_a.get("wire_loss_rev") or 0),
+        # the replies counted in wire_loss_rev, windowed like observe_result
+        "rev_lost": (int((np.asarray(rep.lost)[okr][o] & win).sum()) if np.asarray(rep.lost).size == seq.size
+                     else int(counts_a.get("wire_loss_rev") or 0)),
         "ctrl_dropped": int(counts_a.get("controller_buffer_drops") or 0),
         "plant_dropped": int(counts_a.get("plant_buffer_drops") or 0),
         "ctrl_empty": int((stale & win).sum()),
