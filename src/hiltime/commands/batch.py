@@ -7,6 +7,7 @@ import sys
 import warnings
 from typing import Any
 
+from ..argtypes import seed
 from ..errors import HiltimeWarning
 
 #: A campaign of hundreds of runs prints this many warnings on stderr; all are in campaign.json.
@@ -46,7 +47,7 @@ def register(sub: Any) -> None:
     p.add_argument("--workers", type=int, metavar="N",
                    help="local cluster: worker processes (default: the core count); with --scheduler: wait for N workers")
     p.add_argument("--diagnose", action="store_true", help="also diagnose each run from the thesis base model")
-    p.add_argument("--seed", type=int, default=1, metavar="K", help="seed of the diagnosis's simulations (default: 1)")
+    p.add_argument("--seed", type=seed, default=1, metavar="K", help="seed of the diagnosis's simulations (default: 1)")
     p.add_argument("--force", action="store_true", help="run every run again and overwrite")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar and no summary on stdout")
     p.set_defaults(func=run)

@@ -129,6 +129,10 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
+#: The first second a pcap/pcapng timestamp of 32-bit seconds cannot hold (year 2106).
+START_MAX_S = 2**32
+
+
 def parse_start_ns(text: str) -> int:
     """``--start``: ISO 8601 (fraction up to 9 digits) or epoch seconds -> epoch ns, exactly.
 
@@ -145,8 +149,8 @@ def parse_start_ns(text: str) -> int:
     except InvalidOperation:
         pass
     else:
-        if not sec.is_finite() or sec < 0:
-            raise ParameterError(f"--start: must be a time after 1970, got {text!r}")
+        if not sec.is_finite() or not 0 <= sec < START_MAX_S:
+            raise ParameterError(f"--start: must be a time within 1970..2106 (a pcap's 32-bit seconds), got {text!r}")
         return int(sec * NS_PER_S)
     m = re.fullmatch(r"([^.]*?)(?:\.(\d{1,9}))?(Z|[+-]\d\d:?\d\d)?", t)
     if not m:
@@ -160,8 +164,8 @@ def parse_start_ns(text: str) -> int:
         dt = dt.replace(tzinfo=UTC)
     whole = int((dt - datetime(1970, 1, 1, tzinfo=UTC)).total_seconds())
     ns = whole * NS_PER_S + int(frac.ljust(9, "0")) if frac else whole * NS_PER_S
-    if ns < 0:
-        raise ParameterError(f"--start: must be a time after 1970, got {text!r}")
+    if not 0 <= ns < START_MAX_S * NS_PER_S:
+        raise ParameterError(f"--start: must be a time within 1970..2106 (a pcap's 32-bit seconds), got {text!r}")
     return ns
 
 

@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from ..argtypes import seed
+
 HELP = """\
 Run the latency model (thesis ch. 3) on every point of a parameter grid, each point
 --replications times, as Dask tasks, and write into --out S:
@@ -34,7 +36,7 @@ def register(sub: Any) -> None:
     p.add_argument("--grid", required=True, metavar="SPEC", help="e.g. 'controller_buffer=1,2,4; plant_sample_time=4.9ms,5ms; drift_ppm=-200,0,200'")
     p.add_argument("--replications", type=int, default=3, metavar="R", help="simulations per point (default: 3)")
     p.add_argument("--rounds", type=int, default=2000, metavar="N", help="rounds per simulation (default: 2000)")
-    p.add_argument("--seed", type=int, default=1, metavar="K", help="seed of replication 0; replication r uses K + r (default: 1)")
+    p.add_argument("--seed", type=seed, default=1, metavar="K", help="seed of replication 0; replication r uses K + r (default: 1)")
     p.add_argument("--axes", metavar="A,B", help="the two grid parameters of the heatmaps (default: the first two with several values)")
     p.add_argument("--out", required=True, metavar="S", help="output directory")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use this running Dask scheduler instead of a local cluster")

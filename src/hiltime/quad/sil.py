@@ -310,6 +310,10 @@ def sil_curve(
     )
 
 
+#: Largest latency (in sample times) a SIL run takes: far beyond any loop that still flies.
+MAX_LATENCY_SAMPLES = 10_000
+
+
 def parse_latencies(text: str) -> list[int]:
     """Parse a latency list: ``"3"``, ``"1..12"`` (inclusive), ``"1,2,5"``, or a mix ``"1..4,8"``.
 
@@ -332,9 +336,11 @@ def parse_latencies(text: str) -> list[int]:
             ) from None
         if hi < lo:
             raise ParameterError(f"--latency: {text!r}: range {part!r} runs backwards")
+        if lo < 0:
+            raise ParameterError(f"--latency: {text!r}: latencies are sample counts >= 0")
+        if hi > MAX_LATENCY_SAMPLES:  # checked before the range is built: its size is the user's number
+            raise ParameterError(f"--latency: {text!r}: latencies are sample counts within 0..{MAX_LATENCY_SAMPLES}")
         out.extend(range(lo, hi + 1))
-    if any(n < 0 for n in out):
-        raise ParameterError(f"--latency: {text!r}: latencies are sample counts >= 0")
-    if len(out) > 1000:
-        raise ParameterError(f"--latency: {text!r}: more than 1000 latencies")
+        if len(out) > 1000:
+            raise ParameterError(f"--latency: {text!r}: more than 1000 latencies")
     return sorted(set(out))
