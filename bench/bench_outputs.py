@@ -39,11 +39,11 @@ def child(cmd: list[str], src: str, limit: int, timeout: float, cwd: Path,
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "hiltime.cli", *cmd], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, preexec_fn=pre, env=env, cwd=cwd)
-    killer = threading.Timer(timeout, proc.kill)
+    killer = threading.Timer(timeout, os.kill, (proc.pid, signal.SIGKILL))
     killer.start()
     if sigint_after is not None:
         time.sleep(sigint_after)
-        proc.send_signal(signal.SIGINT)
+        os.kill(proc.pid, signal.SIGINT)  # not send_signal: its poll() may reap the child before wait4
     assert proc.stderr is not None
     err = proc.stderr.read()
     _, status, ru = os.wait4(proc.pid, 0)  # the peak RSS of this child alone

@@ -168,7 +168,7 @@ def run_predict_command(args: argparse.Namespace) -> int:
     try:
         lats = tuple(parse_latencies(args.latency))
     except ValueError as exc:
-        raise ParameterError(f"--latency: {exc}") from None
+        raise ParameterError(str(exc) if str(exc).startswith("--latency") else f"--latency: {exc}") from None
     out = prepare_output_dir(out_dir, PREDICT_FILES, args.force)
     outs = Outputs(force=args.force)  # all files appear together, when complete, or none
     tmp = {name: outs.add(out / name, name) for name in PREDICT_FILES}
