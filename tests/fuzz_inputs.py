@@ -4,12 +4,12 @@ Real inputs (the bundled captures, cut to their first records, their scope CSVs 
 scope exports in tests/data/scope) are mutated the way files get damaged: bit flips,
 truncations, duplicated and swapped blocks, huge length fields (pcap caplen, pcapng block
 lengths, CSV numbers and columns).  Each case runs one command in a fresh process under an
-address-space limit and a timeout, and must
+address-space limit, a CPU-time limit and a (long) wall-clock timeout, and must
 
 - exit 0 or 2 (never a signal, never 1), with no traceback and every stderr line a
   ``hiltime: ...`` line;
-- keep its peak memory (``ru_maxrss``) within a bound set by the file size: that of the clean
-  input's run, plus a multiple of the mutated file's size.
+- keep its peak memory (``ru_maxrss``) within a bound set by the file size: that of a clean
+  input's run of the same command (imports, mostly), plus a multiple of the mutated file's size.
 
 The run lasts a fixed time budget; the seed is printed first and each case is derived from
 ``(seed, case)``, so a failure is reproduced with ``--seed S --case K``.
@@ -44,7 +44,11 @@ HILTIME = [sys.executable, "-m", "hiltime.cli"]
 CUT_RECORDS = 1500
 #: Address-space limit of each run: a safety net for the machine, far above a sane run.
 LIMIT_AS = 3 << 30
-TIMEOUT_S = 60.0
+#: A case may use this much CPU (a loop that never ends: killed by SIGXCPU) ...
+LIMIT_CPU_S = 40
+#: ... and this much wall time (a read that blocks forever): both far above a sane run even
+#: on a busy machine, where the wall time of a case can be ten times its CPU time.
+TIMEOUT_S = 240.0
 #: Peak memory allowed: the clean input's run times this, plus this many times the file size.
 RSS_FACTOR = 1.3
 RSS_PER_BYTE = 16
@@ -256,6 +260,7 @@ class Outcome:
 def run(cmd: list[str]) -> Outcome:
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (LIMIT_AS, LIMIT_AS))
+        resource.setrlimit(resource.RLIMIT_CPU, (LIMIT_CPU_S, LIMIT_CPU_S + 5))
 
     t0 = time.perf_counter()
     with tempfile.TemporaryFile() as err:
@@ -280,7 +285,9 @@ def run(cmd: list[str]) -> Outcome:
 
 def problems(o: Outcome, bound_mb: float) -> list[str]:
     out = []
-    if o.code not in (0, 2):
+    if o.code == -24:
+        out.append(f"CPU limit ({LIMIT_CPU_S} s) exceeded")
+    elif o.code not in (0, 2):
         out.append(f"exit {o.code}")
     lines = [ln for ln in o.stderr.splitlines() if ln.strip()]
     if "Traceback" in o.stderr:
@@ -347,21 +354,22 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="hiltime-fuzz-") as tmp:
         work = Path(tmp)
         caps, scopes, dirs = prepare(work)
-        base: dict[tuple[str, Path], float] = {}
+        base: dict[str, float] = {}
         counts: dict[str, dict[str, int]] = {}
         cases = [args.case] if args.case is not None else range(10**9)
         for k in cases:
             if args.case is None and time.perf_counter() - t_start > args.budget:
                 break
             kind, src, dst, what = make_case(seed, k, caps, scopes, dirs, work)
-            if (kind, src) not in base:  # the clean input's run: the memory reference
+            if kind not in base:  # a clean input's run: the memory reference of the command
                 ref = run(command(kind, src, work / "ref.json"))
                 if ref.code not in (0, 2):
                     print(f"fuzz: the clean input fails: {kind} {src}: exit {ref.code}\n{ref.stderr[-2000:]}")
                     return 1
-                base[(kind, src)] = ref.rss_mb
+                ref_size = sum(f.stat().st_size for f in src.iterdir()) if src.is_dir() else src.stat().st_size
+                base[kind] = ref.rss_mb - RSS_PER_BYTE * ref_size / 2**20 / 2  # the file's own share out
             size = sum(f.stat().st_size for f in dst.iterdir()) if dst.is_dir() else dst.stat().st_size
-            bound = RSS_FACTOR * base[(kind, src)] + RSS_PER_BYTE * size / 2**20 + RSS_SLACK_MB
+            bound = RSS_FACTOR * base[kind] + RSS_PER_BYTE * size / 2**20 + RSS_SLACK_MB
             o = run(command(kind, dst, work / f"out-{k}.json"))
             bad = problems(o, bound)
             c = counts.setdefault(kind, {"cases": 0, "exit 0": 0, "exit 2": 0})

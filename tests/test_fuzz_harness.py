@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -36,3 +37,9 @@ def test_checks_catch_crash_traceback_and_memory() -> None:
     hog = fz.run([sys.executable, "-c", "b = bytearray(300 * 2**20); b[::4096] = b'x' * len(b[::4096])"])
     assert hog.rss_mb >= 300  # measured from the kernel, of the child itself
     assert any("peak RSS" in p for p in fz.problems(hog, 200.0))
+
+
+def test_a_loop_that_never_ends_is_stopped_by_the_cpu_limit(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(fz, "LIMIT_CPU_S", 1)
+    spin = fz.run([sys.executable, "-c", "while True: pass"])
+    assert spin.code == -24 and any("CPU limit" in p for p in fz.problems(spin, 1000.0))
