@@ -160,16 +160,19 @@ def test_batch_on_a_real_cluster_equals_the_local_cluster_and_the_library(cluste
 
 
 @pytest.mark.slow
-def test_batch_diagnose_on_the_cluster_equals_a_plain_call(cluster: Cluster, tmp_path: Path) -> None:
-    run = str(CAPTURES / "rig-echo-fast")
-    assert main(["batch", run, "--out", str(tmp_path / "c"), "--scheduler", cluster.address, "--diagnose", "--quiet"]) == 0
+def test_batch_diagnose_on_the_cluster_names_the_simulated_effect(cluster: Cluster, tmp_path: Path) -> None:
+    # a capture pair with a known hidden effect: 2 % of the packets lost on the wire
+    run = tmp_path / "lossy"
+    assert main(["simulate", str(CAPTURES / "sim-fast" / "rig.toml"), "--rounds", "3000", "--drift-ppm", "100",
+                 "--loss", "0.02", "--seed", "3", "--out", str(run), "--quiet"]) == 0
+    assert main(["batch", str(run), "--out", str(tmp_path / "c"), "--scheduler", cluster.address, "--diagnose", "--quiet"]) == 0
     row = _frame(tmp_path / "c").iloc[0]
+    assert row["status"] == "ok" and row["effects"] == "wire-loss" and row["gap_final"] < row["gap_initial"]
     plain = process_run(run, diagnose=True)  # the same library function, in this process
-    assert row["status"] == "ok"
-    assert row["gap_initial"] == plain.row["gap_initial"] and row["gap_final"] == plain.row["gap_final"]
-    assert row["effects"] == plain.row["effects"] and row["gap_final"] < row["gap_initial"]
-    doc = json.loads((tmp_path / "c" / "runs" / "rig-echo-fast.json").read_text())
-    assert [s["effect"] for s in doc["ledger"]["steps"]] == [e for e in row["effects"].split(", ") if e]
+    assert (row["gap_initial"], row["gap_final"], row["effects"]) == (
+        plain.row["gap_initial"], plain.row["gap_final"], plain.row["effects"])
+    doc = json.loads((tmp_path / "c" / "runs" / "lossy.json").read_text())
+    assert [s["effect"] for s in doc["ledger"]["steps"]] == ["wire-loss"]
     html = (tmp_path / "c" / "campaign.html").read_text()
     assert html.count("<img ") == 4 and "Effects named across runs" in html  # drift, boxes, counts, effects
 
