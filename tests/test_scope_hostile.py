@@ -16,7 +16,7 @@ import pytest
 
 from hiltime.cli import main
 from hiltime.errors import HiltimeWarning, InputFileError, ScopeFormatError
-from hiltime.io.scope import extract_pulses, parse_scope, read_scope
+from hiltime.io.scope import ScopeTrace, extract_pulses, parse_scope, read_scope
 from hiltime.io.scope._table import CHUNK_BYTES
 from hiltime.synth.scope import pulse_transitions, saleae_digital_bytes
 from hiltime.synth.scope_analog import analog_export, analog_gpio, pulse_train
@@ -30,13 +30,18 @@ def _one_line_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str], what: 
 
 def _peak(fn: Callable[[], object]) -> int:
     """Peak bytes allocated (Python and numpy) while ``fn`` runs."""
+    return _traced(fn)[0]
+
+
+def _traced(fn: Callable[[], object]) -> tuple[int, object]:
+    """``fn()``'s peak bytes allocated (Python and numpy) and its result (None for a hiltime error)."""
     tracemalloc.start()
     try:
         try:
-            fn()
+            out = fn()
         except (ScopeFormatError, InputFileError):
-            pass
-        return tracemalloc.get_traced_memory()[1]
+            out = None
+        return tracemalloc.get_traced_memory()[1], out
     finally:
         tracemalloc.stop()
 
@@ -117,13 +122,12 @@ def test_memory_follows_the_rows_kept_not_the_bytes(tmp_path: Path) -> None:
     (tmp_path / "short.csv").write_bytes(short)
     (tmp_path / "long.csv").write_bytes(long)
     assert len(long) > 4 * len(short)
-    a = read_scope(tmp_path / "short.csv")
-    b = read_scope(tmp_path / "long.csv")
+    p_short, a = _traced(lambda: read_scope(tmp_path / "short.csv"))
+    p_long, b = _traced(lambda: read_scope(tmp_path / "long.csv"))
+    assert isinstance(a, ScopeTrace) and isinstance(b, ScopeTrace)
     assert np.array_equal(a.analog["Channel 0"][0], b.analog["Channel 0"][0])
     assert np.allclose(a.analog["Channel 0"][1], b.analog["Channel 0"][1], rtol=1e-14, atol=0)
     assert np.array_equal(extract_pulses(b).width_ns, extract_pulses(a).width_ns)
-    p_short = _peak(lambda: read_scope(tmp_path / "short.csv"))
-    p_long = _peak(lambda: read_scope(tmp_path / "long.csv"))
     kept = a.analog["Channel 0"][0].nbytes + a.analog["Channel 0"][1].nbytes
     # The whole file in memory would cost len(long) (~33 MB) besides the arrays kept (~5 MB):
     assert p_long < len(long) / 2
