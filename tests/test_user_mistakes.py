@@ -56,6 +56,16 @@ def test_a_damaged_capture_warns_on_stderr_and_in_the_json(pair: Path, tmp_path:
         a = analyze(cut, pair / "controller.pcap", pair / "rig.toml")
     assert a.warnings == listed
     assert [str(w.message) for w in caught if issubclass(w.category, HiltimeWarning)] == listed
+    # the report lists it first among its notes; fit's model file carries it too
+    html = tmp_path / "r.html"
+    assert main(["analyze", str(cut), str(pair / "controller.pcap"), "--rig", str(pair / "rig.toml"),
+                 "--html", str(html), "--no-validate", "--quiet"]) == 0
+    assert f"<li>warning: {listed[0]}</li>" in html.read_text()
+    model = tmp_path / "m.json"
+    assert main(["fit", str(cut), str(pair / "controller.pcap"), "--rig", str(pair / "rig.toml"),
+                 "--out", str(model), "--quiet"]) == 0
+    assert json.loads(model.read_text())["warnings"] == listed
+    assert _warnings(capsys.readouterr().err) == listed + listed
 
 
 def test_fit_and_diagnose_take_explicit_files_and_write_their_warnings(
