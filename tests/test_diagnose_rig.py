@@ -26,10 +26,11 @@ from test_rigrun_run import LOOPBACK, rig_lock  # one rig run at a time across w
 pytestmark = [pytest.mark.slow, pytest.mark.rig]
 
 
-#: A run whose impairment bridge stalled longer than this is not the experiment asked for (a
-#: bridge stall is a burst of late deliveries, no catalog effect): it is repeated, at most
-#: twice; then the test skips, giving the stalls measured.  The endpoints' own stalls (the
-#: OS's, on a loaded machine) are left in: the catalog's `stall` names them.
+#: A run whose impairment bridge alone stalled longer than this is not the experiment asked
+#: for (a bridge stall is a burst of late deliveries, no catalog effect): it is repeated, at
+#: most twice; then the test skips, giving the stalls measured.  A stall of the whole machine
+#: (seen: 60-300 ms freezes of every process at once, with a core busy on the shared VM) shows
+#: in the endpoints too, where the catalog's `stall` names it, as it names the endpoints' own.
 BRIDGE_STALL_NS = 20_000_000
 #: The rig's own noise (gap left on the clean twin run) above which a test skips.
 NOISE_GAP_MAX = 0.15
@@ -55,10 +56,12 @@ def _run(tmp: Path, factory: pytest.TempPathFactory, name: str, *args: str, rig:
         with rig_lock(factory):
             assert main(["rig", "run", str(rig), "--out", str(out), "--duration", duration, *args]) == 0
         worst = _stalls_ms(out)
-        if worst.get("bridge", 0.0) < BRIDGE_STALL_NS / 1e6:
+        bridge = worst.pop("bridge", 0.0)
+        if bridge < BRIDGE_STALL_NS / 1e6 or bridge < 2 * max(worst.values()):
             return out
+        worst["bridge"] = bridge
         seen.append(", ".join(f"{k} {v:.0f}" for k, v in worst.items()))
-    pytest.skip(f"machine too loaded: the impairment bridge stalled longer than {BRIDGE_STALL_NS / 1e6:.0f} ms "
+    pytest.skip(f"machine too loaded: the impairment bridge alone stalled longer than {BRIDGE_STALL_NS / 1e6:.0f} ms "
                 f"in 3 runs (longest stall per process, ms: {'; '.join(seen)})")
 
 

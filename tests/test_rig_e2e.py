@@ -67,15 +67,16 @@ def test_drift_and_conservation_on_the_real_rig(drift_run: Run, tmp_path: Path) 
     estimate on veth is the kernel's delivery time, which switches between regimes
     (~1.5 us and ~17 us, more under load) for seconds at a time: the lower envelope the
     clock fit rests on moves by that shift, so over the run's duration D the drift is
-    determined to shift / D (seen: 3.4-4 ppm with one core busy, error 0.3-2.4 ppm).  The
-    shift is measured in this run (true delays, through the declared clock)."""
+    determined only to shift / D, and a shift half-way tilts a fitted line by up to 2 shift / D
+    (seen with a core busy: shift / D 2.7-4.4 ppm, analyzer error 0.3-3.8 ppm).  The shift is
+    measured in this run (true delays, through the declared clock)."""
     s = _check_against_manifest(drift_run)
     resolution, shifts = drift_resolution_ppm(drift_run, "min")
     if resolution > DRIFT_RESOLUTION_MAX_PPM:
         pytest.skip(f"delivery-time envelope moved {shifts} us in a 4 s run "
                     f"(drift resolution {resolution:.1f} ppm > {DRIFT_RESOLUTION_MAX_PPM} ppm): machine too loaded")
     err = s["clock"]["drift_ppm"] - 300.0
-    assert abs(err) <= resolution + 0.5, (s["clock"]["drift_ppm"], resolution, shifts)
+    assert abs(err) <= 2 * resolution + 0.5, (s["clock"]["drift_ppm"], resolution, shifts)
     assert abs(s["clock"]["offset_s"] - (-1.5e-3)) < 50e-6
     assert s["exec_s"]["median"] is not None and s["scope"]["matched_fraction"] > 0.95
     # and the report renders from it

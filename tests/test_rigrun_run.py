@@ -259,8 +259,9 @@ def test_controller_capture_follows_emulated_drift(drift_run: Run):
     """Independent of the analyzer: Theil-Sen slopes of matched timestamps.  The rig's clock
     is exact (``test_explicit_loopback_run``); on veth the slopes also carry the change of the
     kernel's delivery time over the run (regimes ~1.5 us and ~17 us that last seconds, more
-    under load: 5.9 ppm was seen with one core busy), so they are checked to the drift
-    resolution that change allows: the range of per-window median delays over the duration."""
+    under load: 5.9 ppm was seen with one core busy), so they are checked to what that change
+    allows: the range of per-window median delays over the duration (the resolution), twice
+    that for a shift half-way through the run (seen: 5.2 ppm off at a resolution of 4.7)."""
     # matched packets, controller timestamp against plant timestamp, in both directions
     # (the mean of the two slopes cancels slow changes of the real delivery time, as NTP does)
     plant_t = {r: t for t, r, _ in drift_run.p_sent}
@@ -277,7 +278,7 @@ def test_controller_capture_follows_emulated_drift(drift_run: Run):
     if resolution > 10.0:
         pytest.skip(f"median delivery time moved {shifts} us in a 4 s run "
                     f"(drift resolution {resolution:.1f} ppm > 10 ppm): machine too loaded")
-    tol = resolution + 0.5
+    tol = 2 * resolution + 0.5
     for sl in (slope, slope_back, (slope + slope_back) / 2):
         assert abs((sl - 1) * 1e6 - 300.0) <= tol, ((slope - 1) * 1e6, (slope_back - 1) * 1e6, shifts)
     # offset -1.5 ms at the controller's first deadline, plus a delivery of some microseconds
