@@ -56,7 +56,11 @@ def _check_against_manifest(run: Run) -> dict:
     # the analyzer's counts, from the captures alone, equal the endpoints' own counters
     assert c["controller_buffer_drops"] == m["controller"]["app_drops"]
     assert c["plant_buffer_drops"] == m["plant"]["app_drops"]
-    assert c["controller_empty_reads"] == m["controller"]["empty_reads"]
+    # the controller sends nothing before its first packet, so its empty reads before that
+    # tick leave no trace in any capture (seen: 59, after an OS freeze of 288 ms at the start):
+    # they are the one part of its counter that the captures cannot give, and are left out
+    silent = min(s for _, _, s in run.c_sent)
+    assert c["controller_empty_reads"] == m["controller"]["empty_reads"] - silent
     assert c["plant_empty_reads"] == m["plant"]["empty_reads"]
     assert c["wire_loss_fwd"] == 0 and c["wire_loss_rev"] == 0
     return s
