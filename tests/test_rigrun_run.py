@@ -21,6 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 import scapy.layers.inet  # noqa: F401  (registers Ether/IP/UDP for the reader)
 import scapy.layers.l2  # noqa: F401
@@ -170,47 +171,111 @@ def test_payload_counters_consecutive(drift_run: Run):
     assert (np.diff(seen) > 0).all()
 
 
-def replay_fifo(arrival_t: list[int], arrival_id: list[int], tick_t: list[int], capacity: int) -> list[int | None]:
-    """What a drop-tail FIFO of ``capacity`` pops (or holds, after an empty read) at each tick."""
+def replay_fifo(arrival_t: list[int], arrival_id: list[int], tick_t: list[int], capacity: int,
+                observed: list[int | None] | None = None, drops: list[int] | None = None,
+                resync: npt.NDArray[np.bool_] | None = None) -> list[int | None]:
+    """What a drop-tail FIFO of ``capacity`` pops (or holds, after an empty read) at each tick.
+
+    With ``observed`` (what the endpoint really popped per tick, None = unknown), the replay
+    is put back in step after a disagreement at the ticks ``resync`` allows (default: all): a
+    datagram that arrives while a tick is under way (between the endpoint's drain and the send
+    that timestamps the tick) may count for either tick, and with a standing full FIFO (after a
+    stall's catch-up burst) one such datagram would otherwise shift every later pop by one.
+    Arrival ids must increase in arrival order (rounds, seqs).  ``drops`` (a list) receives
+    the number of arrivals that found the FIFO full.
+    """
     fifo: deque[int] = deque()
     held: int | None = None
     out: list[int | None] = []
+    if drops is not None:
+        drops[:] = [0]
     i = 0
-    for t in tick_t:
+    for k, t in enumerate(tick_t):
         while i < len(arrival_t) and arrival_t[i] < t:
             if len(fifo) < capacity:
                 fifo.append(arrival_id[i])
+            elif drops is not None:
+                drops[0] += 1
             i += 1
         if fifo:
             held = fifo.popleft()
         out.append(held)
+        real = observed[k] if observed is not None and (resync is None or resync[k]) else None
+        if real is not None and held is not None and real != held:
+            if real < held:  # the endpoint is one behind: what we popped is still queued there
+                fifo.appendleft(held)
+                while len(fifo) > capacity:
+                    fifo.pop()
+            while fifo and fifo[0] <= real:
+                fifo.popleft()
+            held = real
     return out
 
 
+#: ticks after an OS stall in which the FIFO replay may be put back in step
+DISTURBED_AFTER = 50
+
+
 def check_fifo_replay(run: Run, min_agree: float) -> None:
-    """Replies and ``consumed`` agree with a replay of the captures through the declared FIFOs."""
+    """Replies and ``consumed`` agree with a replay of the captures through the declared FIFOs:
+    in at least ``min_agree`` of the ticks, and where not, off by one or two datagrams (one
+    that arrived during the tick) -- except just after an OS stall of that host, measured in its
+    tick times, where the captures' order of arrivals and ticks is not the endpoint's.
+    Latest-wins or another depth would be off by more, and for long."""
     # controller: ticks from the scope (its clock, like its capture); reply at tick k has seq k
     zero = run.manifest["scope"]["zero_local_ns"]
     rows = [line.split(",") for line in (run.out / "scope.csv").read_text().splitlines()[2::2]]
     ticks = [round(float(t) * 1e9) + zero for t, _ in rows]
-    expect = replay_fifo([t for t, _, _ in run.c_recv], [r for _, r, _ in run.c_recv], ticks,
-                         run.rig.controller.receive_buffer)
     replies = {s: r for _, r, s in run.c_sent}
+    observed = [replies.get(k) for k in range(len(ticks))]
+    drops = [0]
+    expect = replay_fifo([t for t, _, _ in run.c_recv], [r for _, r, _ in run.c_recv], ticks,
+                         run.rig.controller.receive_buffer, observed, drops, disturbed_ticks(ticks))
     assert any(e is not None for e in expect)  # (the first ticks may find nothing: a stall at the start)
-    agree = [replies.get(k) == e for k, e in enumerate(expect) if e is not None]
-    assert np.mean(agree) >= min_agree, [(k, replies.get(k), e) for k, e in enumerate(expect) if replies.get(k) != e][:10]
+    _check_agreement(observed, expect, ticks, min_agree, "controller",
+                     drops[0], run.manifest["endpoints"]["controller"]["app_drops"])
     # plant: consumed = seq of the reply its FIFO gave at the tick (held after an empty read)
-    expect_p = replay_fifo([t for t, _, _ in run.p_recv], [s for _, _, s in run.p_recv],
-                           [t for t, _, _ in run.p_sent], run.rig.plant.receive_buffer)
     none = 0xFFFFFFFF
     assert run.p_sent[0][2] == none
-    agree = [c == (none if e is None else e) for (_, _, c), e in zip(run.p_sent, expect_p, strict=True)]
-    assert np.mean(agree) >= min_agree
+    consumed: list[int | None] = [None if c == none else c for _, _, c in run.p_sent]
+    sends = [t for t, _, _ in run.p_sent]
+    expect_p = replay_fifo([t for t, _, _ in run.p_recv], [s for _, _, s in run.p_recv],
+                           sends, run.rig.plant.receive_buffer, consumed, drops, disturbed_ticks(sends))
+    _check_agreement(consumed, expect_p, sends, min_agree, "plant",
+                     drops[0], run.manifest["endpoints"]["plant"]["app_drops"])
+
+
+def disturbed_ticks(tick_t: list[int], after: int = DISTURBED_AFTER) -> npt.NDArray[np.bool_]:
+    """Ticks an OS stall disturbed: it shows in the host's tick times as a long gap or as a
+    catch-up burst (ticks back to back); the ticks in it and the ``after`` ones after it."""
+    gaps = np.diff(np.asarray(tick_t, dtype=np.int64))
+    odd = np.flatnonzero((gaps > 1.5 * T_S) | (gaps < T_S / 4)) + 1
+    out = np.zeros(len(tick_t) + after + 1, dtype=bool)
+    for k in odd.tolist():
+        out[k - 1:k + after + 1] = True
+    return out[: len(tick_t)]
+
+
+def _check_agreement(observed: list[int | None], expect: list[int | None], tick_t: list[int],
+                     min_agree: float, who: str, replay_drops: int, app_drops: int) -> None:
+    disturbed = disturbed_ticks(tick_t)
+    ks = [k for k, (o, e) in enumerate(zip(observed, expect, strict=True)) if e is not None and o is not None]
+    off = {k: observed[k] - expect[k] for k in ks if observed[k] != expect[k]}  # type: ignore[operator]
+    assert ks and 1 - len(off) / len(ks) >= min_agree, (who, len(off), len(ks), list(off.items())[:20])
+    far = {k: d for k, d in off.items() if abs(d) > 2 and not disturbed[k]}
+    assert not far, (who, far)
+    # and the declared depth drops what the endpoint dropped: each disagreement (a datagram
+    # counted at the other tick) may move one drop; another depth drops tens more or fewer
+    assert abs(replay_drops - app_drops) <= len(off) + 2, (who, replay_drops, app_drops, len(off))
 
 
 def test_echo_follows_the_declared_receive_buffers(drift_run: Run):
     # >= 98%: on a loaded machine a process can be descheduled between its wake-up and its
-    # drain, so a datagram captured just after the tick started may still be popped at it
+    # drain, so a datagram captured just after the tick started may still be popped at it.
+    # After an OS stall the replay is put back in step (a standing full FIFO after a catch-up
+    # burst turned one such datagram into 200 ticks off by one, with a core busy); checked on
+    # 8 real runs, busy and not: the declared depths pass, depths 16/4 (plant) and 2
+    # (controller) fail wherever anything was dropped.
     check_fifo_replay(drift_run, 0.98)
 
 
