@@ -352,7 +352,6 @@ def test_real_rig_runs_read_as_every_layout(tmp_path: Path, run: str) -> None:
     assert np.array_equal(np.sort(seq[seq >= 0]), np.sort(rep.seq[rep.t_BO >= 0]) - rep.seq[rep.t_BO >= 0].min())
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("layout", ["round", "round+consumed"])
 def test_hidden_plant_buffer(dirs: dict[str, Path], tmp_path: Path, layout: str) -> None:
     """The rig profile declares a 64-packet plant buffer; the run had one slot.  With
@@ -377,3 +376,19 @@ def test_hidden_plant_buffer(dirs: dict[str, Path], tmp_path: Path, layout: str)
     else:
         assert plant_caps == [] and led.config.core_params().plant_buffer == 64
         assert not led.unexplained
+
+
+def test_duplicates_without_seq(dirs: dict[str, Path], analyses: dict[str, object], tmp_path: Path) -> None:
+    """`tcpdump -i any` sees a reply twice: without seq the copy carries the same round as a
+    stale reply would, but the same bytes: it is removed, the stale replies are kept."""
+    from test_analyze_timeline import Records
+
+    d = dirs["round"]
+    rec = Records(d / "plant.pcap")
+    idx = rec.udp(25000)[::25]  # replies arriving at the plant
+    rec.write(tmp_path / "plant.pcap", extra=[(int(rec.ts[i]) + 1_000, bytes(rec.frames[i])) for i in idx])
+    a = analyze(tmp_path / "plant.pcap", d / "controller.pcap", d / "rig.toml", d / "scope.csv")
+    base = analyses["round"]
+    assert a.summary()["counts"] == base.summary()["counts"]  # type: ignore[attr-defined]
+    assert a.to_pandas().equals(base.to_pandas())  # type: ignore[attr-defined]
+    assert any(f"{len(idx)} duplicate" in n for n in a.summary()["notes"])
