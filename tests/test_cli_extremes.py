@@ -265,3 +265,23 @@ def test_profile_sample_time_extremes_are_one_line(tmp_path: Path, value: str) -
         assert main(["simulate", str(p), "--rounds", "10", "--out", str(tmp_path / "o"), "--quiet"]) == 2
     line = err.getvalue().strip()
     assert len(line.splitlines()) == 1 and "r.toml: sample_time" in line and "Traceback" not in line
+
+
+@pytest.mark.slow  # a real allocation failure under an address-space limit: ~15 s on a loaded machine
+def test_memory_error_is_one_line_and_leaves_no_output(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    script = (
+        "import resource, sys\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))\n"
+        "from hiltime.cli import main\n"
+        f"sys.exit(main(['simulate', {str(LOOPBACK)!r}, '--rounds', '10000000', '--out', {str(tmp_path / 'o')!r},"
+        " '--quiet', '--no-scope', '--no-background']))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        "hiltime: error: out of memory: the input or the options need more memory than is available "
+        "(fewer rounds, a shorter run or a smaller file)"]
+    assert list((tmp_path / "o").iterdir()) == []  # no partial pair, no temporary file
