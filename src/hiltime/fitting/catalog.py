@@ -186,6 +186,8 @@ class DeliveryTailC(Candidate):
         m = ctx.m
         c = m.cols
         effects = []
+        measured = []  # the same spikes where they were measured (a spike that leaves a reply
+        # standing in a buffer changes everything after it: the model then starts from it too)
         params: dict[str, Any] = {}
         ev = []
         arrivals = {"fwd": np.where(c["t_PD"] >= 0, c["t_PD"], -1), "rev": c["t_BD"]}
@@ -201,12 +203,23 @@ class DeliveryTailC(Candidate):
             prob = k / int(np.isfinite(d).sum())
             extra = _spikes_extra(d[spike], body.mean_ns())
             effects.append(DeliveryTail(prob=prob, extra=extra, direction=direction))
+            where = np.flatnonzero(spike)
+            if direction == "rev":  # per round: its first reply, by the controller's seq
+                where = np.asarray(c["reply_seq"])[where]
+            ok = where >= 0
+            measured.append(DeliveryTail(direction=direction, events=tuple(
+                zip(where[ok].tolist(), np.asarray(extra.values)[ok].tolist(), strict=True))))
             params[direction] = {"prob": prob, "extra_median_ns": float(np.median(d[spike]) - body.mean_ns()),
                                  "extra_max_ns": float(d[spike].max() - body.mean_ns()), "spikes": k}
             ev.append(f"{k} {direction} delays above {thr / 1e3:.0f} us (max {d[spike].max() / 1e3:.0f} us)")
         if not effects:
             return []
-        return [Proposal(self.name, params, cfg.replace(effects=(*cfg.effects, *effects)), "; ".join(ev))]
+        out = [Proposal(self.name, params, cfg.replace(effects=(*cfg.effects, *effects)), "; ".join(ev))]
+        if measured:  # first: on a tie the spikes where they were measured win
+            out.insert(0, Proposal(self.name, {**params, "as_measured": True},
+                                   cfg.replace(effects=(*cfg.effects, *measured)),
+                                   "; ".join(ev) + " (the model has these spikes where they were measured)"))
+        return out
 
 
 class ExecOverrunC(Candidate):

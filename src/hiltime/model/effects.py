@@ -245,28 +245,42 @@ class ExecOverrun(Effect):
 # ----------------------------------------------------------------- wire
 @dataclass(frozen=True)
 class DeliveryTail(Effect):
-    """With probability ``prob`` a packet's delivery takes ``extra`` longer (spikes)."""
+    """With probability ``prob`` a packet's delivery takes ``extra`` longer (spikes); and/or
+    the spikes given as ``events``: ``(packet index, extra ns)`` (plant packet = round, reply =
+    controller tick), in the direction(s) of ``direction`` — spikes where they were measured."""
 
     name: ClassVar[str] = "delivery-tail"
     stage: ClassVar[str | None] = "delivery"
     prob: float = 0.0
     extra: Distribution = Distribution.constant(0)
     direction: str = "both"
+    events: tuple[tuple[int, int], ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "extra", as_distribution(self.extra))
+        object.__setattr__(self, "events", tuple(sorted((int(i), int(x)) for i, x in self.events)))
 
     def validate(self, config: ModelConfig) -> None:
         _check_prob(self.name, self.prob)
         _dir_mask(self.direction)
+        if any(i < 0 or x < 0 for i, x in self.events):
+            raise ParameterError("effect delivery-tail: events: packet index and extra time must be >= 0")
 
     def apply_trace(self, draft: TraceDraft, rng: np.random.Generator, config: ModelConfig) -> None:
         on_f, on_r = _dir_mask(self.direction)
         for on, attr in ((on_f, "fwd_delay_ns"), (on_r, "rev_delay_ns")):
             if on:
                 x = getattr(draft, attr)
-                hit = rng.random(len(x)) < self.prob
-                setattr(draft, attr, x + np.where(hit, self.extra.sample(rng, len(x)), 0))
+                if self.prob > 0 or not self.events:  # the draws of the random spikes, as ever
+                    hit = rng.random(len(x)) < self.prob
+                    x = x + np.where(hit, self.extra.sample(rng, len(x)), 0)
+                if self.events:
+                    idx = np.array([i for i, _ in self.events], dtype=np.int64)
+                    ext = np.array([e for _, e in self.events], dtype=np.int64)
+                    keep = idx < len(x)
+                    x = x.copy()
+                    np.add.at(x, idx[keep], ext[keep])
+                setattr(draft, attr, x)
 
 
 @dataclass(frozen=True)
