@@ -207,7 +207,8 @@ class DeliveryTailC(Candidate):
             if direction == "rev":  # per round: its first reply, by the controller's seq
                 where = np.asarray(c["reply_seq"])[where]
             ok = where >= 0
-            measured.append(DeliveryTail(direction=direction, events=tuple(
+            span = m.n_rounds if direction == "fwd" else int(m.ctrl_seq.max()) + 1 if m.ctrl_seq.size else 0
+            measured.append(DeliveryTail(prob=prob, extra=extra, direction=direction, span=span, events=tuple(
                 zip(where[ok].tolist(), np.asarray(extra.values)[ok].tolist(), strict=True))))
             params[direction] = {"prob": prob, "extra_median_ns": float(np.median(d[spike]) - body.mean_ns()),
                                  "extra_max_ns": float(d[spike].max() - body.mean_ns()), "spikes": k}

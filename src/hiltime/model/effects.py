@@ -247,7 +247,9 @@ class ExecOverrun(Effect):
 class DeliveryTail(Effect):
     """With probability ``prob`` a packet's delivery takes ``extra`` longer (spikes); and/or
     the spikes given as ``events``: ``(packet index, extra ns)`` (plant packet = round, reply =
-    controller tick), in the direction(s) of ``direction`` — spikes where they were measured."""
+    controller tick), in the direction(s) of ``direction`` — spikes where they were measured.
+    The random spikes start at packet ``span`` (0: everywhere; a fitted model that has the
+    measured spikes of its first ``span`` packets goes on with random ones after them)."""
 
     name: ClassVar[str] = "delivery-tail"
     stage: ClassVar[str | None] = "delivery"
@@ -255,10 +257,12 @@ class DeliveryTail(Effect):
     extra: Distribution = Distribution.constant(0)
     direction: str = "both"
     events: tuple[tuple[int, int], ...] = ()
+    span: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "extra", as_distribution(self.extra))
         object.__setattr__(self, "events", tuple(sorted((int(i), int(x)) for i, x in self.events)))
+        object.__setattr__(self, "span", int(self.span))
 
     def validate(self, config: ModelConfig) -> None:
         _check_prob(self.name, self.prob)
@@ -273,6 +277,8 @@ class DeliveryTail(Effect):
                 x = getattr(draft, attr)
                 if self.prob > 0 or not self.events:  # the draws of the random spikes, as ever
                     hit = rng.random(len(x)) < self.prob
+                    if self.span > 0:
+                        hit[: self.span] = False
                     x = x + np.where(hit, self.extra.sample(rng, len(x)), 0)
                 if self.events:
                     idx = np.array([i for i, _ in self.events], dtype=np.int64)
