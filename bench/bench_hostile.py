@@ -112,21 +112,34 @@ def main() -> int:
             for c in cmds:
                 full = base[c][1]
                 lat = [_sigint(_cmd(c, cases["clean"], w), f * full) for f in (0.2, 0.4, 0.6, 0.8)]
-                print(f"Ctrl-C {c:8s}: exit codes {[x[0] for x in lat]}, seconds from SIGINT to exit: "
-                      f"{', '.join(f'{x[1]:.2f}' for x in lat)} (target <= 1 s)")
+                print(f"Ctrl-C {c:8s}: exit codes {[x[0] for x in lat]}, from SIGINT to exit: wall s "
+                      f"{', '.join(f'{x[1]:.2f}' for x in lat)}; cpu s {', '.join(f'{x[2]:.2f}' for x in lat)} "
+                      "(target <= 1 s)")
     return 0 if ok else 1
 
 
-def _sigint(cmd: list[str], after_s: float) -> tuple[int, float]:
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) used so far by a running process (from /proc)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        f = fh.read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _sigint(cmd: list[str], after_s: float) -> tuple[int | str, float, float]:
+    """Exit code, wall seconds and CPU seconds of the child from SIGINT to its exit (the CPU
+    figure is what the machine's load does not stretch)."""
     import signal
 
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     time.sleep(after_s)
     t0 = time.perf_counter()
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-    proc.wait()
-    return proc.returncode, time.perf_counter() - t0
+    if proc.poll() is not None:
+        return "done", 0.0, 0.0
+    c0 = _cpu_s(proc.pid)
+    proc.send_signal(signal.SIGINT)
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, time.perf_counter() - t0, usage.ru_utime + usage.ru_stime - c0
 
 
 def _copy(src: Path, dst: Path) -> Path:
