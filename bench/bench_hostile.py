@@ -110,7 +110,7 @@ def main() -> int:
         print("target (peak <= 1.5x, CPU time <= 2x, exit 0 or 2):", "met" if ok else "NOT met")
         if args.sigint:
             for c in cmds:
-                full = base[c][1]
+                full = base[c][2]  # CPU seconds of the clean run
                 lat = [_sigint(_cmd(c, cases["clean"], w), f * full) for f in (0.2, 0.4, 0.6, 0.8)]
                 print(f"Ctrl-C {c:8s}: exit codes {[x[0] for x in lat]}, from SIGINT to exit: wall s "
                       f"{', '.join(f'{x[1]:.2f}' for x in lat)}; cpu s {', '.join(f'{x[2]:.2f}' for x in lat)} "
@@ -126,12 +126,14 @@ def _cpu_s(pid: int) -> float:
 
 
 def _sigint(cmd: list[str], after_s: float) -> tuple[int | str, float, float]:
-    """Exit code, wall seconds and CPU seconds of the child from SIGINT to its exit (the CPU
-    figure is what the machine's load does not stretch)."""
+    """Exit code, wall seconds and CPU seconds of the child from SIGINT to its exit, SIGINT sent
+    once the child has used ``after_s`` CPU seconds (the CPU figures are what the machine's
+    load does not stretch)."""
     import signal
 
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(after_s)
+    while proc.poll() is None and _cpu_s(proc.pid) < after_s:  # a moment of the run, in CPU
+        time.sleep(0.01)
     t0 = time.perf_counter()
     if proc.poll() is not None:
         return "done", 0.0, 0.0

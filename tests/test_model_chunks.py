@@ -41,32 +41,43 @@ def test_terms_do_not_depend_on_the_chunk(monkeypatch: pytest.MonkeyPatch, n: in
     assert not np.any(app & (lhs != rhs))
 
 
-def _interrupt(cmd: list[str], after_s: float) -> tuple[int, float, str]:
-    """Exit code, seconds from SIGINT to exit, stderr of ``cmd`` interrupted ``after_s`` in."""
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) a running process has used (from /proc)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        f = fh.read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _interrupt(cmd: list[str], after_cpu_s: float) -> tuple[int, float, str]:
+    """Exit code, CPU seconds from SIGINT to exit and stderr of ``cmd``, interrupted once it has
+    used ``after_cpu_s`` of CPU (CPU, not wall time: the same moment of the run however busy
+    the machine is)."""
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    time.sleep(after_s)
-    t0 = time.perf_counter()
-    if proc.poll() is None:
+    while proc.poll() is None and _cpu_s(proc.pid) < after_cpu_s:
+        time.sleep(0.01)
+    c0 = _cpu_s(proc.pid) if proc.poll() is None else None
+    if c0 is not None:
         os.kill(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    return proc.returncode, time.perf_counter() - t0, err
+    _, status, usage = os.wait4(proc.pid, 0)
+    err = proc.stderr.read() if proc.stderr else ""
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, (usage.ru_utime + usage.ru_stime - c0) if c0 is not None else 0.0, err
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="needs /proc")
 def test_sigint_stops_fit_promptly(tmp_path: Path) -> None:
-    """`hiltime fit` runs many simulations of the captured run: Ctrl-C at several moments ends it
-    with exit 130 and one line.  (Target: within a second; asserted with room for a busy machine.)"""
+    """`hiltime fit` runs many simulations of the captured run: Ctrl-C at two moments ends it with
+    exit 130 and one line, within a second of CPU."""
     cmd = [sys.executable, "-m", "hiltime.cli", "fit", str(ROOT / "captures/sim-slow"), "--out",
            str(tmp_path / "m.json"), "--force", "--quiet"]
-    t0 = time.perf_counter()
-    subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
-    full = time.perf_counter() - t0
-    for frac in (0.4, 0.7):
+    ref = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, _, usage = os.wait4(ref.pid, 0)
+    full = usage.ru_utime + usage.ru_stime
+    for frac in (0.45, 0.7):
         out = tmp_path / f"m-{frac}.json"
         rc, latency, err = _interrupt([*cmd[:-3], str(out), "--quiet"], frac * full)
-        if rc == 0:  # it finished first (a busy machine started it late): nothing to stop
-            continue
-        assert rc == 130, err[-400:]
+        assert rc == 130, (frac, full, rc, err[-400:])
         assert err.strip().splitlines()[-1] == "hiltime: interrupted" and "Traceback" not in err
-        assert latency < max(3.0, 0.25 * full), latency
+        assert latency < 1.0, latency
         assert not out.exists()  # nothing half-done left behind
