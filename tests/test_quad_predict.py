@@ -72,3 +72,20 @@ def test_latencies_just_below_the_grid_are_read_at_its_end(prediction) -> None: 
     assert np.allclose(p["predicted_overshoot_pct"][below], at1[1][0])
     assert any(f"{int(below.sum())} pulse(s) with a latency just outside the SIL grid" in n for n in prediction.notes)
     assert prediction.summary()["notes"] == list(prediction.notes)
+
+
+def test_whatif_reads_a_median_latency_just_below_the_grid_at_its_end(tmp_path: Path) -> None:
+    """`whatif`'s control section: a median T_r of 0.9997 samples reads the curve at 1, with a note."""
+    from types import SimpleNamespace
+
+    from hiltime.fitting.whatif import predict_control_change
+
+    t = np.arange(0, 6_000_000_000, 5_000_000)
+    pd.DataFrame({"t_ns": t, "ref_roll": np.where((t >= 2e9) & (t < 3e9), 0.1, 0.0)}).to_parquet(tmp_path / "t.parquet")
+    w = SimpleNamespace(current={"T_r_median_ns": 4_998_500}, predicted={"T_r_median_ns": 10_000_000})
+    out = predict_control_change(w, tmp_path / "t.parquet", 5_000_000)  # type: ignore[arg-type]
+    cur, pred = out["current"], out["predicted"]
+    assert cur["latency_samples"] == pytest.approx(0.9997)
+    assert cur["rise_time_s"] is not None and cur["overshoot_pct"] is not None
+    assert "the median latency just outside the SIL grid" in cur["notes"][0] and "read at 1 sample" in cur["notes"][0]
+    assert "notes" not in pred and pred["overshoot_pct"] > cur["overshoot_pct"]  # latency 2 overshoots more

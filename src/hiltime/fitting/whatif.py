@@ -243,6 +243,8 @@ class WhatIf:
             lines.append(f"{'  median latency (sample times)':{w + 13}s}{c['latency_samples']:10.2f} Ts{p['latency_samples']:10.2f} Ts")
             lines.append(f"{'  rise time (s)':{w + 13}s}{f(c['rise_time_s'], 's')}{f(p['rise_time_s'], 's')}")
             lines.append(f"{'  overshoot (%)':{w + 13}s}{f(c['overshoot_pct'], '%')}{f(p['overshoot_pct'], '%')}")
+            for label, d in (("model", c), ("predicted", p)):
+                lines += [f"note: control ({label}): {n}" for n in d.get("notes", [])]
         return "\n".join(lines)
 
     def write(self, out_dir: Path) -> list[Path]:
@@ -295,6 +297,7 @@ def predict_control_change(w: WhatIf, trajectory: str | Path, plant_period_ns: i
     (:func:`hiltime.quad.sil.sil_curve`, pulse amplitude from the trajectory's ``ref_roll``)."""
     from ..errors import AnalysisError, InputFileError
     from ..quad.params import QuadParams
+    from ..quad.predict import onto_grid
     from ..quad.reference import PulseReference
     from ..quad.sil import sil_curve
 
@@ -313,8 +316,11 @@ def predict_control_change(w: WhatIf, trajectory: str | Path, plant_period_ns: i
                           ("predicted", w.predicted["T_r_median_ns"], new_plant_period_ns or plant_period_ns)):
         lat = float(tr) / ts
         curve = sil_curve(QuadParams(sample_time_ns=int(ts)), latencies=tuple(range(1, 9)), reference=reference)
-        rise, over = curve.predict(np.array([lat]))
+        at, notes = onto_grid(np.array([lat]), curve, what="the median latency")  # 0.9997 samples is latency 1: read there, with a note
+        rise, over = curve.predict(at)
         out[label] = {"latency_samples": lat, "rise_time_s": _num(rise[0]), "overshoot_pct": _num(over[0])}
+        if notes:
+            out[label]["notes"] = notes
     return out
 
 

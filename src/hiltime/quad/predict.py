@@ -145,7 +145,7 @@ def predict_control(
         reference = PulseReference.roll(amplitude=amp if amp > 0 else 0.1)
         curve = sil_curve(p, latencies, reference=reference, keep_runs=True)
     lat_arr = np.asarray(lat, dtype=np.float64)
-    read_at, notes = _onto_grid(lat_arr, curve)
+    read_at, notes = onto_grid(lat_arr, curve)
     rise, over = curve.predict(read_at)
     pulses = pd.DataFrame({
         "start_ns": [m.start_ns for m in measured],
@@ -158,8 +158,17 @@ def predict_control(
     return ControlPrediction(pulses=pulses, curve=curve, sample_time_ns=ts, trajectory=traj, notes=tuple(notes))
 
 
-def _onto_grid(lat: npt.NDArray[np.float64], curve: SilCurve) -> tuple[npt.NDArray[np.float64], list[str]]:
-    """The latencies at which to read the curve: those just outside its stable grid clamped to its end."""
+def onto_grid(lat: npt.NDArray[np.float64], curve: SilCurve,
+              what: str | None = None) -> tuple[npt.NDArray[np.float64], list[str]]:
+    """The latencies at which to read the curve: those within :data:`CLAMP_SAMPLES` outside its
+    stable grid clamped to its end, with notes saying so (and why others are not predicted).
+
+    Examples
+    --------
+    >>> at, notes = onto_grid(np.array([0.9997, 2.0, 30.0]), curve)   # doctest: +SKIP
+    >>> at.tolist()                                                   # doctest: +SKIP
+    [1.0, 2.0, 30.0]
+    """
     ok = curve.stable & np.isfinite(curve.rise_time_s)
     if not np.any(ok):
         return lat, ["the SIL curve has no stable latency: no prediction"]
@@ -173,12 +182,15 @@ def _onto_grid(lat: npt.NDArray[np.float64], curve: SilCurve) -> tuple[npt.NDArr
     for mask, end in ((below, lo), (above, hi)):
         if mask.any():
             vals = ", ".join(f"{v:.4f}" for v in lat[mask][:5]) + (", ..." if mask.sum() > 5 else "")
-            notes.append(f"{int(mask.sum())} pulse(s) with a latency just outside the SIL grid "
+            who = what or f"{int(mask.sum())} pulse(s) with a latency"
+            notes.append(f"{who} just outside the SIL grid "
                          f"({lo:g}..{hi:g} samples): {vals} samples, read at {end:g} sample(s)")
     far = np.isfinite(lat) & ((lat < lo - CLAMP_SAMPLES) | (lat > hi + CLAMP_SAMPLES))
     if far.any():
-        notes.append(f"{int(far.sum())} pulse(s) with a latency outside the SIL grid ({lo:g}..{hi:g} samples) "
-                     f"by more than {CLAMP_SAMPLES:g} sample: not predicted (sweep more latencies with --latency)")
+        who = what or f"{int(far.sum())} pulse(s) with a latency"
+        notes.append(f"{who} outside the SIL grid ({lo:g}..{hi:g} samples) by more than {CLAMP_SAMPLES:g} sample: "
+                     f"not predicted (a SIL sweep over more latencies would cover it)")
     if (~np.isfinite(lat)).any():
-        notes.append(f"{int((~np.isfinite(lat)).sum())} pulse(s) without a measured round-trip time: not predicted")
+        who = what or f"{int((~np.isfinite(lat)).sum())} pulse(s)"
+        notes.append(f"{who} without a measured round-trip time: not predicted")
     return out, notes
