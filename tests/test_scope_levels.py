@@ -178,6 +178,8 @@ def test_analyze_measures_execution_time_on_an_analog_export(analog_pair: tuple[
     s = json.loads(js.read_text())
     assert abs(s["exec_s"]["median"] * 1e9 - truth) <= 2 * interval
     assert s["warnings"] == []  # glitches, ringing and noise are what a scope shows: nothing doubtful
+    assert any(n.startswith("scope.csv: channel 'CH1': levels 0.0") and "glitch(es) shorter than 5 us removed" in n
+               for n in s["notes"])  # how the analog channel was read is in the notes
     # the options scopeinfo has are accepted by analyze too (old names kept), and checked
     js2 = tmp_path / "s2.json"
     assert main(["analyze", str(d), "--json", str(js2), "--no-validate", "--quiet", "--channel", "CH1", "--scope-format", "rigol",

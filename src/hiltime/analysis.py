@@ -521,6 +521,8 @@ def _scope(
         raise InputFileError(f"{p}: no such file")
     trace = read_scope(p, format=fmt)
     pulses = extract_pulses(trace, channel=channel, semantics=semantics, **(pulse_opts or {}))
+    if (how := pulses.describe()) is not None:
+        notes.append(f"{p.name}: {how}")
     widths = (np.asarray(pulses.end_ns) - np.asarray(pulses.start_ns)).astype(np.int64)
     if bo.empty:
         notes.append(f"{p.name}: no controller capture to align the scope with: T_e measured but not attached to rounds")

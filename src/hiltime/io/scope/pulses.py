@@ -71,6 +71,16 @@ class Pulses:
     threshold: float | None = None
     hysteresis: float | None = None
     min_glitch_ns: int = 0
+    glitches: int = 0  # high or low stretches removed as glitches
+    levels: Levels | None = None  # the channel's two levels (analog)
+
+    def describe(self) -> str | None:
+        """How an analog channel was read, in words (None for a digital one)."""
+        if self.threshold is None:
+            return None
+        lv = f"levels {self.levels.low:.3f} / {self.levels.high:.3f} V, " if self.levels is not None else ""
+        return (f"channel {self.channel!r}: {lv}threshold {self.threshold:.3f} V, hysteresis {self.hysteresis or 0:.3f} V, "
+                f"{self.glitches} glitch(es) shorter than {self.min_glitch_ns / 1e3:g} us removed")
 
     @property
     def width_ns(self) -> I64:
@@ -328,7 +338,7 @@ def extract_pulses(
         s, en = _level_pulses(e.t_ns, e.level)
     else:
         s, en = _start_end_pulses(e.rising_ns)
-    return Pulses(s, en, e.channel, semantics, e.threshold, e.hysteresis, e.min_glitch_ns)
+    return Pulses(s, en, e.channel, semantics, e.threshold, e.hysteresis, e.min_glitch_ns, e.glitches, e.levels)
 
 
 def _level_pulses(t: I64, level: U8) -> tuple[I64, I64]:
