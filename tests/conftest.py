@@ -9,8 +9,16 @@ anything.  A skip must not turn into a silent pass: more than ``HILTIME_RIG_MAX_
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
+
+# A shell starts background jobs (`make test &`, a CI runner without job control) with SIGINT
+# ignored, and an ignored signal stays ignored across exec: every hiltime process a test starts
+# would then shrug off the SIGINT the test sends it.  A caught signal is reset to the default on
+# exec, so catching it here gives each child the SIGINT a user's terminal gives it.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 _rig_skips: list[tuple[str, str]] = []
 
