@@ -417,3 +417,19 @@ def test_rig_run_tcpdump_writes_into_a_private_dir_and_files_are_moved_out(tmp_p
     assert stats["captured"] == 3
     assert len(read_capture(out / "plant.pcap")) == 3
     assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "plant.pcap"]
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None, reason="needs root and iproute2")
+def test_rig_run_stale_namespaces_of_dead_runs_are_removed() -> None:
+    from hiltime.rigrun.netns import remove_stale_namespaces
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    name = f"ht{dead.pid}p"
+    if subprocess.run(["ip", "netns", "add", name], capture_output=True).returncode != 0:
+        pytest.skip("ip netns add is not permitted here")
+    try:
+        assert name in remove_stale_namespaces()
+        assert name not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+    finally:
+        subprocess.run(["ip", "netns", "del", name], capture_output=True)

@@ -450,6 +450,11 @@ def run_rig(cfg: RigRunConfig, verbose: bool = True) -> RigRunResult:
     stale = remove_stale_work_dirs(out)
     if stale:
         notes.append(f"removed files left by killed runs: {', '.join(stale)}")
+    if cfg.network == "loopback" and os.geteuid() == 0 and shutil.which("ip"):
+        # auto/netns runs do this when they choose the network; a loopback run cleans up too
+        stale_ns = remove_stale_namespaces()
+        if stale_ns:
+            notes.append(f"removed namespaces left by killed runs: {', '.join(stale_ns)}")
     sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     old_handlers = {s: signal.getsignal(s) for s in sigs}
     procs = _Processes()
