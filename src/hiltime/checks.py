@@ -126,7 +126,9 @@ def merged_single(side: Any, path: str) -> None:
     if min(fr) >= MERGED_DUPLICATE_FRACTION:
         warnings.warn(
             f"{path}: {100 * fr[0]:.0f} % of the plant->controller and {100 * fr[1]:.0f} % of the controller->plant "
-            f"datagrams appear twice: a capture merged from both hosts mixes two clocks; give each host's own capture",
+            f"datagrams appear twice: if this capture was merged from both hosts' captures (mergecap), it mixes two "
+            f"clocks: give each host's own capture; if one host saw each datagram on two interfaces, the first "
+            f"copy of each is kept and the results hold",
             HiltimeWarning, stacklevel=2,
         )
 
