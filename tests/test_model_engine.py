@@ -413,3 +413,15 @@ def assert_same_as_oracle(tr, c) -> None:  # type: ignore[no-untyped-def]
         assert np.array_equal(e.rounds[col], o.rounds[col]), col
     for col in CTRL_COLUMNS:
         assert np.array_equal(e.controller_ticks[col], o.controller_ticks[col]), col
+
+
+def test_delivery_spikes_where_measured_then_random() -> None:
+    base = cfg(delivery_fwd="gamma:min=100us,mean=200us,shape=2")
+    plain = generate_trace(base, 400, seed=4)
+    tail = DeliveryTail(prob=0.2, extra="const:3ms", direction="fwd", events=((10, 5_000_000), (390, 1)), span=200)
+    tr = generate_trace(base.replace(effects=(tail,)), 400, seed=4)
+    extra = (tr.fwd_arrival_ns - tr.plant_send_ns) - (plain.fwd_arrival_ns - plain.plant_send_ns)
+    assert extra[10] == 5_000_000 and extra[390] in (1, 3_000_001)
+    # no random spike before span (the packet after the measured one waits behind it: a FIFO wire)
+    assert np.flatnonzero(extra[:200] >= 1_000_000).tolist() == [10]
+    assert 20 < int((extra[200:] >= 3_000_000).sum()) < 60  # 20 % of 200 after it

@@ -76,7 +76,11 @@ def configs(draw: st.DrawFn, fifo: bool = True) -> tuple[ModelConfig, int, int]:
     effects: list = []
     if draw(st.booleans()):
         effects.append(DeliveryTail(prob=draw(st.floats(0, 0.2)), extra=draw(distributions(tp)),
-                                    direction=draw(st.sampled_from(["fwd", "rev", "both"]))))
+                                    direction=draw(st.sampled_from(["fwd", "rev", "both"])),
+                                    # spikes where they were measured, random ones after span
+                                    events=tuple((draw(st.integers(0, n)), draw(st.integers(0, 3 * tp)))
+                                                 for _ in range(draw(st.integers(0, 3)))),
+                                    span=draw(st.integers(0, n))))
     if draw(st.booleans()):
         effects.append(ExecOverrun(prob=draw(st.floats(0, 0.2)), extra=draw(distributions(tp)),
                                    host=draw(st.sampled_from(["plant", "controller", "both"]))))
