@@ -100,10 +100,9 @@ def test_diagnose_names_the_stall_with_its_host(stall_run: Run) -> None:
         # busy), never remove one; the longest is at least this host's own injected length
         assert p["stalls"] >= len(mine), (host, p)
         assert p["length_max_ns"] >= LENGTH_NS[host] - 500_000, (host, p)
-    # each injected stall, read from the captures at its tick with its length; excluded (and
-    # said): a stall that starts within 16 ticks of the previous one on the same host, which
-    # find_stalls reads as two shorter ones at other ticks (seen: 40 ms at tick 1527, 12 ticks
-    # after another, read as 10.2 ms at 1521 and 15.1 ms at 1532)
+    # each injected stall, read from the captures at its tick with its length (also one that
+    # starts 12 ticks after another: find_stalls once read such a pair as a skip of 3 ticks
+    # and misplaced every later stall, see test_stalls_rig_shapes.py)
     # The length read is the tick's lateness: at least the stall (less the detector's on-time
     # base, an execution time, < 0.5 ms), at most the lateness of the send that followed it in
     # the capture, against the tick's deadline in that capture's time base (the controller's
@@ -115,10 +114,9 @@ def test_diagnose_names_the_stall_with_its_host(stall_run: Run) -> None:
     checked = 0
     for host in ("plant", "controller"):
         sends = _sends(stall_run, host)
-        ticks = [d["tick"] for d in injected if d["host"] == host]
         for d in injected:
             k = d["tick"]
-            if d["host"] != host or any(0 < k - j < 16 for j in ticks) or k not in sends:
+            if d["host"] != host or k not in sends:
                 continue
             assert k in found[host], (host, d, sorted(found[host]))
             got = found[host][k]
