@@ -8,8 +8,11 @@ anything.  A skip must not turn into a silent pass: more than ``HILTIME_RIG_MAX_
 
 from __future__ import annotations
 
+import ctypes.util
 import os
+import shutil
 import signal
+from pathlib import Path
 
 import pytest
 
@@ -21,6 +24,36 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
 _rig_skips: list[tuple[str, str]] = []
+_tool_skips: list[tuple[str, str]] = []
+
+#: The independent references some tests check hiltime against.  Where one is missing those tests
+#: skip; with ``HILTIME_REQUIRE_TOOLS=1`` (set by ``.ci/run``, which installs them all) a missing
+#: reference stops the session at its start, and a skip that names one fails it.
+TOOLS = ("tcpdump", "tshark", "editcap", "chromium", "pdftotext", "pdftoppm", "pdfinfo")
+TOOL_SKIP_WORDS = ("not installed", "not found")
+
+
+def require_tools() -> bool:
+    return os.environ.get("HILTIME_REQUIRE_TOOLS") == "1"
+
+
+def missing_references() -> list[str]:
+    """What of :data:`TOOLS`, libpcap and ``../shared``'s tcpdump corpus this machine lacks."""
+    missing = [t for t in TOOLS if shutil.which(t) is None]
+    if ctypes.util.find_library("pcap") is None:
+        missing.append("libpcap")
+    here = Path(__file__).resolve()  # ../shared beside the clone (CI), or a level or two above
+    if not any((p / "shared" / "corpus" / "tcpdump").is_dir() for p in here.parents[1:4]):
+        missing.append(f"the tcpdump corpus ({here.parents[1].parent}/shared/corpus/tcpdump)")
+    if os.geteuid() != 0:
+        missing.append("root")
+    return missing
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if require_tools() and not os.environ.get("PYTEST_XDIST_WORKER") and (missing := missing_references()):
+        pytest.exit("HILTIME_REQUIRE_TOOLS=1 but this machine lacks " + ", ".join(missing)
+                    + ": the tests that check against them would only skip", returncode=3)
 
 
 def rig_skip_limit() -> int:
@@ -45,10 +78,13 @@ def pytest_runtest_logreport(report: pytest.TestReport) -> None:
         return
     if report.skipped and not hasattr(report, "wasxfail") and "rig" in report.keywords:
         _rig_skips.append((report.nodeid, _reason(report)))
+    if report.skipped and require_tools() and any(w in _reason(report) for w in TOOL_SKIP_WORDS):
+        _tool_skips.append((report.nodeid, _reason(report)))
 
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
-    if len(_rig_skips) > rig_skip_limit() and exitstatus == pytest.ExitCode.OK:
+    too_many_rig_skips = len(_rig_skips) > rig_skip_limit()
+    if (too_many_rig_skips or _tool_skips) and exitstatus == pytest.ExitCode.OK:
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
@@ -59,4 +95,10 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
             f"FAILED: {len(_rig_skips)} real-rig tests skipped (at most {rig_skip_limit()} allowed, "
             "HILTIME_RIG_MAX_SKIPS): the machine was too loaded for them to mean anything")
         for nodeid, reason in _rig_skips:
+            terminalreporter.line(f"  {nodeid}: {reason}")
+    if _tool_skips:
+        terminalreporter.section("independent checks skipped", sep="=", red=True, bold=True)
+        terminalreporter.line(f"FAILED: {len(_tool_skips)} tests skipped for a missing reference tool "
+                              "although HILTIME_REQUIRE_TOOLS=1 (.ci/run installs every one)")
+        for nodeid, reason in _tool_skips:
             terminalreporter.line(f"  {nodeid}: {reason}")
