@@ -6,8 +6,6 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..argtypes import seed
 from ..outdir import check_output_file
 from ..units import format_duration
@@ -48,6 +46,8 @@ def register(sub: Any) -> None:
 
 def dist_text(d: Any) -> str:
     """A delivery/execution distribution with units on its durations (``gamma: min=150 us, ...``)."""
+    import numpy as np
+
     from ..model.config import _DIMENSIONLESS
 
     if d.kind == "empirical":
