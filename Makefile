@@ -4,6 +4,8 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
+# seconds of the fuzz step of `make test` (environment or command line)
+HILTIME_FUZZ_BUDGET ?= 75
 
 .PHONY: demo test lint bench clean fuzz
 
@@ -27,13 +29,13 @@ test: $(STAMP) lint
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not rig" tests --doctest-modules src/hiltime
 	# fuzz: mutated real captures and scope CSVs through capinfo, scopeinfo, analyze (fixed
 	# budget; the seed is printed: HILTIME_FUZZ_SEED=S make test repeats a run)
-	$(BIN)/python tests/fuzz_inputs.py --budget $${HILTIME_FUZZ_BUDGET:-75}
+	$(BIN)/python tests/fuzz_inputs.py --budget $(HILTIME_FUZZ_BUDGET)
 	# the real-time rig's tests alone, one at a time: their timing is part of what they check
 	# (each measures its own precondition and may skip with the figure; more than one skip fails: conftest.py)
 	$(BIN)/python -m pytest -q -m rig tests
 
 fuzz: $(STAMP)
-	$(BIN)/python tests/fuzz_inputs.py --budget $${HILTIME_FUZZ_BUDGET:-75}
+	$(BIN)/python tests/fuzz_inputs.py --budget $(HILTIME_FUZZ_BUDGET)
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
