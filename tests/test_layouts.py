@@ -283,7 +283,7 @@ def test_whole_workflow_on_the_round_only_layout(dirs: dict[str, Path], tmp_path
 
 
 # ----------------------------------------------------------------- the two pieces, on their own
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=250, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 3), st.booleans(), st.integers(50, 9_000)), min_size=1, max_size=60))
 def test_match_by_round_counts_every_loss(chain: list[tuple[int, bool, int]]) -> None:
     """Replies of consecutive ticks (5 us apart) carrying rounds that repeat (stale), some
@@ -392,3 +392,40 @@ def test_duplicates_without_seq(dirs: dict[str, Path], analyses: dict[str, objec
     assert a.summary()["counts"] == base.summary()["counts"]  # type: ignore[attr-defined]
     assert a.to_pandas().equals(base.to_pandas())  # type: ignore[attr-defined]
     assert any(f"{len(idx)} duplicate" in n for n in a.summary()["notes"])
+
+
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(layout=st.sampled_from(LAYOUTS), seed=st.integers(0, 10_000), loss=st.sampled_from([0.0, 0.01, 0.1]),
+       spikes=st.sampled_from(["none", "0.05:uniform:low=1ms,high=12ms"]), plant_buffer=st.sampled_from([1, 2, 64]),
+       drift=st.sampled_from([-900.0, 0.0, 700.0]))
+def test_counts_exact_on_random_runs(tmp_path_factory: pytest.TempPathFactory, layout: str, seed: int, loss: float,
+                                     spikes: str, plant_buffer: int, drift: float) -> None:
+    """Any layout, any seed, losses, spikes past two periods, buffers, drifts: every count the
+    layout determines equals its definition on the truth; the others are null."""
+    d = tmp_path_factory.mktemp("random")
+    rig = d / "rig-in.toml"
+    rig.write_text(rig_toml(layout))
+    assert main(["simulate", str(rig), "--rounds", "600", "--seed", str(seed), "--loss", str(loss), "--spikes", spikes,
+                 "--plant-buffer", str(plant_buffer), f"--drift-ppm={drift}", "--no-scope", "--out", str(d / "run"),
+                 "--quiet"]) == 0
+    r = d / "run"
+    s = analyze(r / "plant.pcap", r / "controller.pcap", r / "rig.toml").summary()
+    want = Truth(r).counts()
+    for name, value in s["counts"].items():
+        assert value == (None if name in s["layout"]["unknown"] else want[name]), (name, value, want[name])
+
+
+@pytest.mark.parametrize("with_seq", [False, True])
+def test_every_none_yet_reply_is_an_empty_read(with_seq: bool) -> None:
+    """Ticks before the first plant packet arrived: each sends a reply carrying no round, and
+    each is an empty read (found by the random runs: the second one was not counted)."""
+    from hiltime.timeline.rounds import join_replies
+    from hiltime.timeline.select import Direction
+
+    t = np.arange(5, dtype=np.int64) * TS
+    rnd = np.array([-1, -1, -1, 0, 0], dtype=np.int64)
+    seq = np.arange(5, dtype=np.int64) if with_seq else None
+    bo = Direction("controller out", t, rnd, seq=seq)
+    bd = Direction("plant in", t + 100_000, rnd.copy(), seq=None if seq is None else seq.copy())
+    rep = join_replies(bo, bd, lambda x: x, TS)
+    assert rep.stale.tolist() == [True, True, True, False, True]

@@ -189,8 +189,9 @@ def join_replies(bo: Direction, bd: Direction, to_ref: ClockMap | None, ts_ns: i
         stale[0] = rnd[0] < 0
         prev = rnd[:-1]
         cur = rnd[1:]
-        known = (prev != UNK) | (cur != UNK)
-        stale[1:] = known & ((cur == prev) | (cur < 0))
+        # a reply's round is always read from its payload (-1 = none yet), never unknown:
+        # two "none yet" replies in a row are two empty reads
+        stale[1:] = (cur == prev) | (cur < 0)
         if has_seq:
             # a gap in seq hides replies: only consecutive seqs tell an empty read for sure
             consecutive = np.diff(seq) == 1
