@@ -54,30 +54,6 @@ def test_find_stalls_recovers_the_simulated_stalls() -> None:
         assert found.missed == 4 + 2
 
 
-def test_quadcopter_rig_names_the_plant_stall() -> None:
-    """The bundled rig run: the plant's 23.7 ms and 11.7 ms stalls and its catch-up are named."""
-    m = load_measurement(REPO / "captures" / "rig-quadcopter")
-    st, _, _ = plant_stalls(m)
-    assert st.policy == "catch-up"
-    lens = sorted(n for _, n in st.events)
-    assert lens[-1] > 18_000_000 and lens[-2] > 6_000_000  # the send gaps of 23.7 and 11.7 ms
-    assert 0.06e6 < float(np.median(st.spacing_ns)) < 0.17e6  # caught up 0.07-0.16 ms apart
-    led = diagnose(m)
-    stalls = [s.params for s in led.steps if s.effect == "stall"]
-    hosts = {p["host"] for p in stalls} | {h for p in stalls if p["host"] == "both" for h in ("plant", "controller")}
-    assert "plant" in hosts, led.text()
-    assert all(p["policy"] in ("catch-up", "mixed") for p in stalls)
-    # the stalls' catch-up bursts leave replies standing in the plant's 8-slot buffer: the
-    # measured median T_r is two sample times, and so is the fitted model's (without the
-    # stalls it was one: 5.0 ms against 9.98 ms measured)
-    from hiltime.fitting.fit import simulate_observables
-
-    sim = simulate_observables(led.config, m.n_rounds, 7, m.has_scope)
-    meas_tr = float(np.nanmedian(m.obs.values["T_r"]))
-    assert abs(meas_tr - 9_980_000) < 50_000
-    assert abs(float(np.nanmedian(sim.values["T_r"])) - meas_tr) < 500_000
-
-
 def test_whatif_stall_changes_and_refusals() -> None:
     from hiltime.errors import ParameterError
     from hiltime.fitting.whatif import change_config, whatif
@@ -99,17 +75,39 @@ def test_whatif_stall_changes_and_refusals() -> None:
     assert w.current["T_r_p99_ns"] > w.predicted["T_r_p99_ns"] + 5_000_000
 
 
-def test_whatif_on_the_quadcopter_rig(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """Without the controller's stalls the standing reply in the plant's buffer goes: the
-    median T_r drops from two sample times (measured 9.98 ms) to one; the fitted model's gap
-    is above the threshold and whatif says so, on stderr and in the JSON."""
+@pytest.mark.slow
+def test_quadcopter_rig_names_the_plant_stall_and_whatif(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The bundled rig run: the plant's 23.7 ms and 11.7 ms stalls and its catch-up are named;
+    the controller's stalls leave a reply standing in the plant's 8-slot buffer, so the measured
+    median T_r is two sample times (9.98 ms) and so is the fitted model's (without the stalls it
+    was one: 5.0 ms).  whatif without the controller's stalls predicts one sample time again, beside
+    the measured value, and warns when the fitted model's gap is above the threshold."""
     import json
 
     from hiltime.cli import main
+    from hiltime.fitting.fit import simulate_observables
 
+    m = load_measurement(REPO / "captures" / "rig-quadcopter")
+    st, _, _ = plant_stalls(m)
+    assert st.policy == "catch-up"
+    lens = sorted(n for _, n in st.events)
+    assert lens[-1] > 18_000_000 and lens[-2] > 6_000_000  # the send gaps of 23.7 and 11.7 ms
+    assert 0.06e6 < float(np.median(st.spacing_ns)) < 0.17e6  # caught up 0.07-0.16 ms apart
+    led = diagnose(m)
+    stalls = [s.params for s in led.steps if s.effect == "stall"]
+    hosts = {p["host"] for p in stalls} | {h for p in stalls if p["host"] == "both" for h in ("plant", "controller")}
+    assert "plant" in hosts, led.text()
+    assert all(p["policy"] in ("catch-up", "mixed") for p in stalls)
+    sim = simulate_observables(led.config, m.n_rounds, 7, m.has_scope)
+    meas_tr = float(np.nanmedian(m.obs.values["T_r"]))
+    assert abs(meas_tr - 9_980_000) < 50_000
+    assert abs(float(np.nanmedian(sim.values["T_r"])) - meas_tr) < 500_000
+    # whatif with this model, without the controller's stalls
+    model = tmp_path / "model.json"
+    model.write_text(json.dumps({"model": led.config.to_dict()}))
     out = tmp_path / "w"
-    rc = main(["whatif", str(REPO / "captures" / "rig-quadcopter"), "--stall-max", "0", "--stall-host", "controller",
-               "--out", str(out)])
+    rc = main(["whatif", str(REPO / "captures" / "rig-quadcopter"), "--model", str(model), "--stall-max", "0",
+               "--stall-host", "controller", "--out", str(out)])
     assert rc == 0
     cap = capsys.readouterr()
     assert "round-trip time T_r, median (ms)" in cap.out and "measured" in cap.out
@@ -119,5 +117,6 @@ def test_whatif_on_the_quadcopter_rig(tmp_path: Path, capsys: pytest.CaptureFixt
     assert row["unit"] == "ms" and abs(row["measured"] - 9.98) < 0.05
     assert abs(row["model"] - row["measured"]) < 0.5
     assert abs(row["predicted"] - 5.0) < 0.2
+    assert doc["model_gap"] is not None
     if doc["model_gap"] > doc["gap_threshold"]:
         assert "hiltime: warning: the fitted model leaves a gap" in cap.err
