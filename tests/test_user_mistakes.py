@@ -177,6 +177,17 @@ def test_captures_of_two_different_runs_are_named(tmp_path: Path, capsys: pytest
     assert main(["analyze", str(b / "plant.pcap"), str(a / "controller.pcap"), "--rig", str(a / "rig.toml"),
                  "--no-validate", "--quiet"]) == 2
     assert "two different runs" in _one_error(capsys)
+    # two runs whose T_d is negative in (nearly) every round, like a swap, but spread over half a sample
+    slow = CAPTURES / "rig-echo-slow"
+    assert main(["analyze", str(b / "plant.pcap"), str(slow / "controller.pcap"), "--rig", str(b / "rig.toml"),
+                 "--no-validate", "--quiet"]) == 2
+    err = _one_error(capsys)
+    assert "two different runs" in err and "the captures are given the other way round" not in err
+    # two simulations from one epoch overlap in time: the delivery time spreads over a whole sample
+    s1, s2 = CAPTURES / "sim-slow", CAPTURES / "sim-matched"
+    assert main(["analyze", str(s1 / "plant.pcap"), str(s2 / "controller.pcap"), "--rig", str(s1 / "rig.toml"),
+                 "--no-validate", "--quiet"]) == 2
+    assert "two different runs" in _one_error(capsys)
 
 
 def test_runs_apart_in_time_but_plausible_give_a_warning(pair: Path, tmp_path: Path,

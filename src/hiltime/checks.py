@@ -11,7 +11,8 @@ result may still be meaningful.  The fingerprints (issue 8 §2):
   ``T_d = dt_P - dt_B`` -- the sum of the two one-way delays, which no clock offset can
   change -- is negative, since each packet is "received" before it is "sent";
 - captures of two different runs: ``T_d`` negative for many rounds, one-way delays
-  below zero, a delivery time beyond the sample time, no overlap in time;
+  below zero, ``T_d`` spread over a sample time (it is then one run's dt_P minus the other's
+  dt_B), a delivery time beyond half the sample time, no overlap in time;
 - a payload layout that does not fit the datagrams (a field beyond the payload's end, a
   ``size`` other than the datagrams');
 - too few matched rounds for a clock fit or statistics.
@@ -41,6 +42,12 @@ MIN_MATCHED_ROUNDS = 10
 NEGATIVE_TOLERANCE_NS = 50_000
 #: Fraction of rounds with such impossible delays that names the captures as not belonging together.
 IMPOSSIBLE_FRACTION = 0.01
+#: A swap makes every T_d minus a network's delivery time: its interquartile range stays below
+#: this fraction of the sample time (bundled captures swapped: <= 0.021); two runs spread it wider (>= 0.24).
+SWAP_MAX_IQR = 0.1
+#: Two runs that overlap in time (simulations from one epoch): T_d spread over more than this fraction
+#: of the sample time (measured: 1.1) with a median above half of it.  Bundled captures: <= 0.021.
+RUNS_MIN_IQR = 0.5
 #: |drift| above this is no crystal oscillator (typical: < 100 ppm; the worst boards ~ 300 ppm).
 MAX_PLAUSIBLE_DRIFT_PPM = 1000.0
 #: Datagrams seen twice in this fraction of a one-host capture: a merge of two hosts' captures.
@@ -154,10 +161,13 @@ def plausible_pair(cols: dict[str, npt.NDArray[Any]], sample_time_ns: int, drift
     td = cols["T_d"][known]
     if td.size < MIN_MATCHED_ROUNDS:
         return
-    med = float(np.median(td))
+    q1, med, q3 = (float(v) for v in np.percentile(td, (25, 50, 75)))
+    iqr = q3 - q1  # a network's spread; two runs' T_d = dt_P(run 1) - dt_B(run 2) spreads over a sample
     neg = float(np.mean(td < 0))
     both = f"{plant} (as plant) and {controller} (as controller)"
-    if neg >= 0.99:  # every round: a swap (two runs leave some rounds positive)
+    # a swap turns every round's T_d into minus the network's delivery time: negative in every
+    # round, and (reversed) no longer than a network's; two runs give T_d of any size and sign
+    if neg >= 0.99 and iqr <= sample_time_ns * SWAP_MAX_IQR:
         raise AnalysisError(
             f"{both}: packets arrive before they are sent in {100 * neg:.0f} % of the rounds (median delivery time "
             f"{format_duration(med)}, whatever the clocks): the captures are given the other way round; "
@@ -169,9 +179,17 @@ def plausible_pair(cols: dict[str, npt.NDArray[Any]], sample_time_ns: int, drift
         raise AnalysisError(
             f"{both}: in {100 * impossible:.0f} % of the rounds a packet arrives before it is sent, whatever the "
             f"clocks' offset and drift (median delivery time {format_duration(med)}): the captures come from two "
-            f"different runs; give two captures of the same run"
+            f"different runs (or, with a slow network, are given the other way round); give two captures of the "
+            f"same run, the plant's first"
         )
     slow = med > sample_time_ns / 2
+    if slow and iqr > sample_time_ns * RUNS_MIN_IQR:
+        raise AnalysisError(
+            f"{both}: the delivery time would be {format_duration(med)} (median) and spread over "
+            f"{format_duration(iqr)} (interquartile), a whole sample time ({format_duration(sample_time_ns)}) "
+            f"where a network spreads it little: the captures come from two different runs; give two captures "
+            f"of the same run"
+        )
     cp, cc = coverage
     apart = None
     if cp is not None and cc is not None and (cc[0] > cp[1] or cp[0] > cc[1]):
