@@ -176,7 +176,7 @@ def test_report_renders_in_chromium_without_errors(tmp_path: Path) -> None:
     assert [u for u in report.requests if not u.startswith("data:image/png;base64,")] == [path.as_uri()]
     state = report.state
     assert state["title"] == data.title
-    assert state["sections"] == ["summary", *[s.key for s in CORE_SECTIONS]]
+    assert state["sections"] == ["summary", *[s.key for s in CORE_SECTIONS], "appendix"]
     measurable = len(CORE_SECTIONS) - 1  # no scope: no execution-time histogram
     assert len(state["images"]) == measurable
     assert all(complete and w > 800 and h > 300 for complete, w, h in state["images"])

@@ -228,7 +228,9 @@ def test_pdf_pages_are_a4_and_not_blank(full: ReportData, full_figs: list, tmp_p
     pdf = render_pdf(full, tmp_path / "report.pdf", figures=full_figs, generated=WHEN)
     info = subprocess.run(["pdfinfo", str(pdf)], capture_output=True, text=True, check=True).stdout
     pages = int(re.search(r"Pages:\s+(\d+)", info).group(1))  # type: ignore[union-attr]
-    assert pages == 1 + 1 + len(CORE_SECTIONS)  # title, notes, one per figure
+    figure_pages = range(2, 2 + len(CORE_SECTIONS))
+    # findings, notes, one per figure, then the appendix of all summary values (one page or two)
+    assert 1 + 1 + len(CORE_SECTIONS) + 1 <= pages <= 1 + 1 + len(CORE_SECTIONS) + 2
     assert "(A4)" in info and re.search(r"Title:\s+" + re.escape(full.title), info)
     subprocess.run(["pdftoppm", "-png", "-r", "50", str(pdf), str(tmp_path / "page")], check=True)
     images = sorted(tmp_path.glob("page-*.png"))
@@ -236,8 +238,8 @@ def test_pdf_pages_are_a4_and_not_blank(full: ReportData, full_figs: list, tmp_p
     for i, image in enumerate(images):
         px = mpimg.imread(image)[..., :3]
         ink = float((px.mean(axis=2) < 0.8).mean())
-        assert ink > (0.002 if i < 2 else 0.01), (image.name, ink)
-        if i >= 2:  # figure pages have colour (data), not only black text
+        assert ink > (0.01 if i in figure_pages else 0.002), (image.name, ink)
+        if i in figure_pages:  # figure pages have colour (data), not only black text
             assert float((px.max(axis=2) - px.min(axis=2) > 0.15).mean()) > 0.003, image.name
     assert pdf.stat().st_size < 2_000_000
 

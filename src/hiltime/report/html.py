@@ -13,6 +13,7 @@ from matplotlib.transforms import Bbox
 from ..outdir import atomic_write_text
 from .data import ReportData
 from .figures import ReportFigure, build_figures
+from .findings import findings, key_figures
 from .meta import front_matter
 from .style import CROP_BOTTOM, CROP_TOP
 from .summary import Table, summary_tables
@@ -37,6 +38,8 @@ figure { margin: 0.5em 0 1em; page-break-inside: avoid; break-inside: avoid; }
 figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { color: #333; font-size: 0.92em; margin-top: 0.3em; }
 p.na { background: #fff8e1; border-left: 4px solid #f0b400; padding: 0.5em 0.8em; }
+ul.findings li { margin-bottom: 0.45em; }
+table.key td:nth-child(2) { font-variant-numeric: tabular-nums; }
 ul.notes li { font-family: "DejaVu Sans Mono", monospace; font-size: 0.85em; }
 nav ol { columns: 2; }
 footer { margin-top: 3em; color: #777; font-size: 0.85em; border-top: 1px solid #ccc; padding-top: 0.5em; }
@@ -92,10 +95,10 @@ def html_document(data: ReportData, figures: list[ReportFigure], generated: date
         f"<title>{escape(data.title)}</title><style>{_CSS}</style></head><body>",
         f"<header><h1>{escape(data.title)}</h1><p>Timing report of a network-based "
         f"hardware-in-the-loop simulation</p><table class=\"meta\">{meta_rows}</table></header>",
-        f'<nav><h2 style="break-before: auto">Contents</h2><ol><li><a href="#summary">Counts and statistics</a></li>{toc}</ol></nav>',
-        '<section id="summary"><h2 style="break-before: auto">Counts and statistics</h2><div class="tables">',
-        *(_table(t) for t in summary_tables(data)),
-        "</div>",
+        '<section id="summary"><h2 style="break-before: auto">Findings</h2><ul class="findings">',
+        *(f'<li data-topic="{escape(f.topic)}">{escape(f.text)}</li>' for f in findings(data)),
+        "</ul>",
+        _table(key_figures(data), "key"),
     ]
     if data.notes:
         shown = data.notes[:MAX_NOTES]
@@ -105,8 +108,12 @@ def html_document(data: ReportData, figures: list[ReportFigure], generated: date
         if more:
             parts.append(f"<li>… and {more} more</li>")
         parts.append("</ul>")
+    parts.append(f'<nav><h2 style="break-before: auto">Contents</h2><ol>{toc}'
+                 '<li><a href="#appendix">Appendix: all summary values</a></li></ol></nav>')
     parts.append("</section>")
     parts += [_section(i, rf) for i, rf in enumerate(figures, start=1)]
+    parts += ['<section id="appendix"><h2>Appendix: all summary values</h2><div class="tables">',
+              *(_table(t) for t in summary_tables(data)), "</div></section>"]
     parts.append(f"<footer>{escape(data.title)} · generated {escape(facts['generated'])} · "
                  f"hiltime {escape(facts['hiltime'])}</footer></body></html>")
     return "\n".join(parts)

@@ -20,6 +20,7 @@ from .. import __version__
 from ..outdir import atomic_path
 from .data import ReportData
 from .figures import ReportFigure, build_figures
+from .findings import findings, key_figures
 from .meta import front_matter
 from .style import FIG_SIZE, RC, mpl_text
 from .summary import Table, summary_tables
@@ -28,6 +29,12 @@ from .summary import Table, summary_tables
 RASTER_DPI = 150
 #: Notes listed in the PDF (the HTML lists more).
 MAX_PDF_NOTES = 30
+#: Characters per line of a finding on page 1 (8.5 pt DejaVu Sans over 0.9 of the page).
+FINDING_CHARS = 150
+#: Page width of one character of 8.5 pt DejaVu Sans (a wide average: digits, capitals).
+CHAR_W = 0.0062
+#: Lowest text line of a page (the footer is below).
+BOTTOM_MARGIN = 0.05
 
 
 class _Column:
@@ -42,21 +49,30 @@ class _Column:
                       color=colour, family=family, va="top")
         self.y -= self.line * size / 9.0
 
+    def _rows_of(self, t: Table) -> list[tuple[str, ...]]:
+        return ([t.header] if len(t.header) > 2 else []) + list(t.rows)
+
+    def rows_that_fit(self, t: Table) -> int:
+        """How many of ``t``'s rows fit below the current position (caption and heading included)."""
+        step = self.line * 8.5 / 9.0
+        room = self.y - self.line * 10 / 9.0 - BOTTOM_MARGIN - (step if len(t.header) > 2 else 0.0)
+        return max(int(room / step), 0)
+
     def table(self, t: Table) -> None:
-        """Caption, rule, (heading row when more than two columns), rows."""
+        """Caption, rule, (heading row when more than two columns), rows; columns as wide as their text."""
         self.text(t.caption, size=10, weight="bold")
         self.fig.add_artist(matplotlib.lines.Line2D(
             [self.x, self.x + self.width], [self.y + 0.004] * 2, color="#1f77b4", linewidth=0.8))
-        ncol = len(t.header) - 1
-        # first column as wide as its longest label (DejaVu Sans 8.5 pt: ~0.0058 page widths a character)
-        label_w = min(0.0058 * max((len(row[0]) for row in t.rows), default=8) + 0.012, 0.6 * self.width)
-        xs = [self.x] + [self.x + label_w + (self.width - label_w) * i / ncol for i in range(ncol)]
-        rows = ([t.header] if ncol > 1 else []) + list(t.rows)
+        rows = self._rows_of(t)
+        ncol = max(len(r) for r in rows) if rows else 1
+        # each column as wide as its longest cell (DejaVu Sans 8.5 pt: ~CHAR_W page widths a character)
+        widths = [max((len(r[i]) for r in rows if i < len(r)), default=0) * CHAR_W + 0.012 for i in range(ncol)]
+        xs = [self.x + sum(widths[:i]) for i in range(ncol)]
         for r, row in enumerate(rows):
-            if self.y < 0.05:  # page full: the HTML report has the rest
+            if self.y < BOTTOM_MARGIN:  # page full (callers split tables with rows_that_fit)
                 self.text(f"… {len(rows) - r} more rows in the HTML report", size=8, colour="#9a6700")
                 break
-            head = ncol > 1 and r == 0
+            head = len(t.header) > 2 and r == 0
             for x, cell in zip(xs, row, strict=False):
                 self.fig.text(x, self.y, mpl_text(cell), fontsize=8.5, va="top", family="DejaVu Sans",
                               fontweight="bold" if head else "normal", color="#444444" if head else "#1a1a1a")
@@ -70,27 +86,67 @@ def _new_page() -> Figure:
     return fig
 
 
+def _wrap_lines(col: _Column, text: str, width: int, size: float = 9.0, indent: float = 0.0,
+                weight: str = "normal") -> None:
+    for line in textwrap.wrap(text, width) or [""]:
+        col.text(line, size=size, indent=indent, weight=weight)
+
+
 def _title_page(data: ReportData, figures: list[ReportFigure], generated: datetime | None) -> Figure:
+    """Page 1: the findings in sentences, then the key figures (the full tables are in the appendix)."""
     fig = _new_page()
     fig.text(0.05, 0.94, mpl_text(data.title), fontsize=20, fontweight="bold", va="top")
     fig.text(0.05, 0.89, "Timing report of a network-based hardware-in-the-loop simulation",
              fontsize=11, color="#444444", va="top")
     fig.add_artist(matplotlib.lines.Line2D([0.05, 0.95], [0.87, 0.87], color="#1f77b4", linewidth=1.5))
-    left, right = _Column(fig, 0.05, 0.85, 0.42), _Column(fig, 0.53, 0.85, 0.42)
-    facts = Table("Report", ("", ""), [(k, textwrap.shorten(v, 90, placeholder="…")) for k, v in front_matter(data, generated)])
-    tables = summary_tables(data)
-    left.table(facts)
-    for t in tables:
-        target = right if t.caption.startswith(("Latency", "Counts", "Other")) else left
-        target.table(t)
-    contents = [(f"{i}. {rf.section.title} ({rf.section.figure_ref})",
-                 "" if rf.measurable else (rf.note or "")) for i, rf in enumerate(figures, start=1)]
-    left.text("Sections", size=10, weight="bold")
-    for title, note in contents:
-        left.text(title, size=8.5)
-        for line in textwrap.wrap(note, 95):
-            left.text(line, size=7.5, indent=0.015, colour="#9a6700")
+    top = _Column(fig, 0.05, 0.855, 0.9, line=0.0205)
+    top.text("Findings", size=11, weight="bold")
+    for f in findings(data):
+        wrapped = textwrap.wrap(f.text, FINDING_CHARS) or [""]
+        for i, line in enumerate(wrapped):
+            top.text(("• " if i == 0 else "   ") + line, size=8.5)
+        top.y -= 0.004
+    top.y -= 0.008
+    left = _Column(fig, 0.05, top.y, 0.55)
+    right = _Column(fig, 0.66, top.y, 0.29)
+    left.table(key_figures(data))
+    facts = Table("Report", ("", ""), [(k, textwrap.shorten(v, 40, placeholder="…"))
+                                       for k, v in front_matter(data, generated)])
+    right.table(facts)
+    right.text("The figures follow; all summary values are in the appendix.", size=8, colour="#444444")
     return fig
+
+
+def _appendix_pages(data: ReportData, figures: list[ReportFigure]) -> list[Figure]:
+    """The full tables of the summary and the list of sections, on as many pages as they need."""
+    pages: list[Figure] = []
+
+    def page() -> tuple[_Column, _Column]:
+        fig = _new_page()
+        pages.append(fig)
+        fig.text(0.05, 0.965, "Appendix: all summary values" + (" (continued)" if len(pages) > 1 else ""),
+                 fontsize=14, fontweight="bold", va="top")
+        return _Column(fig, 0.05, 0.91, 0.42), _Column(fig, 0.53, 0.91, 0.42)
+
+    cols = list(page())
+    contents: list[tuple[str, ...]] = []
+    for i, rf in enumerate(figures, start=1):
+        contents.append((f"{i}. {rf.section.title} ({rf.section.figure_ref})",))
+        contents += [("      " + line,) for line in textwrap.wrap("" if rf.measurable else (rf.note or ""), 80)]
+    blocks: list[Table] = [*summary_tables(data), Table("Sections", ("", ""), contents)]
+    for t in blocks:
+        rows = list(t.rows)
+        while rows:
+            col = min(cols, key=lambda c: -c.y)  # the emptier column
+            fit = col.rows_that_fit(t)
+            if fit < 1:
+                cols = list(page())
+                continue
+            col.table(Table(t.caption, t.header, rows[:fit]))
+            rows = rows[fit:]
+            if rows:
+                t = Table(f"{t.caption} (continued)", t.header, rows)
+    return pages
 
 
 def _notes_page(data: ReportData) -> Figure:
@@ -175,5 +231,9 @@ def render_pdf(
             finally:
                 for artist in added:
                     artist.remove()
+            page += 1
+        for fig in _appendix_pages(data, figs):
+            fig.text(0.95, 0.012, f"page {page}", fontsize=7.5, color="#777777", ha="right")
+            pdf.savefig(fig)
             page += 1
     return out
