@@ -110,6 +110,77 @@ class Block:
             raise ScopeFormatError(f"{self.path}: line {int(self.line_no[r])}: {what} {self.text(r, col)!r} is out of range")
         return v
 
+    def iso_times_ns(self, col: int, what: str = "time") -> I64:
+        """Column ``col`` of ISO 8601 date-times as exact int64 ns since 1970-01-01 UTC.
+
+        ``YYYY-MM-DDTHH:MM:SS[.fraction][Z|+HH:MM|-HH:MM]`` (``T`` or a space
+        between date and time; no offset = UTC); a fraction finer than 1 ns is
+        rounded to the ns.  Any other field is an error naming its line.
+        """
+        m = self.matrix(col).T.astype(np.int64)  # (rows, width)
+        n, w = m.shape
+        if n == 0:
+            return np.zeros(0, np.int64)
+        if w < 19:
+            m = np.concatenate((m, np.zeros((n, 19 - w), np.int64)), axis=1)
+            w = 19
+        dig = (m >= 48) & (m <= 57)
+        d = m - 48
+        pos = [0, 1, 2, 3, 5, 6, 8, 9, 11, 12, 14, 15, 17, 18]
+        ok = dig[:, pos].all(axis=1) & (m[:, 4] == 45) & (m[:, 7] == 45) & (m[:, 13] == 58) & (m[:, 16] == 58)
+        ok &= (m[:, 10] == 84) | (m[:, 10] == 116) | (m[:, 10] == 32)
+        year = d[:, 0] * 1000 + d[:, 1] * 100 + d[:, 2] * 10 + d[:, 3]
+        month, day = d[:, 5] * 10 + d[:, 6], d[:, 8] * 10 + d[:, 9]
+        hour, minute, sec = d[:, 11] * 10 + d[:, 12], d[:, 14] * 10 + d[:, 15], d[:, 17] * 10 + d[:, 18]
+        ok &= (month >= 1) & (month <= 12) & (day >= 1) & (day <= _days_in_month(year, month))
+        ok &= (hour <= 23) & (minute <= 59) & (sec <= 60)  # 60: a leap second as written
+        # Fraction: '.' at 19, then digits; the first 9 are the ns, the 10th rounds.
+        frac_ns = np.zeros(n, np.int64)
+        p = np.full(n, 19, np.int64)  # where the offset (or the end) starts
+        if w > 19:
+            dot = m[:, 19] == 46
+            run = np.cumprod(dig[:, 20:], axis=1).astype(bool) & dot[:, None] if w > 20 else np.zeros((n, 0), bool)
+            nfrac = run.sum(axis=1)
+            ok &= ~dot | (nfrac > 0)
+            for k in range(min(9, run.shape[1])):
+                frac_ns += np.where(run[:, k], d[:, 20 + k], 0) * 10 ** (8 - k)
+            if run.shape[1] > 9:
+                frac_ns += np.where(run[:, 9] & (d[:, 29] >= 5), 1, 0)
+            p = np.where(dot, 20 + nfrac, 19)
+        # Offset: nothing, 'Z', or +HH:MM / -HH:MM / +HHMM at p; then only padding.
+        rows = np.arange(n)
+
+        def at(k: I64) -> I64:
+            return np.where(k < w, m[rows, np.minimum(k, w - 1)], 0)  # type: ignore[no-any-return]
+
+        c = at(p)
+        zulu = (c == 90) | (c == 122)
+        sign = np.where(c == 43, 1, np.where(c == 45, -1, 0))
+        colon = at(p + 3) == 58
+        hh = [at(p + 1), at(p + 2)]
+        mm = [np.where(colon, at(p + 4), at(p + 3)), np.where(colon, at(p + 5), at(p + 4))]
+        odig = np.ones(n, bool)
+        for x in hh + mm:
+            odig &= (x >= 48) & (x <= 57)
+        off_min = ((hh[0] - 48) * 10 + (hh[1] - 48)) * 60 + (mm[0] - 48) * 10 + (mm[1] - 48)
+        has_off = sign != 0
+        ok &= ~has_off | (odig & (off_min < 24 * 60))
+        stop = np.where(has_off, p + np.where(colon, 6, 5), np.where(zulu, p + 1, p))
+        tail = np.arange(w)[None, :] >= stop[:, None]
+        ok &= ~(tail & (m != 0) & (m != 32)).any(axis=1)
+        if not ok.all():
+            r = int(np.argmax(~ok))
+            raise ScopeFormatError(
+                f"{self.path}: line {int(self.line_no[r])}: {what} {self.text(r, col)!r} in field {col + 1} "
+                "is neither a number nor an ISO 8601 date-time")
+        days = _days_from_civil(year, month, day)
+        secs = days * 86400 + hour * 3600 + minute * 60 + sec - np.where(has_off, sign * off_min * 60, 0)
+        lim = (2**63 - 1) // 10**9 - 1
+        if (np.abs(secs) >= lim).any():
+            r = int(np.argmax(np.abs(secs) >= lim))
+            raise ScopeFormatError(f"{self.path}: line {int(self.line_no[r])}: {what} {self.text(r, col)!r} is out of range")
+        return (secs * 10**9 + frac_ns).astype(np.int64)
+
     def integers(self, col: int, what: str = "sample number") -> I64:
         """Column ``col`` as exact integers (no fraction allowed)."""
         d = parse_decimals(self.matrix(col))
@@ -153,6 +224,23 @@ class Block:
             r = int(np.argmax(bad))
             raise ScopeFormatError(f"{self.path}: line {int(self.line_no[r])}: logic level {self.text(r, col)!r} in field {col + 1} is not 0 or 1")
         return out
+
+
+def _days_in_month(year: I64, month: I64) -> I64:
+    leap = ((year % 4 == 0) & (year % 100 != 0)) | (year % 400 == 0)
+    base = np.array([31, 28, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31], np.int64)[np.clip(month, 1, 12) - 1]
+    return base + ((month == 2) & leap).astype(np.int64)  # type: ignore[no-any-return]
+
+
+def _days_from_civil(y: I64, m: I64, d: I64) -> I64:
+    """Days since 1970-01-01 of a proleptic Gregorian date (H. Hinnant's algorithm), vectorised."""
+    y = y - (m <= 2)
+    era = np.floor_divide(y, 400)
+    yoe = y - era * 400
+    mp = (m + 9) % 12
+    doy = (153 * mp + 2) // 5 + d - 1
+    doe = yoe * 365 + yoe // 4 - yoe // 100 + doy
+    return era * 146097 + doe - 719468  # type: ignore[no-any-return]
 
 
 def _pow10(e: I64) -> I64:
@@ -331,6 +419,11 @@ class Table:
     def times_ns(self, col: int, shift: int, decimal: int = ord("."), what: str = "time") -> I64:
         """Column ``col`` as exact int64 ``round(value * 10**shift)``; any bad field is an error."""
         t = self._column(lambda b: b.times_ns(col, shift, decimal, what))
+        return self._order(t if t is not None else np.zeros(0, np.int64))
+
+    def iso_times_ns(self, col: int, what: str = "time") -> I64:
+        """Column ``col`` of ISO 8601 date-times as exact int64 ns since the Unix epoch (UTC)."""
+        t = self._column(lambda b: b.iso_times_ns(col, what))
         return self._order(t if t is not None else np.zeros(0, np.int64))
 
     def integers(self, col: int, what: str = "sample number", key: bool = True) -> I64:

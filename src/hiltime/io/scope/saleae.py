@@ -10,10 +10,17 @@ exports shared publicly, e.g. a Logic 2 8-channel dump on pastebin):
 * Logic 2 analog: the same header, one row per sample, values in volts.
 * Logic 1.x: header ``Time[s], Channel 0, Channel 1`` with ``", "`` between
   fields; digital values 0/1 on change rows, or analog voltages per sample.
+* Logic 2 with the export option "Use ISO8601 timestamps": the same layout, the
+  time column a UTC date-time (``2026-01-30T14:06:09.197352115+00:00``; a real
+  export of a 74HC595 bus is in tests/data/scope/real/saleae/), and the channel
+  names as the user set them (``Time [s],SER,CLK,RCK``).  Times are then read
+  relative to the first row (the capture's start) and the wall-clock start is
+  kept in ``metadata["start_utc"]`` / ``metadata["start_epoch_ns"]``.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 
 from ._source import Source
@@ -28,6 +35,18 @@ from ._trace import (
     transitions,
     uniform_interval,
 )
+
+#: A time field written as an ISO 8601 date-time (Logic 2 "Use ISO8601 timestamps").
+_ISO = re.compile(r"^\s*\"?\d{4}-\d\d-\d\d[Tt ]\d\d:\d\d")
+
+
+def _iso_utc(ns: int) -> str:
+    """``2026-01-30T14:06:09.197352115Z`` for ns since the epoch (exact, no float)."""
+    import datetime as _dt
+
+    s, frac = divmod(ns, 10**9)
+    day = _dt.datetime(1970, 1, 1, tzinfo=_dt.UTC) + _dt.timedelta(seconds=s)
+    return f"{day:%Y-%m-%dT%H:%M:%S}.{frac:09d}Z"
 
 
 def _header(head: str) -> tuple[list[str], list[list[str]], bool] | None:
@@ -70,9 +89,20 @@ def _parser(name: str, digital: bool) -> Callable[[Source, str], ScopeTrace]:
         names = lines[0].fields()
         require(len(names) >= 2 and names[0].replace(" ", "") == "Time[s]", path, "line 1", "expected a 'Time [s],<channel>...' header")
         off, no = after(lines, 0, data)
+        first = next((ln for ln in head_lines(data, 4)[1:] if ln.text.strip()), None)
+        iso = first is not None and bool(_ISO.match(first.text))
         tab = src.table(off, no, b",", path, nfields=len(names))
-        t = tab.times_ns(0, 9)
-        tr = ScopeTrace(path=path, format=name, channels=names[1:])
+        meta: dict[str, str] = {}
+        if iso:
+            t = tab.iso_times_ns(0)
+            if t.size:
+                t0 = int(t[0])
+                t = t - t0
+                meta = {"time_format": "ISO 8601 (times relative to the first row)",
+                        "start_utc": _iso_utc(t0), "start_epoch_ns": str(t0)}
+        else:
+            t = tab.times_ns(0, 9)
+        tr = ScopeTrace(path=path, format=name, channels=names[1:], metadata=meta)
         for i, ch in enumerate(names[1:], start=1):
             if digital:
                 tr.digital[ch] = transitions(t, tab.levels(i))

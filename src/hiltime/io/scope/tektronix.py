@@ -16,8 +16,11 @@ the older TDS "Record Length / Sample Interval" column layout.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
+from ...errors import HiltimeWarning
 from ._source import Source
 from ._trace import (
     ScopeFormat,
@@ -99,10 +102,30 @@ def parse(src: Source, path: str) -> ScopeTrace:
             else:
                 unit = block_value("Vertical Units", b, k) or "V"
                 tr.analog[name] = (t, tab.floats(k) * volt_scale(unit))
+        _check_record_length(block_value("Record Length", b, b + 1), int(t.size), path)
         if t.size:
             ends.append(int(t[-1]))
     tr.t_end_ns = max(ends) if ends else None
     return tr
+
+
+def _check_record_length(text: str | None, rows: int, path: str) -> None:
+    """Warn when a block holds fewer or more samples than its ``Record Length`` states.
+
+    A scope writes every point of its record; a file with fewer rows was cut
+    short (a copy that stopped, a file truncated by hand), so the trace read
+    is only a part of the record.
+    """
+    try:
+        n = float(text) if text else None
+    except ValueError:
+        return
+    if n is None or not n.is_integer() or n <= 0 or int(n) == rows:
+        return
+    warnings.warn(
+        f"{path}: header: Record Length {text} but the file holds {rows} samples: "
+        "the export was cut short (or edited); only the samples present are used",
+        HiltimeWarning, stacklevel=3)
 
 
 def is_format_tds(head: str) -> bool:

@@ -1,0 +1,220 @@
+"""Scope readers on real instrument exports (issue 14 §5).
+
+The files under tests/data/scope/real/ were written by the instruments (or their
+vendor software), not by this project: provenance and licences in
+tests/data/scope/real/PROVENANCE.md.  Every expectation here comes from the file
+itself, read independently of hiltime: the ``csv`` module for the rows,
+:class:`decimal.Decimal` for exact times in the units the file's header names,
+``float()`` for the values, and the header fields (sample interval, model,
+record length) or the documented signal (a scope's 1.2 kHz calibrator) for the
+rest.  Nothing is compared with hiltime's own earlier output.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import itertools
+import warnings
+from decimal import ROUND_HALF_UP, Decimal
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hiltime.errors import HiltimeWarning, ScopeFormatError
+from hiltime.io.scope import extract_pulses, parse_scope, read_scope, sniff
+
+REAL = Path(__file__).parent / "data" / "scope" / "real"
+
+
+def _rows(path: Path, sep: str = ",") -> list[list[str]]:
+    with path.open(newline="", encoding="utf-8") as f:
+        return [[c.strip() for c in r] for r in csv.reader(f, delimiter=sep)]
+
+
+def _ns(text: str, shift: int) -> int:
+    """Exact ``round(value * 10**shift)`` of a decimal text (half away from zero)."""
+    return int((Decimal(text) * (Decimal(10) ** shift)).to_integral_value(rounding=ROUND_HALF_UP))
+
+
+def _read(path: Path) -> tuple[object, list[str]]:
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        tr = read_scope(path)
+    return tr, [str(x.message) for x in w if issubclass(x.category, HiltimeWarning)]
+
+
+def _check_analog(tr: object, names: list[str], data: list[list[str]], shift: int, volts: float = 1.0) -> None:
+    """Every channel: times exact in ns, values as the text says, row for row."""
+    t_want = np.array([_ns(r[0], shift) for r in data], np.int64)
+    for k, name in enumerate(names, start=1):
+        t, v = tr.analog[name]  # type: ignore[attr-defined]
+        assert t.dtype == np.int64
+        assert np.array_equal(t, t_want), name
+        want = np.array([float(r[k]) * volts for r in data])
+        np.testing.assert_allclose(v, want, rtol=1e-12, atol=0, err_msg=name)
+
+
+# -- Keysight / Agilent ---------------------------------------------------------------------------------
+
+
+def test_agilent_mso7034a_csv() -> None:
+    """The whole front-panel CSV of an MSO7034A: 100 points, channels 1 and 2, 20 µs apart."""
+    path = REAL / "keysight" / "agilent_mso7034a_scope_6.csv"
+    rows = _rows(path)
+    assert rows[0] == ["x-axis", "1", "2"] and rows[1] == ["second", "Volt", "Volt"]
+    data = rows[2:]
+    assert sniff(path.read_bytes()) == "keysight"
+    tr, warned = _read(path)
+    assert warned == []  # a complete, correct file gets no warnings
+    assert tr.format == "keysight"
+    assert tr.channels == ["1", "2"]
+    assert len(data) == 100 and all(tr.analog[c][0].size == 100 for c in tr.channels)
+    steps = {Decimal(b[0]) - Decimal(a[0]) for a, b in zip(data, data[1:], strict=False)}
+    assert steps == {Decimal("20.00E-06")}
+    assert tr.sample_interval_ns == 20_000
+    assert tr.t_end_ns == _ns(data[-1][0], 9) == 980_000
+    _check_analog(tr, ["1", "2"], data, 9)
+
+
+def test_agilent_mso7034a_calibrator_pulses() -> None:
+    """The probe-compensation output is a 1.2 kHz square wave of 2.5 V (misc/square_wave_2ch/README).
+
+    The pulses found on channel 1 rise one calibrator period apart (to within
+    one 20 µs sample) and sit near 0 V / 2.5 V.
+    """
+    tr = read_scope(REAL / "keysight" / "agilent_mso7034a_scope_6.csv")
+    t, v = tr.analog["1"]
+    assert abs(np.median(v[v > 1.25]) - 2.5) < 0.05 and abs(np.median(v[v < 1.25])) < 0.05
+    p = extract_pulses(tr, channel="1")
+    rises = p.start_ns.tolist()
+    assert len(rises) >= 2
+    period = 1e9 / 1200
+    for a, b in zip(rises, rises[1:], strict=False):
+        assert abs((b - a) - period) <= 20_000 + 1
+
+
+# -- Tektronix --------------------------------------------------------------------------------------------
+
+
+def test_tektronix_mdo4104c_csv_head() -> None:
+    """An MDO4104C CSV (two analog channels), its first 50 samples: header fields and rows."""
+    path = REAL / "tektronix" / "mdo4104c_rtc_head.csv"
+    rows = _rows(path)
+    h = next(i for i, r in enumerate(rows) if r and r[0] == "TIME")
+    header = {r[0]: r[1:] for r in rows[:h] if r and r[0]}
+    data = [r for r in rows[h + 1 :] if r]
+    assert sniff(path.read_bytes()) == "tektronix"
+    tr, warned = _read(path)
+    assert tr.format == "tektronix"
+    assert tr.channels == rows[h][1:] == ["CH1", "CH2"]
+    assert tr.metadata["Model"] == header["Model"][0] == "MDO4104C"
+    assert tr.sample_interval_ns == _ns(header["Sample Interval"][0], 9) == 20
+    steps = {Decimal(b[0]) - Decimal(a[0]) for a, b in zip(data, data[1:], strict=False)}
+    assert steps == {Decimal("2e-08")}
+    assert len(data) == 50 and all(tr.analog[c][0].size == 50 for c in tr.channels)
+    assert header["Vertical Units"] == ["V", "V"] and header["Horizontal Units"][0] == "s"
+    _check_analog(tr, ["CH1", "CH2"], data, 9)
+    # The head keeps the header's "Record Length,100000": the reader says the file is cut short.
+    assert header["Record Length"][0] == "100000"
+    assert len(warned) == 1 and "Record Length 100000" in warned[0] and "holds 50 samples" in warned[0]
+
+
+# -- PicoScope ---------------------------------------------------------------------------------------------
+
+
+def test_picoscope_csv_head() -> None:
+    """A PicoScope CSV export (names row, units row, blank row), times in ms."""
+    path = REAL / "picoscope" / "phyprakit_wellenform_head.csv"
+    rows = _rows(path)
+    assert rows[0] == ["Time", "Channel A"] and rows[1] == ["(ms)", "(V)"] and rows[2] == []
+    data = [r for r in rows[3:] if r]
+    assert sniff(path.read_bytes()) == "picoscope"
+    tr, warned = _read(path)
+    assert warned == []
+    assert tr.format == "picoscope"
+    assert tr.channels == ["Channel A"]
+    assert len(data) == 50 and tr.analog["Channel A"][0].size == 50
+    steps = {Decimal(b[0]) - Decimal(a[0]) for a, b in zip(data, data[1:], strict=False)}
+    assert steps == {Decimal("0.00128")}  # ms
+    assert tr.sample_interval_ns == 1280
+    _check_analog(tr, ["Channel A"], data, 6)  # ms -> ns: 10**6
+    assert tr.analog["Channel A"][0][0] == -349_280  # -0.34927999 ms, rounded to the ns
+
+
+# -- Saleae Logic 2 ----------------------------------------------------------------------------------------
+
+
+def _iso_ns(text: str) -> int:
+    """ns since the epoch of an ISO 8601 date-time, via :mod:`datetime` plus the exact fraction digits."""
+    main, _, rest = text.partition(".")
+    digits = "".join(itertools.takewhile(str.isdigit, rest))
+    tz = rest[len(digits) :]
+    stamp = datetime.datetime.fromisoformat(main + (tz.replace("Z", "+00:00") or "+00:00"))
+    return int(stamp.timestamp()) * 10**9 + int((digits + "000000000")[:9])
+
+
+def test_saleae_logic2_iso8601_digital_head() -> None:
+    """A Logic 2 digital export with ISO 8601 timestamps and named channels (SER, CLK, RCK).
+
+    Before this file, the reader refused it ("time '2026-01-30T14:06:09.197352115+00:00'
+    in field 1 is not a number"): the synthetic samples only had seconds.
+    """
+    path = REAL / "saleae" / "logic2_iso8601_74hc595_head.csv"
+    rows = _rows(path)
+    names, data = rows[0][1:], [r for r in rows[1:] if r]
+    assert rows[0] == ["Time [s]", "SER", "CLK", "RCK"]
+    assert sniff(path.read_bytes()) == "saleae2-digital"
+    tr, warned = _read(path)
+    assert warned == []
+    assert tr.format == "saleae2-digital"
+    assert tr.channels == names
+    abs_ns = [_iso_ns(r[0]) for r in data]
+    assert abs_ns == sorted(abs_ns) and len(data) == 41
+    t0 = abs_ns[0]
+    assert tr.metadata["start_epoch_ns"] == str(t0)
+    assert tr.metadata["start_utc"] == "2026-01-30T14:06:09.197352115Z"
+    assert tr.t_end_ns == abs_ns[-1] - t0 == 2_629_198  # 14:06:09.199981313 - 14:06:09.197352115
+    for k, ch in enumerate(names, start=1):
+        # Independent transitions: the first level, then every row where this column changes.
+        want_t, want_v, last = [], [], None
+        for ns, r in zip(abs_ns, data, strict=True):
+            if r[k] != last:
+                want_t.append(ns - t0)
+                want_v.append(int(r[k]))
+                last = r[k]
+        t, v = tr.digital[ch]
+        assert t.tolist() == want_t, ch
+        assert v.tolist() == want_v, ch
+    # CLK toggles every ~11 µs while SER shifts; its first falling edge is 642.073 µs after the start.
+    assert tr.digital["CLK"][0][1] == 642_073
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.datetimes(min_value=datetime.datetime(1900, 1, 1), max_value=datetime.datetime(2200, 12, 31)),
+    st.integers(0, 999_999_999),
+    st.sampled_from(["", "Z", "+00:00", "+05:30", "-08:00", "-0330"]),
+    st.sampled_from(["T", " "]),
+)
+def test_iso_times_agree_with_datetime(when: datetime.datetime, frac: int, tz: str, sep: str) -> None:
+    """The vectorised ISO 8601 column reader agrees with :mod:`datetime` to the ns."""
+    text = f"{when:%Y-%m-%d}{sep}{when:%H:%M:%S}.{frac:09d}{tz}"
+    tzs = tz if len(tz) != 5 else tz[:3] + ":" + tz[3:]
+    want = _iso_ns(f"{when:%Y-%m-%dT%H:%M:%S}.{frac:09d}{tzs}")
+    csv_bytes = f"Time [s],Channel 0\n{text},1\n".encode()
+    tr = parse_scope(csv_bytes, "iso.csv")
+    assert tr.metadata["start_epoch_ns"] == str(want)
+
+
+def test_iso_time_damage_is_one_line() -> None:
+    """A bad date-time names its line and field; never a traceback or a wrong time."""
+    good = "2026-01-30T14:06:09.197352115+00:00"
+    for bad in ("2026-02-30T14:06:09.1+00:00", "2026-01-30T24:06:09.1Z", "2026-01-30T14:06:09.+00:00",
+                "2026-01-30T14:06:09.1+25:00", "2026-01-30T14:06:09.1 junk", "2026-01-30"):
+        data = f"Time [s],SER\n{good},1\n{bad},0\n".encode()
+        with pytest.raises(ScopeFormatError, match=r"^iso\.csv: line 3: time .* is neither a number nor an ISO 8601 date-time$"):
+            parse_scope(data, "iso.csv")
