@@ -429,3 +429,45 @@ def test_every_none_yet_reply_is_an_empty_read(with_seq: bool) -> None:
     bd = Direction("plant in", t + 100_000, rnd.copy(), seq=None if seq is None else seq.copy())
     rep = join_replies(bo, bd, lambda x: x, TS)
     assert rep.stale.tolist() == [True, True, True, False, True]
+
+
+@settings(max_examples=10, deadline=None, derandomize=True)
+@given(layout=st.sampled_from(LAYOUTS), seed=st.integers(0, 10_000),
+       stall=st.sampled_from([None, ("controller", "catch-up"), ("controller", "skip"), ("plant", "catch-up"),
+                              ("plant", "skip")]),
+       newest=st.booleans(), reorder=st.booleans(), overrun=st.booleans(), ctrl_buffer=st.sampled_from([1, 3]),
+       plant_buffer=st.sampled_from([1, 64]))
+def test_counts_exact_with_effects(tmp_path_factory: pytest.TempPathFactory, layout: str, seed: int,
+                                   stall: tuple[str, str] | None, newest: bool, reorder: bool, overrun: bool,
+                                   ctrl_buffer: int, plant_buffer: int) -> None:
+    """The catalog's effects in any mix (stalls on either host, newest-packet reads, reordering
+    on the wire, execution overruns), any layout: the counts stay exact."""
+    from hiltime.model.effects import ExecOverrun, ReadPolicy, Reordering
+
+    d = tmp_path_factory.mktemp("effects")
+    rig_path = d / "rig.toml"
+    rig_path.write_text(rig_toml(layout).replace("receive_buffer = 1\n", f"receive_buffer = {ctrl_buffer}\n")
+                        .replace("receive_buffer = 64\n", f"receive_buffer = {plant_buffer}\n"))
+    rig = load_rig(rig_path)
+    effects: list[object] = []
+    if stall is not None:
+        effects.append(Stall(prob=0.004, length="uniform:low=8ms,high=40ms", host=stall[0], policy=stall[1]))
+    if newest:
+        effects.append(ReadPolicy(policy="newest", host="controller"))
+    if reorder:
+        effects.append(Reordering(direction="both"))
+    if overrun:
+        effects.append(ExecOverrun(prob=0.01, extra="uniform:low=1ms,high=4ms", host="controller"))
+    cfg = ModelConfig.from_rig(rig, clock=ClockModel(offset_ns=0, drift_ppm=-300.0), controller_phase_ns=1_000_000,
+                               delivery_fwd="gamma:min=75us,mean=300us,shape=1.5",
+                               delivery_rev="gamma:min=75us,mean=300us,shape=1.5",
+                               exec_controller="normal:mean=27us,std=1us", exec_plant="normal:mean=50us,std=5us",
+                               loss_fwd=0.03, loss_rev=0.03, effects=tuple(effects))
+    from hiltime.synth import SynthOptions
+
+    simulate_to_dir(rig, cfg, 800, seed, d / "run", SynthOptions(scope=False), command="test")
+    r = d / "run"
+    s = analyze(r / "plant.pcap", r / "controller.pcap", r / "rig.toml").summary()
+    want = Truth(r).counts()
+    for name, value in s["counts"].items():
+        assert value == (None if name in s["layout"]["unknown"] else want[name]), (name, value, want[name])
