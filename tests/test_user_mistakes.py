@@ -347,4 +347,16 @@ def test_control_predict_and_whatif_take_explicit_files(pair: Path, tmp_path: Pa
     w = tmp_path / "w"
     assert main(["whatif", str(pair / "plant.pcap"), str(pair / "controller.pcap"), "--rig", str(pair / "rig.toml"),
                  "--controller-buffer", "3", "--out", str(w), "--quiet"]) == 0
-    assert json.loads((w / "whatif.json").read_text())["changes"] == {"controller_buffer": 3}
+    doc = json.loads((w / "whatif.json").read_text())
+    assert doc["changes"] == {"controller_buffer": 3} and doc["warnings"] == []
+
+
+def test_whatif_json_carries_the_warnings(pair: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cut = tmp_path / "plant_cut.pcap"
+    cut.write_bytes((pair / "plant.pcap").read_bytes()[:-7])
+    w = tmp_path / "w"
+    assert main(["whatif", str(cut), str(pair / "controller.pcap"), "--rig", str(pair / "rig.toml"),
+                 "--plant-buffer", "2", "--out", str(w), "--quiet"]) == 0
+    listed = json.loads((w / "whatif.json").read_text())["warnings"]
+    assert len(listed) == 1 and "truncated record" in listed[0]
+    assert _warnings(capsys.readouterr().err) == listed

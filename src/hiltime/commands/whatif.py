@@ -11,6 +11,7 @@ from ..argtypes import int_in, seed
 from ..errors import InputFileError, ParameterError
 from ..outdir import prepare_output_dir
 from ..units import parse_duration_ns
+from ..warnlog import collect_warnings
 from ._inputs import add_input_args, measure, resolve_inputs
 
 HELP = """\
@@ -105,19 +106,22 @@ def run(args: argparse.Namespace) -> int:
     if args.rounds is not None and args.rounds < 10:
         raise ParameterError(f"--rounds: need at least 10, got {args.rounds}")
     out = prepare_output_dir(args.out, ("whatif.json", "whatif.png"), args.force) if args.out else None
-    m = measure(inp, "what-if")
-    if args.model:
-        from ..fitting import evaluate
+    caught: list[str] = []
+    with collect_warnings(caught):  # every doubt of the analysis, the fit and the prediction: into whatif.json
+        m = measure(inp, "what-if")
+        if args.model:
+            from ..fitting import evaluate
 
-        cfg = load_model(args.model)
-        gap = evaluate(cfg, m, args.seed + 1000).value
-    else:
-        fm = fit_model(m, seed=args.seed)
-        cfg, gap = fm.config, fm.gap
-    n = args.rounds or m.n_rounds
-    w = whatif(cfg, n, args.seed, measured=m.obs if n == m.n_rounds else None, model_gap=gap, **changes)
-    if traj is not None and traj.exists():
-        w.control = predict_control_change(w, traj, cfg.plant_period_ns, changes["plant_period_ns"])
+            cfg = load_model(args.model)
+            gap = evaluate(cfg, m, args.seed + 1000).value
+        else:
+            fm = fit_model(m, seed=args.seed)
+            cfg, gap = fm.config, fm.gap
+        n = args.rounds or m.n_rounds
+        w = whatif(cfg, n, args.seed, measured=m.obs if n == m.n_rounds else None, model_gap=gap, **changes)
+        if traj is not None and traj.exists():
+            w.control = predict_control_change(w, traj, cfg.plant_period_ns, changes["plant_period_ns"])
+    w.warnings = caught
     if out is not None:
         w.write(out)
     if not args.quiet:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -193,6 +193,8 @@ class WhatIf:
     model_gap: float | None = None
     #: the changes in the rig's terms (``describe_changes``)
     described: list[str] | None = None
+    #: HiltimeWarnings raised while analysing, fitting and predicting (``hiltime whatif`` fills it)
+    warnings: list[str] = field(default_factory=list)
 
     def to_pandas(self) -> pd.DataFrame:
         return pd.DataFrame({"quantity": list(STATS), "label": [LABELS[k][0] for k in STATS],
@@ -208,7 +210,7 @@ class WhatIf:
         return {"changes": self.changes, "changes_described": self.described or describe_changes(self.changes),
                 "rounds": self.n_rounds, "measured": _nulls(self.measured), "current": _nulls(self.current),
                 "predicted": _nulls(self.predicted), "rows": rows, "model_gap": self.model_gap,
-                "gap_threshold": GAP_WARN, "control": self.control}
+                "gap_threshold": GAP_WARN, "control": self.control, "warnings": list(self.warnings)}
 
     def warning(self) -> str | None:
         """The warning about a fitted model that leaves a gap above :data:`GAP_WARN`, or None."""
