@@ -37,6 +37,7 @@ from .fit import Basics, bunched, plant_lateness, tick_residuals, with_phase
 from .gap import tail_threshold
 from .observe import Measurement
 from .stalls import controller_stalls, plant_stalls
+from .uncertainty import binomial_se, median_se, quantile_se
 
 
 @dataclass
@@ -172,7 +173,8 @@ class WireLossC(Candidate):
         pf = lf / max(ctx.m.n_rounds, 1)
         pr = lr / max(len(ctx.m.ctrl_seq), 1)
         new = cfg.replace(loss_fwd=min(pf, 0.99), loss_rev=min(pr, 0.99))
-        return [Proposal(self.name, {"fwd": pf, "rev": pr}, new,
+        return [Proposal(self.name, {"fwd": pf, "rev": pr, "fwd_se": binomial_se(lf, max(ctx.m.n_rounds, 1)),
+                                     "rev_se": binomial_se(lr, max(len(ctx.m.ctrl_seq), 1))}, new,
                          f"{lf} plant packets and {lr} replies sent but never captured at the receiver")]
 
 
@@ -210,7 +212,9 @@ class DeliveryTailC(Candidate):
             span = m.n_rounds if direction == "fwd" else int(m.ctrl_seq.max()) + 1 if m.ctrl_seq.size else 0
             measured.append(DeliveryTail(prob=prob, extra=extra, direction=direction, span=span, events=tuple(
                 zip(where[ok].tolist(), np.asarray(extra.values)[ok].tolist(), strict=True))))
-            params[direction] = {"prob": prob, "extra_median_ns": float(np.median(d[spike]) - body.mean_ns()),
+            params[direction] = {"prob": prob, "prob_se": binomial_se(k, int(np.isfinite(d).sum())),
+                                 "extra_median_ns": float(np.median(d[spike]) - body.mean_ns()),
+                                 "extra_median_se_ns": median_se(d[spike]),
                                  "extra_max_ns": float(d[spike].max() - body.mean_ns()), "spikes": k}
             ev.append(f"{k} {direction} delays above {thr / 1e3:.0f} us (max {d[spike].max() / 1e3:.0f} us)")
         if not effects:
@@ -240,7 +244,9 @@ class ExecOverrunC(Candidate):
         prob = k / te.size
         base = cfg.exec_controller.mean_ns()
         eff = ExecOverrun(prob=prob, extra=_spikes_extra(te[hit], base), host="controller")
-        return [Proposal(self.name, {"prob": prob, "extra_median_ns": float(np.median(te[hit]) - base), "overruns": k},
+        return [Proposal(self.name, {"prob": prob, "prob_se": binomial_se(k, te.size),
+                                     "extra_median_ns": float(np.median(te[hit]) - base),
+                                     "extra_median_se_ns": median_se(te[hit]), "overruns": k},
                          cfg.replace(effects=(*cfg.effects, eff)),
                          f"{k} of {te.size} controller steps longer than {thr / 1e3:.0f} us (max {te.max() / 1e3:.0f} us)")]
 
@@ -274,7 +280,8 @@ class StallC(Candidate):
                        else Distribution.constant(100_000))
             eff = Stall(host=host, policy=policy, spacing=spacing, events=tuple(st.events))
             summ = st.summary(period, span_s)
-            params = {"host": host, "policy": policy, **summ}
+            params = {"host": host, "policy": policy, **summ, "stalls_se": float(np.sqrt(len(st.events))),
+                      "length_median_se_ns": median_se([n for _, n in st.events])}
             lens = sorted((n for _, n in st.events), reverse=True)
             shown = ", ".join(f"{n / 1e6:.1f} ms" for n in lens[:4]) + (" ..." if len(lens) > 4 else "")
             how = {"catch-up": f"then ran {st.missed} missed ticks back to back "
@@ -312,7 +319,12 @@ class TickJitterC(Candidate):
                 jit = Distribution.empirical(np.maximum(np.rint(res), 0).astype(np.int64))
                 found.append((TickJitter(jitter=jit, host="controller"),
                               {"host": "controller", "median_ns": float(np.median(res)),
-                               "p99_ns": float(np.percentile(res, 99))},
+                               "p99_ns": float(np.percentile(res, 99)),
+                               # measured from the grid's 1st percentile: its error adds to both
+                               # (res has two values at least: its p1-p99 spread is >= 5 us)
+                               "median_se_ns": float(np.hypot(median_se(res) or 0.0, quantile_se(res, 0.01) or 0.0)),
+                               "p99_se_ns": float(np.hypot(quantile_se(res, 0.99) or 0.0,
+                                                           quantile_se(res, 0.01) or 0.0))},
                               f"controller ticks scatter {spread / 1e3:.0f} us (p1-p99) around the oscillator's grid"))
         _, stalled, shift = plant_stalls(m)
         late = plant_lateness(m, grid_shift=shift)[~stalled]
