@@ -15,8 +15,10 @@ from __future__ import annotations
 import csv
 import datetime
 import itertools
+import math
 import warnings
 from decimal import ROUND_HALF_UP, Decimal
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -218,3 +220,99 @@ def test_iso_time_damage_is_one_line() -> None:
         data = f"Time [s],SER\n{good},1\n{bad},0\n".encode()
         with pytest.raises(ScopeFormatError, match=r"^iso\.csv: line 3: time .* is neither a number nor an ISO 8601 date-time$"):
             parse_scope(data, "iso.csv")
+
+
+# -- Rigol ---------------------------------------------------------------------------------------------------
+
+
+def test_rigol_ds1054z_start_increment_head() -> None:
+    """A DS1054Z CSV (``X,CH1..CH4,Start,Increment``): times from the sample number, 0.5 ns apart.
+
+    Start -300 ns, Increment 0.5 ns: finer than hiltime's 1 ns resolution, so
+    every other sample time is a half nanosecond, rounded (half up) once per
+    sample from the exact rational; the sample interval is stated as unknown
+    (None) rather than a wrong 0 or 1 ns.
+    """
+    path = REAL / "rigol" / "ds1054z_a_head.csv"
+    rows = _rows(path)
+    assert rows[0][:5] == ["X", "CH1", "CH2", "CH3", "CH4"] and rows[1][0] == "Sequence"
+    start = Fraction(Decimal(rows[1][rows[0].index("Start")])) * 10**9
+    inc = Fraction(Decimal(rows[1][rows[0].index("Increment")])) * 10**9
+    assert (start, inc) == (-300, Fraction(1, 2))
+    data = [r for r in rows[2:] if r]
+    assert sniff(path.read_bytes()) == "rigol"
+    tr, warned = _read(path)
+    assert warned == []
+    assert tr.format == "rigol" and tr.channels == ["CH1", "CH2", "CH3", "CH4"]
+    assert len(data) == 50
+    exact = [start + int(r[0]) * inc for r in data]
+    want = np.array([math.floor(x + Fraction(1, 2)) for x in exact], np.int64)
+    for ch in tr.channels:
+        t, _ = tr.analog[ch]
+        assert np.array_equal(t, want), ch
+        assert max(abs(Fraction(int(a)) - b) for a, b in zip(t, exact, strict=True)) <= Fraction(1, 2)
+    assert tr.sample_interval_ns is None
+    for k, ch in enumerate(tr.channels, start=1):
+        np.testing.assert_allclose(tr.analog[ch][1], [float(r[k]) for r in data], rtol=1e-12, atol=0)
+
+
+def test_rigol_ds1102e_seconds_head() -> None:
+    """A DS1102E CSV (``X,CH1,`` / ``Second,Volt,``): the times as the scope wrote them (float32 digits)."""
+    path = REAL / "rigol" / "ds1102e_b_head.csv"
+    rows = _rows(path)
+    assert rows[0] == ["X", "CH1", ""] and rows[1] == ["Second", "Volt", ""]
+    data = [r for r in rows[2:] if r]
+    assert sniff(path.read_bytes()) == "rigol"
+    tr, warned = _read(path)
+    assert warned == []
+    assert tr.channels == ["CH1"] and len(data) == 40
+    _check_analog(tr, ["CH1"], data, 9)
+    assert tr.analog["CH1"][0][:3].tolist() == [-6000, -5980, -5960]  # -5.9999998e-06 s is -6 µs to the ns
+    steps = np.diff([_ns(r[0], 9) for r in data])
+    assert set(steps.tolist()) == {20} and tr.sample_interval_ns == 20
+
+
+def test_rigol_ds1204b_original_head() -> None:
+    """A DS1204B CSV: ``,CH1,CH2,CH3,CH4`` (no name over the time column), rows ending in ``, ``.
+
+    Before this file the reader refused it as no known format (it knew only the
+    ``X,...`` header of the DS1000E/Z).
+    """
+    path = REAL / "rigol" / "ds1204b_original_head.csv"
+    rows = _rows(path)
+    assert rows[0] == ["", "CH1", "CH2", "CH3", "CH4"] and rows[1] == ["Second", "Volt", "Volt", "Volt", "Volt"]
+    data = [r for r in rows[2:] if r]
+    assert all(len(r) == 6 and r[5] == "" for r in data)  # the trailing ", "
+    assert sniff(path.read_bytes()) == "rigol"
+    tr, warned = _read(path)
+    assert warned == []
+    assert tr.format == "rigol" and tr.channels == ["CH1", "CH2", "CH3", "CH4"]
+    assert len(data) == 40
+    _check_analog(tr, tr.channels, data, 9)
+    steps = {Decimal(b[0]) - Decimal(a[0]) for a, b in zip(data, data[1:], strict=False)}
+    assert steps == {Decimal("8e-06")} and tr.sample_interval_ns == 8000
+
+
+# -- Siglent (layout only: no redistributable real file was found) ------------------------------------------
+
+
+def test_siglent_channel_prefixed_header_values() -> None:
+    """Newer SDS1000X-E firmware writes ``Sample Interval,CH1:...`` and ``Vertical Units,CH1:V``.
+
+    Layout seen in a real SDS1202X-E export (firmware 1.3.26) whose repository
+    has no licence, so the file is not copied here: these lines follow its
+    structure with values of this test's own.  ``Horizontal Units,us`` does not
+    change the ``Second`` column, which is in seconds.
+    """
+    text = ("Record Length,Analog:4\nSample Interval,CH1:0.0000020000000\nVertical Units,CH1:mV,,,\n"
+            "Vertical Scale,CH1:500,,,\nVertical Offset,CH1:0.00,,,\nHorizontal Units,us,,,\n"
+            "Horizontal Scale,20000.0000000000,,,\nModel Number,SDS1202X-E,,,\nSerial Number,SDS1XXXXXXXXXX,,,\n"
+            "Software Version,1.3.26,,,\nSource,CH1\nSecond,Volt\n"
+            " 0.00000000000,1160.000\n 0.00000200000,1180.000\n 0.00000400000,1200.000\n 0.00000600000,1220.000\n")
+    tr = parse_scope(text.encode(), "sds.csv")
+    assert tr.format == "siglent" and tr.channels == ["CH1"]
+    assert tr.sample_interval_ns == 2000  # from the header, CH1: prefix dropped
+    assert tr.analog["CH1"][0].tolist() == [0, 2000, 4000, 6000]
+    np.testing.assert_allclose(tr.analog["CH1"][1], [1.16, 1.18, 1.20, 1.22], rtol=1e-12)  # mV -> V
+    with pytest.warns(HiltimeWarning, match=r"Record Length Analog:4 but the file holds 3 samples"):
+        parse_scope(text.rsplit("\n", 2)[0].encode() + b"\n", "sds.csv")

@@ -10,11 +10,15 @@ vidavidorra/rigol-csv-analyser and lab scripts)::
     1,2.00e-01,3.24e+00,
 
 Time of sample ``X`` = Start + X * Increment.  The older DS1000E writes
-``X,CH1,`` / ``Second,Volt,`` and the time itself in the first column.
+``X,CH1,`` / ``Second,Volt,`` and the time itself in the first column (a real
+DS1102E export is in tests/data/scope/real/rigol/); the DS1000B (DS1204B)
+writes the same with an empty first name, ``,CH1,CH2,CH3,CH4`` /
+``Second,Volt,Volt,Volt,Volt``, and ends every sample row with ``, ``.
 """
 
 from __future__ import annotations
 
+import re
 from fractions import Fraction
 
 import numpy as np
@@ -35,6 +39,16 @@ from ._trace import (
 )
 
 NAME = "rigol"
+#: Channel names of the DS1000B header, whose time column has no name (``,CH1,CH2,...``).
+_CHANNEL = re.compile(r"(CH\d|MATH|FFT|REF[A-D]?|D\d{1,2})")
+
+
+def _first_name_ok(f1: list[str]) -> bool:
+    if not f1 or len(f1) < 2 or not f1[1]:
+        return False
+    if f1[0] == "X":
+        return True
+    return f1[0] == "" and all(_CHANNEL.fullmatch(n) for n in f1[1:] if n)
 
 
 def is_format(head: str) -> bool:
@@ -42,7 +56,7 @@ def is_format(head: str) -> bool:
     if len(lines) < 2:
         return False
     f1, f2 = split_fields(lines[0]), split_fields(lines[1])
-    if not f1 or f1[0] != "X" or len(f1) < 2 or not f1[1]:
+    if not _first_name_ok(f1):
         return False
     if "Start" in f1 and "Increment" in f1 and f2 and f2[0] == "Sequence":
         return True
@@ -61,14 +75,14 @@ def parse(src: Source, path: str) -> ScopeTrace:
     lines = head_lines(data, 2)
     require(len(lines) == 2, path, "line 2", "expected a 'Sequence,Volt,...' or 'Second,Volt,...' units row")
     f1, f2 = lines[0].fields(), lines[1].fields()
-    require(bool(f1) and f1[0] == "X", path, "line 1", "expected an 'X,CH1,...' header")
+    require(_first_name_ok(f1), path, "line 1", "expected an 'X,CH1,...' header")
     cols = [(k, n) for k, n in enumerate(f1) if k > 0 and n and n not in ("Start", "Increment")]
     off, no = after(lines, 1, data)
     tab = src.table(off, no, b",", path)
     require(tab.nfields >= 1 + len(cols), path, f"line {no}", f"expected {1 + len(cols)} fields")
     meta: dict[str, str] = {}
     interval: int | None = None
-    if f2 and f2[0] == "Sequence":
+    if f2 and f2[0] == "Sequence" and f1[0] == "X":
         require("Start" in f1 and "Increment" in f1 and len(f2) > max(f1.index("Start"), f1.index("Increment")), path, "line 2", "missing Start/Increment values")
         start = _ns(f2[f1.index("Start")], path, "Start")
         inc = _ns(f2[f1.index("Increment")], path, "Increment")

@@ -18,11 +18,19 @@ and ``Model Number`` in the metadata and read the samples after a
     Second,Value
     -7.000000E-05,1.600000E-01
 
-Newer firmware writes ``Second,Volt`` for the same row.
+Newer firmware writes ``Second,Volt`` for the same row, and prefixes the
+per-channel values with the channel (a real SDS1202X-E export, firmware 1.3.26:
+``Sample Interval,CH1:0.0000020000000``, ``Vertical Units,CH1:V,,,``,
+``Horizontal Units,us,,,`` while the ``Second`` column stays in seconds); the
+prefix is dropped before a value is read.
 """
 
 from __future__ import annotations
 
+import re
+import warnings
+
+from ...errors import HiltimeWarning
 from ._source import Source
 from ._trace import (
     ScopeFormat,
@@ -38,6 +46,14 @@ from ._trace import (
 
 NAME = "siglent"
 _META = ("Record Length", "Sample Interval", "Model Number", "Vertical Units", "Source", "Horizontal Units")
+
+
+#: ``CH1:`` / ``Analog:`` before a header value (newer firmware).
+_PREFIX = re.compile(r"^(?:C(?:H)?\d|Analog|Digital|D\d{1,2})\s*:\s*", re.IGNORECASE)
+
+
+def _value(text: str | None) -> str | None:
+    return None if text is None else _PREFIX.sub("", text, count=1)
 
 
 def _is_header(f: list[str]) -> bool:
@@ -73,14 +89,19 @@ def parse(src: Source, path: str) -> ScopeTrace:
     t = tab.times_ns(0, 9)
     name = meta.get("Source") or "CH1"
     tr = ScopeTrace(path=path, format=NAME, channels=[name], metadata=meta)
-    tr.analog[name] = (t, tab.floats(1) * volt_scale(meta.get("Vertical Units", "V")))
-    si = seconds_ns(meta.get("Sample Interval"), path, "Sample Interval")
+    tr.analog[name] = (t, tab.floats(1) * volt_scale(_value(meta.get("Vertical Units")) or "V"))
+    si = seconds_ns(_value(meta.get("Sample Interval")), path, "Sample Interval")
     if si is not None:
         tr.sample_interval_ns = round(si) or None
     else:
         d = t[1:] - t[:-1]
         tr.sample_interval_ns = int(d[0]) if d.size else None
     tr.t_end_ns = int(t[-1]) if t.size else None
+    n = _value(meta.get("Record Length"))
+    if n is not None and n.isdigit() and int(n) > 0 and int(n) != t.size:
+        warnings.warn(
+            f"{path}: header: Record Length {meta['Record Length']} but the file holds {t.size} samples: "
+            "the export was cut short (or edited); only the samples present are used", HiltimeWarning, stacklevel=3)
     return tr
 
 
