@@ -396,18 +396,21 @@ def test_impairment_adds_requested_delay(impaired_run: Run):
     ctrl_t = {s: t for t, _, s in impaired_run.c_sent}
     back = np.array([t - ctrl_t[s] for t, _, s in impaired_run.p_recv if s in ctrl_t])
     # Gaussian, sigma 0.1 ms: IQR 135 us.  The userspace bridge (a Python loop on a shared VM)
-    # releases each frame late by its own release lateness, measured in this run: the delays
-    # are checked against the requested ones plus that lateness (seen widening the IQR 2.1x)
+    # releases each frame late by its own release lateness, measured in this run: the delays'
+    # median and IQR are checked against the requested ones plus that lateness's median and
+    # IQR (seen widening the IQR 2.1x).  An OS freeze delays a few frames by tens of ms (p99
+    # 40 ms seen with a core busy); quartiles do not see them, so only a bridge late for the
+    # bulk of its frames (p75 above 500 us, the size of the jitter under test) is a skip.
     bridge = impaired_run.manifest["impairment"]["bridge"]
-    late_p50, late_p99 = (bridge["release_lateness_p50_ns"], bridge["release_lateness_p99_ns"]) if bridge else (0, 0)
-    if late_p99 > 500_000:
-        pytest.skip(f"machine too loaded: the impairment bridge released frames late by {late_p99 / 1e3:.0f} us "
-                    "(p99, > 500 us), the size of the jitter under test")
+    q = {p: bridge.get(f"release_lateness_p{p}_ns", 0) for p in (25, 50, 75)} if bridge else {25: 0, 50: 0, 75: 0}
+    if q[75] > 500_000:
+        pytest.skip(f"machine too loaded: the impairment bridge released half its frames late by "
+                    f"{q[25] / 1e3:.0f}-{q[75] / 1e3:.0f} us (p25-p75, > 500 us), the size of the jitter under test")
     for d in (fwd, back):
         assert len(d) > 450
-        assert abs(np.median(d) - 1_000_000 - late_p50) < 300_000
+        assert abs(np.median(d) - 1_000_000 - q[50]) < 300_000
         iqr = np.subtract(*np.percentile(d, [75, 25]))
-        assert 0.5 * 134_900 < iqr < 1.5 * 134_900 + 2 * late_p99, (iqr, late_p50, late_p99)
+        assert 0.5 * 134_900 < iqr < 1.5 * 134_900 + 2 * (q[75] - q[25]), (iqr, q)
 
 
 def test_impairment_loss_matches_counts(impaired_run: Run):

@@ -153,7 +153,9 @@ def run_bridge(cfg: dict[str, Any]) -> dict[str, Any]:
     return {
         "sched": sched.__dict__,
         "directions": stats,
+        "release_lateness_p25_ns": int(np.percentile(late, 25)),
         "release_lateness_p50_ns": int(np.percentile(late, 50)),
+        "release_lateness_p75_ns": int(np.percentile(late, 75)),
         "release_lateness_p99_ns": int(np.percentile(late, 99)),
         "release_lateness_max_ns": int(late.max()),
     }
