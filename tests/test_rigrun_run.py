@@ -177,7 +177,8 @@ def replay_fifo(arrival_t: list[int], arrival_id: list[int], tick_t: list[int], 
     """What a drop-tail FIFO of ``capacity`` pops (or holds, after an empty read) at each tick.
 
     With ``observed`` (what the endpoint really popped per tick, None = unknown), the replay
-    is put back in step after a disagreement at the ticks ``resync`` allows (default: all): a
+    is put back in step after a disagreement at the ticks ``resync`` allows (default: all;
+    the check allows it where an arrival fell within the tick, and after OS stalls): a
     datagram that arrives while a tick is under way (between the endpoint's drain and the send
     that timestamps the tick) may count for either tick, and with a standing full FIFO (after a
     stall's catch-up burst) one such datagram would otherwise shift every later pop by one.
@@ -229,8 +230,9 @@ def check_fifo_replay(run: Run, min_agree: float) -> None:
     replies = {s: r for _, r, s in run.c_sent}
     observed = [replies.get(k) for k in range(len(ticks))]
     drops = [0]
-    expect = replay_fifo([t for t, _, _ in run.c_recv], [r for _, r, _ in run.c_recv], ticks,
-                         run.rig.controller.receive_buffer, observed, drops, disturbed_ticks(ticks))
+    arrivals = [t for t, _, _ in run.c_recv]
+    expect = replay_fifo(arrivals, [r for _, r, _ in run.c_recv], ticks, run.rig.controller.receive_buffer,
+                         observed, drops, disturbed_ticks(ticks) | ambiguous_ticks(ticks, arrivals, run, "controller"))
     assert any(e is not None for e in expect)  # (the first ticks may find nothing: a stall at the start)
     _check_agreement(observed, expect, ticks, min_agree, "controller",
                      drops[0], run.manifest["endpoints"]["controller"]["app_drops"])
@@ -239,8 +241,9 @@ def check_fifo_replay(run: Run, min_agree: float) -> None:
     assert run.p_sent[0][2] == none
     consumed: list[int | None] = [None if c == none else c for _, _, c in run.p_sent]
     sends = [t for t, _, _ in run.p_sent]
-    expect_p = replay_fifo([t for t, _, _ in run.p_recv], [s for _, _, s in run.p_recv],
-                           sends, run.rig.plant.receive_buffer, consumed, drops, disturbed_ticks(sends))
+    arrivals = [t for t, _, _ in run.p_recv]
+    expect_p = replay_fifo(arrivals, [s for _, _, s in run.p_recv], sends, run.rig.plant.receive_buffer,
+                           consumed, drops, disturbed_ticks(sends) | ambiguous_ticks(sends, arrivals, run, "plant"))
     _check_agreement(consumed, expect_p, sends, min_agree, "plant",
                      drops[0], run.manifest["endpoints"]["plant"]["app_drops"])
 
@@ -254,6 +257,16 @@ def disturbed_ticks(tick_t: list[int], after: int = DISTURBED_AFTER) -> npt.NDAr
     for k in odd.tolist():
         out[k - 1:k + after + 1] = True
     return out[: len(tick_t)]
+
+
+def ambiguous_ticks(tick_t: list[int], arrival_t: list[int], run: Run, role: str) -> npt.NDArray[np.bool_]:
+    """Ticks with an arrival within the tick's own execution (twice the endpoint's median step,
+    at least 200 us, before the timestamp that stands for the tick): whether the endpoint's
+    drain saw it is not in the captures."""
+    window = max(2 * run.manifest["endpoints"][role]["tick"]["exec_p50_ns"], 200_000)
+    t = np.asarray(tick_t, dtype=np.int64)
+    a = np.asarray(arrival_t, dtype=np.int64)
+    return np.searchsorted(a, t, side="left") > np.searchsorted(a, t - window, side="left")
 
 
 def _check_agreement(observed: list[int | None], expect: list[int | None], tick_t: list[int],
