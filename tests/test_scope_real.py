@@ -316,3 +316,36 @@ def test_siglent_channel_prefixed_header_values() -> None:
     np.testing.assert_allclose(tr.analog["CH1"][1], [1.16, 1.18, 1.20, 1.22], rtol=1e-12)  # mV -> V
     with pytest.warns(HiltimeWarning, match=r"Record Length Analog:4 but the file holds 3 samples"):
         parse_scope(text.rsplit("\n", 2)[0].encode() + b"\n", "sds.csv")
+
+
+# -- Tektronix TBS/TDS (layout only: the real exports found carry no licence) -------------------------------
+
+
+def test_tektronix_tbs_layout_quirks() -> None:
+    """Quirks of a real TBS1052B-EDU ``F0000CH1.CSV`` (firmware FV:v4.06), in a file of this test's own.
+
+    The real file pads times with spaces (``,  -0.049600000000,``) and, past the
+    metadata rows, writes them as ``-00.048880000000``; the values are exact all
+    the same, and the header's Record Length (here 21) is checked against the rows.
+    """
+    meta = ["Record Length,2.100000e+01,", "Sample Interval,4.000000e-05,", "Trigger Point,1.000000000000e+01,",
+            ",,", ",,", ",,", "Source,CH1,", "Vertical Units,V,", "Vertical Scale,5.000000e+00,",
+            "Vertical Offset,0.000000e+00,", "Horizontal Units,s,", "Horizontal Scale,1.000000e-02,", "Pt Fmt,Y,",
+            "Yzero,0.000000e+00,", "Probe Atten,1.000000e+00,", "Model Number,TBS1052B-EDU,",
+            "Serial Number,C000000,", "Firmware Version,FV:v4.06,"]
+    times = [f"{-0.0496 + 0.00004 * k:.12f}" for k in range(21)]
+    volts = [f"{-5.0 + 0.2 * k:.5f}" for k in range(21)]
+    lines = []
+    for k in range(21):
+        key = meta[k] if k < len(meta) else ",,"
+        tt = f"  {times[k]}" if k < len(meta) else times[k].replace("-0.", "-00.")
+        lines.append(f"{key},{tt},  {volts[k]},")
+    tr = parse_scope(("\n".join(lines) + "\n").encode(), "F0000CH1.CSV")
+    assert tr.format == "tektronix-tds" and tr.channels == ["CH1"]
+    assert tr.metadata["Model Number"] == "TBS1052B-EDU"
+    assert tr.analog["CH1"][0].tolist() == [_ns(x, 9) for x in times]
+    assert tr.analog["CH1"][0][-1] == -48_800_000  # written as -00.048800000000
+    np.testing.assert_allclose(tr.analog["CH1"][1], [float(v) for v in volts], rtol=1e-12)
+    assert tr.sample_interval_ns == 40_000
+    with pytest.warns(HiltimeWarning, match=r"Record Length 2.100000e\+01 but the file holds 20 samples"):
+        parse_scope(("\n".join(lines[:-1]) + "\n").encode(), "F0000CH1.CSV")

@@ -161,6 +161,7 @@ def parse_tds(src: Source, path: str) -> ScopeTrace:
     tr.analog[name] = (np.asarray(t, np.int64), v)
     tr.sample_interval_ns = _interval_ns(meta.get("Sample Interval"), path) or uniform_interval(t)
     tr.t_end_ns = int(t[-1]) if t.size else None
+    _check_record_length(meta.get("Record Length"), int(t.size), path)
     return tr
 
 
