@@ -153,11 +153,16 @@ def test_captures_that_start_and_stop_at_different_times(pair: Path, base: pd.Da
     assert a.summary()["counts"]["wire_loss_fwd"] == int((want[inside_cov] == "lost_fwd").sum())
     # inside the overlap the per-round values are those of the full analysis
     inside = df["t_PD"].notna().to_numpy()
+    # a reply sent after the controller's capture stopped is not in it (the capture's edge):
+    # exactly those rounds lose their reply's send time t_BO; the plant's capture still has
+    # the reply's arrival, so t_BD and T_r stay known; nothing else is lost
+    t_bo = base["t_BO"].astype("float64").to_numpy()
+    after_stop = inside & (t_bo > a.clock.to_ref(int(hi)))
+    assert after_stop.sum() >= 1  # the edge case is exercised
     for c in ("t_PO", "t_PD", "t_BO", "t_BD", "T_r"):
         known = inside & df[c].notna().to_numpy()
-        # unknown only where the full analysis has it unknown too, but for a reply sent just
-        # after the controller's capture stopped
-        assert (inside & base[c].notna().to_numpy()).sum() - known.sum() <= 3, c
+        gone = inside & base[c].notna().to_numpy() & ~known
+        assert np.array_equal(gone, after_stop if c == "t_BO" else np.zeros_like(gone)), (c, np.flatnonzero(gone))
         assert df[c][known].equals(base[c][known]), c
     # the clock is still fitted on the overlap
     assert abs(a.summary()["clock"]["drift_ppm"] - 150) < 0.5

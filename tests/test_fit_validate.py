@@ -28,7 +28,9 @@ def test_replay_with_true_core_agrees_round_by_round(mismatched: Measurement) ->
         assert r.agreement[name] > 0.995, (name, r.to_dict())
         assert r.compared[name] > 3500
     meas, rep = r.counts["controller_buffer_drops"]
-    assert meas > 50 and abs(meas - rep) <= 2
+    # the replay of the true core on the measured times reproduces the drops one for one
+    assert meas > 50 and meas == rep
+    assert r.counts["plant_buffer_drops"] == (0, 0) and r.counts["plant_empty_reads"][0] == r.counts["plant_empty_reads"][1]
 
 
 def test_replay_with_declared_buffer_disagrees_and_says_where(mismatched: Measurement) -> None:

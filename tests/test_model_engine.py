@@ -83,7 +83,9 @@ def test_slower_controller_drops_periodically_with_sawtooth() -> None:
     r = res.rounds
     drops = np.flatnonzero(r["ctrl_dropped"])
     # drop period = T_s / |drift| in time, i.e. 1 / |drift| = 1000 rounds
-    assert abs(len(drops) - n * abs(drift) * 1e-6) <= 1
+    # one drop per 1000 rounds from the first, which falls within the first 1000 rounds (where
+    # the start phase puts it): n |drift| 1e-6 = 10 of them, exactly, however it is placed
+    assert drops[0] < 1000 and len(drops) == 1 + (n - 1 - drops[0]) // 1000 == round(n * abs(drift) * 1e-6)
     assert set(np.diff(drops)) == {1000}
     # Δt_P = t_BD - t_PO grows by ~δ = T_s |d| / (1 - |d|) per round and falls by ~T_s at each drop
     ok = r["t_BD"] >= 0
@@ -99,7 +101,8 @@ def test_slower_controller_drops_periodically_with_sawtooth() -> None:
     dq2 = r["D_q2"][r["applied"]]
     st = np.diff(dq2)
     assert np.all((np.abs(st + delta) <= 1) | (np.abs(st - (TS - delta)) <= 1))
-    assert abs(int(r["plant_empty"][1:].sum()) - len(drops)) <= 1
+    # (exactly: each drop's plant empty read comes 10 rounds before it, all inside the run)
+    assert int(r["plant_empty"][1:].sum()) == len(drops)
     # the controller never reads an empty buffer once it is running behind
     c = res.controller_ticks
     running = c["t_BI_true"] <= res.trace.plant_tick_ns[-1]
@@ -117,7 +120,11 @@ def test_controller_tick_near_arrival_makes_controller_queuing_jump_between_0_an
     low, high = (dq1 < 500_000).sum(), (dq1 > 4_500_000).sum()
     assert low + high == len(dq1) and low > 500 and high > 500
     assert r["ctrl_dropped"].sum() > 500
-    assert abs(int(r["ctrl_dropped"].sum()) - int(ct["empty"].sum())) <= 5
+    # exactly, per tick while the plant still sends: the last ticks, after the plant's last
+    # round, read an empty buffer with no drop to pair (the run's edge, not an imbalance)
+    running = ct["t_BI_true"] <= res.trace.plant_tick_ns[-1]
+    assert int(r["ctrl_dropped"].sum()) == int(ct["empty"][running].sum())
+    assert int(ct["empty"][~running].sum()) == 3
 
 
 # ------------------------------------------------------------------ Fig. 4.7a: faster controller

@@ -174,7 +174,12 @@ def test_counter_jump_keeps_one_side_in_every_direction(tmp_path: Path, clean: o
     assert df["round"].min() == cf["round"].min() and len(df) == len(half)
     # the kept half measures what the clean capture measured there
     assert abs(float(df.T_d.median()) - float(half.T_d.median())) < 2_000
-    assert (df.fate == "applied").sum() >= (half.fate == "applied").sum() - 3
+    # fate by fate, exactly, but for the kept half's last round: its reply comes after the
+    # jump, with the set-aside half, so it is in flight at the edge where the clean one is applied
+    kept = df.set_index("round").fate.astype(str)
+    same = half.set_index("round").fate.astype(str).reindex(kept.index)
+    differ = kept.index[(kept != same).to_numpy()]
+    assert list(differ) == [kept.index.max()] and kept[differ[0]] == "in_flight" and same[differ[0]] == "applied"
 
 
 @pytest.mark.parametrize("name", ["rig-quadcopter", "rig-echo-impaired"])

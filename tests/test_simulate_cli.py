@@ -247,7 +247,13 @@ def test_model_options_are_applied_or_refused(tmp_path: Path, capsys: pytest.Cap
     truth, a = runs["drift"]
     assert truth["model"]["clock"]["drift_ppm"] == 120.0 and truth["model"]["loss_fwd"] == 0.05
     assert abs(a.clock.drift_ppm - 120) < 5  # measured back from the captures
-    assert 15 < a.timeline.counts["wire_loss_fwd"] < 70  # 5 % of 800
+    tr = pd.read_parquet(tmp_path / "drift" / "truth.parquet")
+    tt = pd.read_parquet(tmp_path / "drift" / "truth_ticks.parquet")
+    # the losses measured back are the simulated ones, exactly (none falls at the captures' edges:
+    # the last is 34 ticks before the end)
+    assert 15 < int(tr.fwd_lost.sum()) < 70  # 5 % of 800
+    assert a.timeline.counts["wire_loss_fwd"] == int(tr.fwd_lost.sum())
+    assert a.timeline.counts["wire_loss_rev"] == int(tt.rev_lost.sum())
     for extra in (["--spikes", "0.01:1ms"], ["--sample-time", "4ms"]):
         assert main(["simulate", LOOPBACK, "--model", str(model), "--out", str(tmp_path / "x"), *extra]) == 2
         err = capsys.readouterr().err
