@@ -17,10 +17,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from hiltime.report import SECTIONS, render_html
 from hiltime.report.example import example_report_data
+from hiltime.report.style import time_unit
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed; .ci/run installs it")
@@ -181,3 +183,95 @@ def test_report_renders_in_chromium_without_errors(tmp_path: Path) -> None:
     assert len(state["images"]) == measurable
     assert all(complete and w > 800 and h > 300 for complete, w, h in state["images"])
     assert state["fonts"] == 0 and state["height"] > 3000
+
+
+VIEW_JS = "document.getElementById('explorer').getAttribute('data-view')"
+RECT_JS = """(function () {
+  var s = document.querySelector('#explorer svg'); s.scrollIntoView({block: 'center'});
+  var r = s.getBoundingClientRect(); return JSON.stringify([r.left, r.top, r.width, r.height]);
+})()"""
+TIP_JS = """JSON.stringify([document.getElementById('explorer-tip').textContent,
+  document.getElementById('explorer-tip').getAttribute('data-round'),
+  getComputedStyle(document.getElementById('explorer-tip')).display])"""
+# the explorer's drawing box (explorer.SCRIPT: viewBox 1000 wide, plot from L=70 to W-R=988)
+VB_W, PLOT_L, PLOT_R = 1000.0, 70.0, 988.0
+
+
+def _mouse(pipe: _Pipe, session: str, kind: str, x: float, y: float, **extra: Any) -> None:
+    pipe.send("Input.dispatchMouseEvent", {"type": kind, "x": x, "y": y, **extra}, session=session)
+
+
+def _eval(pipe: _Pipe, session: str, js: str) -> Any:
+    return pipe.send("Runtime.evaluate", {"expression": js, "returnByValue": True}, session=session)["result"]["value"]
+
+
+def test_round_explorer_hover_zoom_and_pan(tmp_path: Path) -> None:
+    """Real mouse events through the DevTools protocol: hover shows that round's values,
+    the wheel zooms about the cursor, a drag pans, a double-click shows every round again."""
+    data = example_report_data(3_000, drift_ppm=-250.0, seed=4)
+    path = render_html(data, tmp_path / "report.html", figures=[])
+    pipe = _Pipe(tmp_path / "profile")
+    try:
+        target = pipe.send("Target.createTarget", {"url": "about:blank"})["targetId"]
+        session = pipe.send("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
+        for domain in ("Page", "Runtime", "Log"):
+            pipe.send(f"{domain}.enable", session=session)
+        pipe.send("Emulation.setDeviceMetricsOverride",
+                  {"width": 1200, "height": 900, "deviceScaleFactor": 1, "mobile": False}, session=session)
+        pipe.send("Page.navigate", {"url": path.as_uri()}, session=session)
+        pipe.wait_for("Page.loadEventFired")
+        left, top, width, height = json.loads(_eval(pipe, session, RECT_JS))
+        view0 = [float(v) for v in _eval(pipe, session, VIEW_JS).split()]
+        assert view0 == [0.0, float(data.n_rounds - 1)]
+
+        def round_at(x_px: float, view: list[float]) -> float:
+            sx = (x_px - left) / width * VB_W
+            return view[0] + (sx - PLOT_L) / (PLOT_R - PLOT_L) * (view[1] - view[0])
+
+        # hover: the tooltip names the round under the cursor with its own values
+        x, y = left + 0.4 * width, top + 0.5 * height
+        _mouse(pipe, session, "mouseMoved", x, y)
+        text, shown_round, display = json.loads(_eval(pipe, session, TIP_JS))
+        assert display == "block"
+        r = int(shown_round)
+        assert abs(r - round_at(x, view0)) <= 2 * (view0[1] - view0[0]) / width + 1
+        row = int(np.flatnonzero(data.round_numbers() == r)[0])
+        lines = text.split("\n")
+        assert lines[0] == f"round {r} ({data.rounds['fate'].iloc[row]})"
+        values = dict(line.split(" ", 1) for line in lines[1:])
+        for col in ("T_r", "T_d", "dt_P", "D_q2"):
+            unit, div = time_unit(data.ns(col))  # each series in the unit of its axis
+            v = data.ns(col)[row]
+            digits = {"µs": 1, "ms": 4}[unit]  # 0.1 µs either way
+            assert values[col] == (f"unknown {unit}" if not np.isfinite(v) else f"{v / div:.{digits}f} {unit}")
+
+        # wheel up at the cursor: a fifth narrower, the round under the cursor stays there
+        under = round_at(x, view0)
+        _mouse(pipe, session, "mouseWheel", x, y, deltaX=0, deltaY=-120)
+        view1 = [float(v) for v in _eval(pipe, session, VIEW_JS).split()]
+        assert view1[1] - view1[0] == pytest.approx(0.8 * (view0[1] - view0[0]), rel=1e-3)
+        assert round_at(x, view1) == pytest.approx(under, abs=(view0[1] - view0[0]) / width)  # within a pixel
+        for _ in range(3):
+            _mouse(pipe, session, "mouseWheel", x, y, deltaX=0, deltaY=-120)
+        view2 = [float(v) for v in _eval(pipe, session, VIEW_JS).split()]
+        span = view2[1] - view2[0]
+        assert span == pytest.approx(0.8 ** 4 * (view0[1] - view0[0]), rel=1e-3)
+
+        # drag 150 px to the right: the rounds move with the mouse (the view goes left)
+        _mouse(pipe, session, "mousePressed", x, y, button="left", buttons=1, clickCount=1)
+        _mouse(pipe, session, "mouseMoved", x + 150, y, button="left", buttons=1)
+        _mouse(pipe, session, "mouseReleased", x + 150, y, button="left", buttons=0, clickCount=1)
+        view3 = [float(v) for v in _eval(pipe, session, VIEW_JS).split()]
+        shift = 150 / width * VB_W / (PLOT_R - PLOT_L) * span
+        assert view3[0] == pytest.approx(view2[0] - shift, abs=span / width)
+        assert view3[1] - view3[0] == pytest.approx(span, rel=1e-6)
+
+        # double-click: every round again
+        _mouse(pipe, session, "mousePressed", x, y, button="left", buttons=1, clickCount=2)
+        _mouse(pipe, session, "mouseReleased", x, y, button="left", buttons=0, clickCount=2)
+        assert [float(v) for v in _eval(pipe, session, VIEW_JS).split()] == view0
+        errors = [ev for ev in pipe.events if ev.get("method") in ("Runtime.exceptionThrown",)
+                  or (ev.get("method") == "Runtime.consoleAPICalled" and ev["params"]["type"] in ("error", "warning"))]
+        assert errors == []
+    finally:
+        pipe.close()

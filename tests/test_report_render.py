@@ -131,7 +131,10 @@ def test_html_is_self_contained_and_every_image_decodes(full_html: Path) -> None
     text = path.read_text(encoding="utf-8")
     doc = _parse(path)
     assert not re.search(r"https?://|url\(|@import|//[a-z0-9.-]+\.[a-z]{2,}/", text, re.IGNORECASE)
-    assert not any(tag in ("script", "link", "iframe", "object", "embed") for tag, _ in doc.tags)
+    assert not any(tag in ("link", "iframe", "object", "embed") for tag, _ in doc.tags)
+    # the round explorer's data block and its own inline script; nothing loaded
+    scripts = [a for t, a in doc.tags if t == "script"]
+    assert len(scripts) == 2 and all("src" not in a for a in scripts)
     for tag, attrs in doc.tags:
         for name in ("src", "href"):
             value = attrs.get(name)
@@ -171,7 +174,7 @@ def test_user_text_is_escaped(full: ReportData, tmp_path: Path) -> None:
     data = ReportData('<script>alert("x")</script> & $\\alpha$', full.rig_name, {"a&b": "<p>"}, full.summary,
                       full.rounds.head(200), {}, None, ["<b>note</b>"])
     text = render_html(data, tmp_path / "r.html", figures=[]).read_text(encoding="utf-8")
-    assert "<script>" not in text and "&lt;script&gt;" in text and "&lt;b&gt;note&lt;/b&gt;" in text
+    assert "<script>alert" not in text and "&lt;script&gt;" in text and "&lt;b&gt;note&lt;/b&gt;" in text
     render_pdf(data, tmp_path / "r.pdf", figures=[])  # '$' in the title must not break matplotlib's mathtext
 
 

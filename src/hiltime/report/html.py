@@ -1,4 +1,5 @@
-"""Self-contained HTML report: figures as base64 PNG, inline CSS, no scripts, no external URLs."""
+"""Self-contained HTML report: figures as base64 PNG, inline CSS, the round explorer's inline SVG and
+script (:mod:`hiltime.report.explorer`), no external URLs."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from matplotlib.transforms import Bbox
 
 from ..outdir import atomic_write_text
 from .data import ReportData
+from .explorer import CSS as EXPLORER_CSS
+from .explorer import explorer_html
 from .figures import ReportFigure, build_figures
 from .findings import findings, key_figures
 from .meta import front_matter
@@ -92,13 +95,14 @@ def html_document(data: ReportData, figures: list[ReportFigure], generated: date
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
-        f"<title>{escape(data.title)}</title><style>{_CSS}</style></head><body>",
+        f"<title>{escape(data.title)}</title><style>{_CSS}{EXPLORER_CSS}</style></head><body>",
         f"<header><h1>{escape(data.title)}</h1><p>Timing report of a network-based "
-        f"hardware-in-the-loop simulation</p><table class=\"meta\">{meta_rows}</table></header>",
+        f"hardware-in-the-loop simulation</p></header>",
         '<section id="summary"><h2 style="break-before: auto">Findings</h2><ul class="findings">',
         *(f'<li data-topic="{escape(f.topic)}">{escape(f.text)}</li>' for f in findings(data)),
         "</ul>",
         _table(key_figures(data), "key"),
+        explorer_html(data),
     ]
     if data.notes:
         shown = data.notes[:MAX_NOTES]
@@ -112,7 +116,8 @@ def html_document(data: ReportData, figures: list[ReportFigure], generated: date
                  '<li><a href="#appendix">Appendix: all summary values</a></li></ol></nav>')
     parts.append("</section>")
     parts += [_section(i, rf) for i, rf in enumerate(figures, start=1)]
-    parts += ['<section id="appendix"><h2>Appendix: all summary values</h2><div class="tables">',
+    parts += ['<section id="appendix"><h2>Appendix: all summary values</h2>',
+              f'<table class="meta"><caption>Report</caption>{meta_rows}</table><div class="tables">',
               *(_table(t) for t in summary_tables(data)), "</div></section>"]
     parts.append(f"<footer>{escape(data.title)} · generated {escape(facts['generated'])} · "
                  f"hiltime {escape(facts['hiltime'])}</footer></body></html>")

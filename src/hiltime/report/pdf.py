@@ -33,6 +33,8 @@ MAX_PDF_NOTES = 30
 FINDING_CHARS = 150
 #: Page width of one character of 8.5 pt DejaVu Sans (a wide average: digits, capitals).
 CHAR_W = 0.0062
+#: A table's last column is never narrower than this many characters.
+MIN_CHARS = 12
 #: Lowest text line of a page (the footer is below).
 BOTTOM_MARGIN = 0.05
 
@@ -49,34 +51,55 @@ class _Column:
                       color=colour, family=family, va="top")
         self.y -= self.line * size / 9.0
 
-    def _rows_of(self, t: Table) -> list[tuple[str, ...]]:
-        return ([t.header] if len(t.header) > 2 else []) + list(t.rows)
+    def _cells(self, t: Table) -> tuple[list[float], list[list[list[str]]]]:
+        """Column positions and each row's cells wrapped to their column (a row may take lines)."""
+        rows = ([t.header] if len(t.header) > 2 else []) + list(t.rows)
+        ncol = max((len(r) for r in rows), default=1)
+        # each column as wide as its longest cell (8.5 pt DejaVu Sans: ~CHAR_W page widths a
+        # character), the last one what the column leaves, at least MIN_CHARS
+        chars = [max((len(r[i]) for r in rows if i < len(r)), default=0) for i in range(ncol)]
+        widths = [n * CHAR_W + 0.012 for n in chars]
+        last = max(self.width - sum(widths[:-1]), MIN_CHARS * CHAR_W)
+        widths[-1] = min(widths[-1], last)
+        limits = [max(int((w - 0.012) / CHAR_W), MIN_CHARS) for w in widths]
+        xs = [self.x + sum(widths[:i]) for i in range(ncol)]
+        wrapped = [[textwrap.wrap(cell, limits[i], break_on_hyphens=False) or [""] for i, cell in enumerate(row)]
+                   for row in rows]
+        return xs, wrapped
 
     def rows_that_fit(self, t: Table) -> int:
         """How many of ``t``'s rows fit below the current position (caption and heading included)."""
         step = self.line * 8.5 / 9.0
-        room = self.y - self.line * 10 / 9.0 - BOTTOM_MARGIN - (step if len(t.header) > 2 else 0.0)
-        return max(int(room / step), 0)
+        room = self.y - self.line * 10 / 9.0 - BOTTOM_MARGIN
+        _, wrapped = self._cells(t)
+        if len(t.header) > 2:
+            room -= step
+            wrapped = wrapped[1:]
+        n = 0
+        for row in wrapped:
+            room -= step * max(len(c) for c in row)
+            if room < 0:
+                break
+            n += 1
+        return n
 
     def table(self, t: Table) -> None:
         """Caption, rule, (heading row when more than two columns), rows; columns as wide as their text."""
         self.text(t.caption, size=10, weight="bold")
         self.fig.add_artist(matplotlib.lines.Line2D(
             [self.x, self.x + self.width], [self.y + 0.004] * 2, color="#1f77b4", linewidth=0.8))
-        rows = self._rows_of(t)
-        ncol = max(len(r) for r in rows) if rows else 1
-        # each column as wide as its longest cell (DejaVu Sans 8.5 pt: ~CHAR_W page widths a character)
-        widths = [max((len(r[i]) for r in rows if i < len(r)), default=0) * CHAR_W + 0.012 for i in range(ncol)]
-        xs = [self.x + sum(widths[:i]) for i in range(ncol)]
+        xs, rows = self._cells(t)
+        step = self.line * 8.5 / 9.0
         for r, row in enumerate(rows):
             if self.y < BOTTOM_MARGIN:  # page full (callers split tables with rows_that_fit)
                 self.text(f"… {len(rows) - r} more rows in the HTML report", size=8, colour="#9a6700")
                 break
             head = len(t.header) > 2 and r == 0
-            for x, cell in zip(xs, row, strict=False):
-                self.fig.text(x, self.y, mpl_text(cell), fontsize=8.5, va="top", family="DejaVu Sans",
-                              fontweight="bold" if head else "normal", color="#444444" if head else "#1a1a1a")
-            self.y -= self.line * 8.5 / 9.0
+            for x, lines in zip(xs, row, strict=False):
+                for k, line in enumerate(lines):
+                    self.fig.text(x, self.y - k * step, mpl_text(line), fontsize=8.5, va="top", family="DejaVu Sans",
+                                  fontweight="bold" if head else "normal", color="#444444" if head else "#1a1a1a")
+            self.y -= step * max(len(c) for c in row)
         self.y -= self.line * 0.6
 
 
@@ -84,12 +107,6 @@ def _new_page() -> Figure:
     fig = Figure(figsize=FIG_SIZE)
     FigureCanvasAgg(fig)
     return fig
-
-
-def _wrap_lines(col: _Column, text: str, width: int, size: float = 9.0, indent: float = 0.0,
-                weight: str = "normal") -> None:
-    for line in textwrap.wrap(text, width) or [""]:
-        col.text(line, size=size, indent=indent, weight=weight)
 
 
 def _title_page(data: ReportData, figures: list[ReportFigure], generated: datetime | None) -> Figure:
@@ -139,9 +156,10 @@ def _appendix_pages(data: ReportData, figures: list[ReportFigure]) -> list[Figur
         while rows:
             col = min(cols, key=lambda c: -c.y)  # the emptier column
             fit = col.rows_that_fit(t)
-            if fit < 1:
+            if fit < 1 and col.y < 0.9:
                 cols = list(page())
                 continue
+            fit = max(fit, 1)  # a row taller than a page: on a page of its own (table() cuts it short)
             col.table(Table(t.caption, t.header, rows[:fit]))
             rows = rows[fit:]
             if rows:

@@ -337,6 +337,17 @@ def draw_validation_cdfs(data: ReportData, fig: Figure) -> None:
     from ..fitting.validate import draw_validation_cdfs as draw
 
     draw(data.extras["validation"], fig)
+    _fit_to_page(fig, hspace=0.55)
+
+
+def _fit_to_page(fig: Figure, hspace: float = 0.4) -> None:
+    """Keep a figure drawn elsewhere inside the part of the page the report leaves it: its
+    title below the section heading, its x labels above the caption (the PDF writes both)."""
+    fig.subplots_adjust(left=0.075, right=0.975, top=TOP - 0.02, bottom=BOTTOM + 0.03, hspace=hspace)
+    title = getattr(fig, "_suptitle", None)  # matplotlib keeps the suptitle here; None without one
+    if title is not None:
+        title.set_y(TOP + 0.045)
+        title.set_verticalalignment("top")
 
 
 def draw_validation_series(data: ReportData, fig: Figure) -> None:
@@ -344,6 +355,7 @@ def draw_validation_series(data: ReportData, fig: Figure) -> None:
     from ..fitting.validate import draw_validation_series as draw
 
     draw(data.extras["validation"], fig)
+    _fit_to_page(fig)
 
 
 def draw_control(data: ReportData, fig: Figure) -> None:

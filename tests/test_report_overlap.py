@@ -1,0 +1,93 @@
+"""No text of the PDF report overlaps other text, on any page (read back with pdfplumber).
+
+A text box is a run of consecutive characters on one baseline (or one column, for rotated
+axis labels): one text object as drawn.  Two boxes that intersect by more than a hair are
+an overlap.  A planted overlap proves the check sees one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+from matplotlib.backends.backend_pdf import PdfPages
+from matplotlib.figure import Figure
+
+from hiltime.cli import main
+from hiltime.report import build_figures, render_pdf
+from hiltime.report.example import example_report_data
+
+pdfplumber = pytest.importorskip("pdfplumber", reason="pdfplumber is in the test extras (pyproject.toml)")
+
+CAPTURES = Path(__file__).resolve().parents[1] / "captures"
+#: Boxes may touch: kerning and ascenders reach this far (points) into a neighbour.
+PAD_PT = 0.6
+
+
+def text_boxes(page: Any) -> list[dict[str, Any]]:
+    """The page's text objects as boxes: consecutive characters on one line (or one column)."""
+    boxes: list[dict[str, Any]] = []
+    prev: dict[str, Any] | None = None
+    for c in page.chars:
+        if prev is not None and boxes:
+            same_line = (c["upright"] and prev["upright"] and abs(c["top"] - prev["top"]) < 0.05
+                         and c["x0"] >= prev["x0"] - 0.05)
+            same_col = not c["upright"] and not prev["upright"] and abs(c["x0"] - prev["x0"]) < 0.05
+            if same_line or same_col:
+                b = boxes[-1]
+                b.update(x0=min(b["x0"], c["x0"]), x1=max(b["x1"], c["x1"]),
+                         top=min(b["top"], c["top"]), bottom=max(b["bottom"], c["bottom"]), text=b["text"] + c["text"])
+                prev = c
+                continue
+        boxes.append({k: c[k] for k in ("x0", "x1", "top", "bottom", "text")})
+        prev = c
+    return [b for b in boxes if b["text"].strip()]
+
+
+def overlaps(path: Path) -> list[tuple[int, str, str]]:
+    """(page, text, text) for every two text boxes that intersect."""
+    found = []
+    with pdfplumber.open(path) as pdf:
+        for number, page in enumerate(pdf.pages, start=1):
+            boxes = text_boxes(page)
+            for i, a in enumerate(boxes):
+                for b in boxes[i + 1:]:
+                    if (a["x0"] + PAD_PT < b["x1"] - PAD_PT and b["x0"] + PAD_PT < a["x1"] - PAD_PT
+                            and a["top"] + PAD_PT < b["bottom"] - PAD_PT and b["top"] + PAD_PT < a["bottom"] - PAD_PT):
+                        found.append((number, a["text"][:50], b["text"][:50]))
+    return found
+
+
+def test_check_sees_a_planted_overlap_and_passes_a_clean_page(tmp_path: Path) -> None:
+    path = tmp_path / "planted.pdf"
+    with PdfPages(path) as pdf:
+        fig = Figure(figsize=(8, 6))
+        fig.text(0.1, 0.9, "A heading that is long", fontsize=14)
+        fig.text(0.3, 0.905, "a title drawn over it", fontsize=10)   # the validation page's fault
+        fig.text(0.1, 0.5, "two lines one", fontsize=9)
+        fig.text(0.1, 0.47, "under the other", fontsize=9)          # 0.03 * 6 in = 13 pt: apart
+        ax = fig.add_axes((0.6, 0.2, 0.3, 0.3))
+        ax.set_ylabel("a rotated label")
+        pdf.savefig(fig)
+    found = overlaps(path)
+    assert [(p, a, b) for p, a, b in found] == [(1, "A heading that is long", "a title drawn over it")]
+
+
+def test_synthetic_report_has_no_overlapping_text(tmp_path: Path) -> None:
+    data = example_report_data(3_000, drift_ppm=-250.0, seed=4, step_at=1500)
+    pdf = render_pdf(data, tmp_path / "report.pdf", figures=build_figures(data))
+    assert overlaps(pdf) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("capture", ["rig-quadcopter", "sim-slow"])
+def test_report_of_a_real_capture_has_no_overlapping_text(capture: str, tmp_path: Path) -> None:
+    # the whole chain as a user runs it: control prediction (quadcopter) and validation pages included
+    pdf = tmp_path / "report.pdf"
+    assert main(["analyze", str(CAPTURES / capture), "--pdf", str(pdf), "--quiet"]) == 0
+    with pdfplumber.open(pdf) as doc:
+        first = doc.pages[0].extract_text()
+        assert "Findings" in first and "Key figures" in first
+        assert any("Model validation" in (p.extract_text() or "") for p in doc.pages[1:])
+    assert overlaps(pdf) == []
