@@ -26,8 +26,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hiltime.errors import HiltimeWarning, ScopeFormatError
+from hiltime.errors import AnalysisError, HiltimeWarning, ScopeFormatError
 from hiltime.io.scope import extract_pulses, parse_scope, read_scope, sniff
+from hiltime.io.scope.levels import measure_levels
 
 REAL = Path(__file__).parent / "data" / "scope" / "real"
 
@@ -124,6 +125,29 @@ def test_tektronix_mdo4104c_csv_head() -> None:
     assert header["Record Length"][0] == "100000"
     assert len(warned) == 1 and "Record Length 100000" in warned[0] and "holds 50 samples" in warned[0]
 
+
+
+def test_tektronix_idle_bus_is_not_pulses() -> None:
+    """The MDO4104C head is an idle I2C bus: SDA/SCL high at ~5 V, flickering over 0.08 V ADC steps.
+
+    Its values take six steps (4.88 ... 5.28 V) with most samples on 5.04 or 5.12 V, so the
+    median absolute deviation is 0; that once made 5.04 / 5.12 V "two clear levels" and
+    three pulses of 90-160 ns.  A flat line must be refused (give a threshold), not pulsed.
+    """
+    path = REAL / "tektronix" / "mdo4104c_rtc_head.csv"
+    rows = _rows(path)
+    h = next(i for i, r in enumerate(rows) if r and r[0] == "TIME")
+    ch1 = [float(r[1]) for r in rows[h + 1 :] if r]
+    assert min(ch1) > 4.8 and max(ch1) < 5.3  # the file itself: no excursion to a low level
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HiltimeWarning)  # the head's Record Length warning
+        tr = read_scope(path)
+    lv = measure_levels(tr.analog["CH1"][1])
+    assert lv is not None and "beyond the levels" in (lv.problem() or "")
+    with pytest.raises(AnalysisError, match="no two clear signal levels"):
+        extract_pulses(tr, channel="CH1")
+    # With a threshold given, the line never crosses 2.5 V: no pulse at all.
+    assert len(extract_pulses(tr, channel="CH1", threshold=2.5)) == 0
 
 # -- PicoScope ---------------------------------------------------------------------------------------------
 

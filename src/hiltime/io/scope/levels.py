@@ -9,9 +9,13 @@ splits on the histogram, Otsu's among them, the split is moved to the midpoint
 of the two classes' medians until it stays put; the one that separates the
 levels by the most noise deviations wins) and are accepted only when they are *clear*: each class
 holds samples, the levels are apart by many times the noise (estimated from
-the median absolute deviation from each sample's level) and few samples sit in between.  A
-sine, a triangle, noise alone or a flat line has no two clear levels and is
-refused rather than turned into pulses.
+the median absolute deviation from each sample's level), few samples sit in between and few
+lie beyond them by more than half the swing.  A sine, a triangle, noise alone or a flat line
+has no two clear levels and is refused rather than turned into pulses -- also a flat line that
+flickers over a few ADC steps: a real Tektronix MDO4104C export of an idle I2C bus reads
+4.88 ... 5.28 V in steps of 0.08 V, the median absolute deviation is 0 (most samples sit on
+5.04 or 5.12 V exactly), and 5.04 / 5.12 V passed for two clear levels, giving 3 pulses of
+~100 ns; 32 % of its samples lie a step or more beyond those "levels".
 
 Examples
 --------
@@ -37,6 +41,8 @@ F64 = npt.NDArray[np.float64]
 MIN_SEPARATION_SIGMA = 8.0
 #: At most this fraction of the samples may sit in the middle half between the levels.
 MAX_MIDDLE_FRACTION = 0.2
+#: At most this fraction of the samples may lie beyond the levels by more than half the swing.
+MAX_OUTER_FRACTION = 0.1
 #: Hysteresis band: this many noise standard deviations, within [10 %, 50 %] of the swing.
 HYSTERESIS_SIGMA = 6.0
 #: Default glitch length in sample intervals: high or low stretches shorter than this are removed.
@@ -60,6 +66,9 @@ class Levels:
         Fraction of samples in the middle half between the levels (edges, ringing).
     counts : tuple of int
         Samples in the low and the high class.
+    outer_fraction : float
+        Fraction of samples below ``low`` or above ``high`` by more than half the swing (a flat
+        line's noise split in two has many; a GPIO's overshoot and ringing few).
     """
 
     low: float
@@ -67,6 +76,7 @@ class Levels:
     noise: float
     middle_fraction: float
     counts: tuple[int, int]
+    outer_fraction: float = 0.0
 
     @property
     def swing(self) -> float:
@@ -91,6 +101,9 @@ class Levels:
                     f"deviations ({self.noise:.3g} V) apart (need {MIN_SEPARATION_SIGMA:g})")
         if self.middle_fraction > MAX_MIDDLE_FRACTION:
             return f"{100 * self.middle_fraction:.0f} % of the samples lie between the levels {self.low:.3g} V and {self.high:.3g} V"
+        if self.outer_fraction > MAX_OUTER_FRACTION:
+            return (f"{100 * self.outer_fraction:.0f} % of the samples lie beyond the levels {self.low:.3g} V and "
+                    f"{self.high:.3g} V by more than half their distance: noise on one level, not two levels")
         return None
 
 
@@ -194,7 +207,8 @@ def measure_levels(v: npt.ArrayLike) -> Levels | None:
     del dev
     q = (hi - lo) / 4
     middle = float(np.count_nonzero((x > lo + q) & (x < hi - q))) / x.size
-    return Levels(lo, hi, noise, middle, (na, nb))
+    outer = float(np.count_nonzero((x < lo - 2 * q) | (x > hi + 2 * q))) / x.size
+    return Levels(lo, hi, noise, middle, (na, nb), outer)
 
 
 def _median_of_copy(a: F64) -> float:
