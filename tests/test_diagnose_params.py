@@ -26,7 +26,9 @@ import pytest
 
 from hiltime.fitting import diagnose, load_measurement
 from hiltime.fitting.diagnose import Ledger
+from hiltime.fitting.stalls import find_stalls
 from hiltime.fitting.uncertainty import binomial_se, median_se, quantile_se
+from hiltime.model import generate_trace
 from hiltime.model.effects import (
     BufferDepth,
     DeliveryTail,
@@ -154,15 +156,40 @@ def test_stall_host_policy_count_and_length(tmp_path: Path, host: str, policy: s
         assert p["catch_up_spacing_median_ns"] is None
 
 
-@pytest.mark.xfail(strict=True, reason="find_stalls: a skipping loop stalled again within the 7 ticks it "
-                   "reads after a stall is read as catch-up, and one catch-up makes the whole policy catch-up")
 def test_stall_policy_when_two_skip_stalls_come_close(tmp_path: Path) -> None:
     """Skip-policy plant stalls at 0.5 % per tick: with seed 11 two of 22 fall 2 ticks apart
-    (rounds 1078 and 1080); the policy must still be skip."""
+    (rounds 1078 and 1080); the policy is still skip (it was read as catch-up)."""
     cfg = true_model(effects=(Stall(prob=0.005, length="uniform:low=8ms,high=20ms", host="plant", policy="skip",
                                     spacing="uniform:low=70us,high=160us"),))
     p = params(run(tmp_path, cfg), "stall")
     assert (p["host"], p["policy"]) == ("plant", "skip"), p
+
+
+def test_stall_policy_over_seeds() -> None:
+    """The policy read back from the true tick times of 15 runs per host and policy (0.5 % of
+    4000 ticks stall 8-20 ms: some stalls come a few ticks apart, some at the run's end)."""
+    wrong = []
+    for host in ("plant", "controller"):
+        for policy in ("skip", "catch-up"):
+            cfg = true_model(effects=(Stall(prob=0.005, length="uniform:low=8ms,high=20ms", host=host,
+                                            policy=policy, spacing="uniform:low=70us,high=160us"),))
+            for seed in range(1, 16):
+                tr = generate_trace(cfg, 4000, seed=seed)
+                ticks = tr.plant_send_ns if host == "plant" else tr.ctrl_tick_ns
+                if find_stalls(np.arange(ticks.size), ticks, TS).policy != policy:
+                    wrong.append((host, policy, seed))
+    # left: controller seed 4, stalls at ticks 1764 and 1766 whose ticks run into each other
+    # (read as a 2.7 ms stall and a catch-up)
+    assert wrong == [("controller", "skip", 4)]
+
+
+def test_a_stall_at_the_end_of_the_run_has_no_policy() -> None:
+    """Nothing after the last stall tells catch-up from skip: the policy is not guessed."""
+    k = np.arange(200)
+    t = k * TS + 60_000
+    t[-1] += 12_000_000
+    st = find_stalls(k, t, TS)
+    assert st.policy == "either" and st.events == [(199, 12_000_000)] and st.missed == 0
 
 
 # ----------------------------------------------------------------- exact parameters

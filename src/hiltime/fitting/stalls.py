@@ -144,7 +144,12 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
         # 19, 14, 9, 4 ms late after a 29 ms stall, read as a skip of 3)
         on_jump = np.abs(r[later] - shift - k * tp) < thr
         steady = later.size > 0 and int(on_jump.sum()) >= 0.7 * later.size
-        if m >= 1 and k >= 1 and abs(jump - k * tp) < thr and steady:
+        # a skipping loop stalled again among those later ticks is still a skip: its next tick
+        # sits on a whole period of its grid (a catch-up's runs off it, a stall again after its
+        # burst too)
+        nxt = float(r[j + 1] - shift) if j + 1 < n else 0.0
+        on_grid = nxt > thr and abs(nxt - round(nxt / tp) * tp) <= 0.05 * tp
+        if m >= 1 and k >= 1 and abs(jump - k * tp) < thr and (steady or on_grid):
             policy = "skip"
             shift += k * tp
             skipped += k
@@ -156,8 +161,8 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
             while q < n and idx[q] == idx[q - 1] + 1 and t[q] - t[q - 1] < thr and r[q] - shift > BURST_LATE_NS:
                 spacing.append(int(t[q] - t[q - 1]))
                 q += 1
-            if m >= 1:
-                policy = "catch-up"
+            if m >= 1 and (q > j + 1 or later.size):  # nothing after it: the capture ended
+                policy = "catch-up"                       # in the stall, its policy unknown
                 missed += q - j - 1
         policies.add(policy)
         events.append((grid, int(round(length))))
