@@ -323,7 +323,10 @@ def test_sigint_stops_the_local_cluster_and_keeps_what_is_done(tmp_path: Path) -
     # its own process group, which gets the SIGINT, as Ctrl-C in a terminal sends it to every process
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path, start_new_session=True)
     deadline = time.monotonic() + 120
-    while len(list((c / "runs").glob("*.json"))) < 2:
+    def finished() -> list[str]:  # a run's JSON in place (not a writer's hidden temporary beside it)
+        return sorted(p.stem for p in (c / "runs").glob("*.json") if not p.name.startswith("."))
+
+    while len(finished()) < 2:
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.1)
     children = psutil.Process(proc.pid).children(recursive=True)
@@ -334,7 +337,7 @@ def test_sigint_stops_the_local_cluster_and_keeps_what_is_done(tmp_path: Path) -
     assert b"interrupted" in err and b"Traceback" not in err
     gone, alive = psutil.wait_procs(children, timeout=30)
     assert not alive, f"left running: {alive}"
-    done = sorted(p.stem for p in (c / "runs").glob("*.json"))
+    done = finished()
     assert 2 <= len(done) < 8
     assert sorted(_frame(c)["run"]) == done  # the table has what is done
     # the same command finishes the campaign, reusing what was done

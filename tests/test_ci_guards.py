@@ -28,7 +28,9 @@ def _session(tmp_path: Path, env: dict[str, str], body: str = SKIPPER) -> subpro
     shared = next((p / "shared" for p in HERE.parents[0:3] if (p / "shared").is_dir()), None)
     if shared is not None and not (tmp_path.parent / "shared").exists():
         (tmp_path.parent / "shared").symlink_to(shared)
-    full = {k: v for k, v in os.environ.items() if k != "HILTIME_REQUIRE_TOOLS"} | env
+    # a plain session of its own, even when this one runs under xdist (whose workers' hooks stand aside)
+    full = {k: v for k, v in os.environ.items()
+            if k != "HILTIME_REQUIRE_TOOLS" and not k.startswith(("PYTEST_XDIST", "PYTEST_CURRENT"))} | env
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
                            str(tmp_path)], capture_output=True, text=True, cwd=tmp_path, env=full)
 
