@@ -7,9 +7,12 @@ an overlap.  A planted overlap proves the check sees one.
 
 from __future__ import annotations
 
+import json
+import re
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
 import pytest
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
@@ -84,10 +87,36 @@ def test_synthetic_report_has_no_overlapping_text(tmp_path: Path) -> None:
 @pytest.mark.parametrize("capture", ["rig-quadcopter", "sim-slow"])
 def test_report_of_a_real_capture_has_no_overlapping_text(capture: str, tmp_path: Path) -> None:
     # the whole chain as a user runs it: control prediction (quadcopter) and validation pages included
-    pdf = tmp_path / "report.pdf"
-    assert main(["analyze", str(CAPTURES / capture), "--pdf", str(pdf), "--quiet"]) == 0
+    pdf, js, rounds = tmp_path / "report.pdf", tmp_path / "summary.json", tmp_path / "rounds.csv"
+    assert main(["analyze", str(CAPTURES / capture), "--pdf", str(pdf), "--json", str(js),
+                 "--rounds-out", str(rounds), "--quiet"]) == 0
+    summary = json.loads(js.read_text())
     with pdfplumber.open(pdf) as doc:
-        first = doc.pages[0].extract_text()
-        assert "Findings" in first and "Key figures" in first
-        assert any("Model validation" in (p.extract_text() or "") for p in doc.pages[1:])
+        first = " ".join((doc.pages[0].extract_text() or "").split())
+        later = [p.extract_text() or "" for p in doc.pages[1:]]
+    assert "Findings" in first and "Key figures" in first
+    assert any("Model validation" in t for t in later) and "Appendix: all summary values" in later[-1]
+    # page 1's sentences carry the summary's numbers, to the printed precision
+    drift = summary["clock"]["drift_ppm"]
+    assert f"(drift {drift:+.3f} ppm)".replace("-", "−") in first
+    ts = summary["sample_time_s"]
+    assert f"every T_s/|drift| = {ts / abs(drift * 1e-6):.4g} s" in first
+    assert f"{summary['roundtrip_s']['median'] * 1e3:.3f} ms (median" in first
+    counts = summary["counts"]
+    assert f"{counts['controller_buffer_drops']} dropped at the full controller buffer" in first
+    assert f"{counts['controller_empty_reads']} empty reads by the controller" in first
+    assert f"validation gap {summary['validation']['gap']:.3f}" in first
+    if capture == "rig-quadcopter":
+        assert f"{summary['control']['pulses']} roll pulses" in first
+    # the shares of T_r add up to 100 % and are the parts' means over the --rounds-out rounds
+    # where all are known (Eq. 3.2 holds round by round: T_r = T_e + T_d + D_q1 + D_q2)
+    shares = [float(x) for x in re.findall(r"\) (\d+\.\d) % \(", first)]
+    assert len(shares) == 4 and sum(shares) == pytest.approx(100.0)
+    df = pd.read_csv(rounds)
+    known = df[["T_r", "T_e", "T_d", "D_q1", "D_q2"]].notna().all(axis=1) & (df[["T_r", "T_d", "D_q1", "D_q2"]] != -1).all(axis=1)
+    k = df[known]
+    assert (k["T_e"] + k["T_d"] + k["D_q1"] + k["D_q2"] - k["T_r"]).abs().max() <= 1_000  # ns: rounding of the parts
+    means = {c: k[c].mean() for c in ("D_q2", "D_q1", "T_e", "T_d")}
+    want = sorted((100 * m / sum(means.values()) for m in means.values()), reverse=True)
+    assert shares == pytest.approx(want, abs=0.1)  # rounded so that they add up: within one printed digit
     assert overlaps(pdf) == []

@@ -223,9 +223,12 @@ def _model(s: Mapping[str, Any]) -> Finding | None:
         agree = _num(((v or {}).get("replay") or {}).get("agreement", {}).get("T_r"))
         replay = ""
         if agree is not None:
-            nums["replay_T_r_pct"] = round(100 * agree, 1)
+            digits = 1  # enough digits that a round that differs never reads as 100 %
+            while agree < 1 and round(100 * agree, digits) >= 100 and digits < 6:
+                digits += 1
+            nums["replay_T_r_pct"] = round(100 * agree, digits)
             replay = (f" Replayed through the fitted queues, the measured arrivals give the measured T_r "
-                      f"in {100 * agree:.1f} % of rounds.")
+                      f"in {100 * agree:.{digits}f} % of rounds.")
         if gap <= UNEXPLAINED_GAP:
             text = (f"The fitted latency model explains the measurement: validation gap {gap:.3f} (at most "
                     f"{UNEXPLAINED_GAP}; 0 = a simulation is indistinguishable from the captures, 1 = nothing alike)."
