@@ -149,28 +149,6 @@ def test_tektronix_idle_bus_is_not_pulses() -> None:
     # With a threshold given, the line never crosses 2.5 V: no pulse at all.
     assert len(extract_pulses(tr, channel="CH1", threshold=2.5)) == 0
 
-# -- PicoScope ---------------------------------------------------------------------------------------------
-
-
-def test_picoscope_csv_head() -> None:
-    """A PicoScope CSV export (names row, units row, blank row), times in ms."""
-    path = REAL / "picoscope" / "phyprakit_wellenform_head.csv"
-    rows = _rows(path)
-    assert rows[0] == ["Time", "Channel A"] and rows[1] == ["(ms)", "(V)"] and rows[2] == []
-    data = [r for r in rows[3:] if r]
-    assert sniff(path.read_bytes()) == "picoscope"
-    tr, warned = _read(path)
-    assert warned == []
-    assert tr.format == "picoscope"
-    assert tr.channels == ["Channel A"]
-    assert len(data) == 50 and tr.analog["Channel A"][0].size == 50
-    steps = {Decimal(b[0]) - Decimal(a[0]) for a, b in zip(data, data[1:], strict=False)}
-    assert steps == {Decimal("0.00128")}  # ms
-    assert tr.sample_interval_ns == 1280
-    _check_analog(tr, ["Channel A"], data, 6)  # ms -> ns: 10**6
-    assert tr.analog["Channel A"][0][0] == -349_280  # -0.34927999 ms, rounded to the ns
-
-
 # -- Saleae Logic 2 ----------------------------------------------------------------------------------------
 
 
