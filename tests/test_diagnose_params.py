@@ -88,10 +88,13 @@ def test_standard_errors_cover_the_truth_at_their_stated_rate(q: float) -> None:
 
 # ----------------------------------------------------------------- probabilities and sizes
 def test_delivery_tail_probability_and_size(tmp_path: Path) -> None:
-    prob, low, high = 0.02, 1_000_000, 3_000_000
-    led = run(tmp_path, true_model(effects=(DeliveryTail(prob=prob, extra=f"uniform:low={low}ns,high={high}ns"),)))
+    # different in each direction: a swap of the directions fails too
+    truth = {"fwd": (0.02, 1_000_000, 3_000_000), "rev": (0.035, 600_000, 1_400_000)}
+    led = run(tmp_path, true_model(effects=tuple(
+        DeliveryTail(prob=prob, extra=f"uniform:low={low}ns,high={high}ns", direction=d)
+        for d, (prob, low, high) in truth.items())))
     p = params(led, "delivery-tail")
-    for direction in ("fwd", "rev"):
+    for direction, (prob, low, high) in truth.items():
         q = p[direction]
         within(q["prob"], prob, q["prob_se"], f"{direction} prob")
         within(q["extra_median_ns"], (low + high) / 2, q["extra_median_se_ns"], f"{direction} extra median")
@@ -111,10 +114,10 @@ def test_delivery_tail_in_one_direction_only(tmp_path: Path) -> None:
 
 
 def test_wire_loss_probabilities(tmp_path: Path) -> None:
-    loss = 0.03
-    p = params(run(tmp_path, true_model(loss=loss)), "wire-loss")
-    within(p["fwd"], loss, p["fwd_se"], "fwd loss")
-    within(p["rev"], loss, p["rev_se"], "rev loss")
+    fwd, rev = 0.015, 0.04  # different: a swap of the directions fails too
+    p = params(run(tmp_path, true_model().replace(loss_fwd=fwd, loss_rev=rev)), "wire-loss")
+    within(p["fwd"], fwd, p["fwd_se"], "fwd loss")
+    within(p["rev"], rev, p["rev_se"], "rev loss")
 
 
 def test_exec_overrun_probability_and_size(tmp_path: Path) -> None:
@@ -135,6 +138,16 @@ def test_controller_tick_jitter_size(tmp_path: Path) -> None:
     assert p["host"] == "controller"
     within(p["median_ns"], 0.50 * high - 0.01 * high, p["median_se_ns"], "jitter median")
     within(p["p99_ns"], 0.99 * high - 0.01 * high, p["p99_se_ns"], "jitter p99")
+
+
+def test_plant_tick_jitter_count_and_size(tmp_path: Path) -> None:
+    """2 % of the plant's ticks 1.5 ms late (the rest on time)."""
+    cfg = true_model(effects=(TickJitter(jitter="empirical:" + ",".join(["0us"] * 49 + ["1500us"]), host="plant"),))
+    p = params(run(tmp_path, cfg), "tick-jitter")
+    assert p["host"] == "plant"
+    within(p["late_ticks"], 0.02 * ROUNDS, p["late_ticks_se"], "late plant ticks")
+    # the latest: 1.5 ms, give or take the plant's execution time (normal, 5 us std) twice
+    assert abs(p["max_ns"] - 1_500_000) <= 2 * 6 * 5_000, p
 
 
 @pytest.mark.parametrize(("host", "policy"), [("plant", "skip"), ("controller", "catch-up"), ("plant", "catch-up"),

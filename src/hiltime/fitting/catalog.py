@@ -331,7 +331,8 @@ class TickJitterC(Candidate):
         k = int((late > 0).sum())
         if k:
             found.append((TickJitter(jitter=Distribution.empirical(late), host="plant"),
-                          {"host": "plant", "late_ticks": k, "max_ns": int(late.max())},
+                          {"host": "plant", "late_ticks": k, "max_ns": int(late.max()),
+                           "late_ticks_se": float(np.sqrt(k * (1.0 - k / late.size)))},
                           f"{k} plant sends more than 5 sigma later than usual after the tick grid "
                           f"(up to {late.max() / 1e3:.0f} us)"))
         out = [Proposal(self.name, p, cfg.replace(effects=(*cfg.effects, e)), ev) for e, p, ev in found]
