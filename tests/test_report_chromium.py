@@ -22,6 +22,7 @@ import pytest
 
 from hiltime.report import SECTIONS, render_html
 from hiltime.report.example import example_report_data
+from hiltime.report.explorer import EVENT_FATES
 from hiltime.report.style import time_unit
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -227,6 +228,10 @@ def test_round_explorer_hover_zoom_and_pan(tmp_path: Path) -> None:
         def round_at(x_px: float, view: list[float]) -> float:
             sx = (x_px - left) / width * VB_W
             return view[0] + (sx - PLOT_L) / (PLOT_R - PLOT_L) * (view[1] - view[0])
+
+        # every round lost or dropped is marked with a tick above the series
+        ticks = _eval(pipe, session, "document.querySelector('#explorer path.events').getAttribute('d').split('M').length - 1")
+        assert ticks == int(data.fate_is(*EVENT_FATES).sum()) > 0
 
         # hover: the tooltip names the round under the cursor with its own values
         x, y = left + 0.4 * width, top + 0.5 * height

@@ -8,7 +8,13 @@ import re
 import numpy as np
 
 from hiltime.report.example import example_report_data
-from hiltime.report.explorer import SERIES, explorer_html, explorer_payload, kept_rounds
+from hiltime.report.explorer import (
+    EVENT_FATES,
+    SERIES,
+    explorer_html,
+    explorer_payload,
+    kept_rounds,
+)
 
 
 def test_short_run_embeds_every_round_with_its_values() -> None:
@@ -40,3 +46,13 @@ def test_block_is_valid_json_that_cannot_close_its_script() -> None:
     blob = re.search(r'<script type="application/json" id="explorer-data">(.*?)</script>', block, re.S)
     assert blob is not None and "</script><b>" not in blob.group(1)
     assert json.loads(blob.group(1))["fate"][3] == "</script><b>"
+
+
+def test_lost_and_dropped_rounds_are_kept_and_marked() -> None:
+    data = example_report_data(30_000, drift_ppm=-250.0, seed=5)
+    events = np.flatnonzero(data.fate_is(*EVENT_FATES))
+    assert events.size > 0
+    keep = kept_rounds(data, max_points=4_000)
+    assert set(events.tolist()) <= set(keep.tolist())
+    p = explorer_payload(data, max_points=4_000)
+    assert sum(f in EVENT_FATES for f in p["fate"]) == events.size  # type: ignore[attr-defined]

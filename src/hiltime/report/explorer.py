@@ -32,6 +32,8 @@ SERIES: dict[str, tuple[str, str]] = {
     "D_q2": ("waiting, plant buffer D_q2", "plant"),
     "T_e": ("execution time T_e", "exec"),
 }
+#: Fates marked above the plot (a packet of that round lost or dropped, or no command back).
+EVENT_FATES = ("lost_fwd", "lost_rev", "dropped_controller", "dropped_plant", "unknown")
 #: Decimals shown per unit (0.1 µs resolution in each).
 DECIMALS = {"ns": 0, "µs": 1, "ms": 4, "s": 7}
 
@@ -43,8 +45,10 @@ def kept_rounds(data: ReportData, max_points: int = MAX_POINTS) -> npt.NDArray[n
         return np.arange(n, dtype=np.intp)
     x = data.round_numbers()
     cols = [c for c in SERIES if np.isfinite(data.ns(c)).any()]
-    columns = max(max_points // (4 * max(len(cols), 1)), 1)
-    keep = [np.array([0, n - 1], dtype=np.intp)]
+    columns = max((max_points - min(int(data.fate_is(*EVENT_FATES).sum()), max_points // 4)) // (4 * max(len(cols), 1)), 1)
+    # rounds whose packet was lost or dropped are marked in the explorer: keep them (a quarter at most)
+    events = np.flatnonzero(data.fate_is(*EVENT_FATES))[: max_points // 4]
+    keep = [np.array([0, n - 1], dtype=np.intp), events]
     for c in cols:
         y = data.ns(c)
         ok = np.flatnonzero(np.isfinite(y))
@@ -72,6 +76,7 @@ def explorer_payload(data: ReportData, max_points: int = MAX_POINTS) -> dict[str
         "fate": [str(f) for f in fates],
         "series": series,
         "total": data.n_rounds,
+        "events": list(EVENT_FATES),
     }
 
 
@@ -125,6 +130,9 @@ SCRIPT = r"""
     var d = [];
     for (var j = i0; j < i1; j++) { var w = s.values[j]; if (w !== null) { d.push("M" + px(X[j]).toFixed(1) + " " + py(w).toFixed(1) + "h0"); } }
     el("path", {d: d.join(""), stroke: s.colour, "stroke-width": i1 - i0 > 3000 ? 2 : 3.5, "stroke-linecap": "round", fill: "none"});
+    var ev = [];
+    for (var q = i0; q < i1; q++) { if (D.events.indexOf(D.fate[q]) >= 0) { ev.push("M" + px(X[q]).toFixed(1) + " " + (T + 1) + "v7"); } }
+    el("path", {d: ev.join(""), stroke: "#d62728", "stroke-width": 1.2, fill: "none", "class": "events"});
     el("rect", {x: L, y: T, width: W - L - R, height: H - T - B, fill: "none", stroke: "#999"});
     if (hover >= 0 && hover >= i0 && hover < i1 && s.values[hover] !== null) {
       el("circle", {cx: px(X[hover]), cy: py(s.values[hover]), r: 5, fill: "none", stroke: "#111", "stroke-width": 1.5});
@@ -205,7 +213,7 @@ def explorer_html(data: ReportData, max_points: int = MAX_POINTS) -> str:
         f'<label>series <select id="explorer-series">{options}</select></label>'
         '<button type="button" data-act="in">zoom in</button><button type="button" data-act="out">zoom out</button>'
         '<button type="button" data-act="reset">all rounds</button>'
-        f'<span class="hint">wheel: zoom · drag: pan · double-click: all rounds · hover: a round\'s values ({escape(note)})</span></div>'
+        f'<span class="hint">wheel: zoom · drag: pan · double-click: all rounds · hover: a round\'s values · red ticks: rounds lost, dropped or without a command back ({escape(note)})</span></div>'
         '<svg viewBox="0 0 1000 340" role="img" aria-label="per-round times"></svg>'
         '<div id="explorer-tip"></div>'
         f'<script type="application/json" id="explorer-data">{blob}</script>'

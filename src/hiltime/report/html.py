@@ -32,6 +32,7 @@ h1 { font-size: 1.7em; margin-bottom: 0.2em; border-bottom: 2px solid #1f77b4; p
 h2 { font-size: 1.25em; margin-top: 1.8em; border-bottom: 1px solid #ccc; padding-bottom: 0.15em; }
 h2 .ref { font-weight: normal; color: #666; font-size: 0.8em; }
 table { border-collapse: collapse; margin: 0.6em 0 1.2em; font-size: 0.95em; }
+caption { text-align: left; font-weight: bold; padding-bottom: 0.2em; }
 th, td { border: 1px solid #ccc; padding: 0.25em 0.7em; text-align: left; vertical-align: top; }
 th { background: #f0f4f8; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
