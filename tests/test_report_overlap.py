@@ -83,6 +83,24 @@ def test_synthetic_report_has_no_overlapping_text(tmp_path: Path) -> None:
     assert overlaps(pdf) == []
 
 
+def test_long_findings_move_the_rest_of_the_key_table_to_the_next_page(tmp_path: Path) -> None:
+    data = example_report_data(2_000, drift_ppm=-250.0, seed=4, step_at=1000)
+    data.summary["clock"]["steps"] = data.summary["clock"]["steps"] * 7
+    data.summary["warnings"] = [f"plant.pcap: record {i}: a warning long enough to take most of a line of the "
+                                "first page, saying what is doubtful and what to do about it" for i in range(9)]
+    data.summary["validation"] = {"gap": 0.2, "replay": {"agreement": {"T_r": 0.9}}, "gap_terms": {"a": 0.1}}
+    data.summary["diagnosis"] = {"steps": [{"explanation": "an explanation with numbers and units. " * 6}]}
+    data.summary["control"] = {"pulses": 7, "latency_samples": [1.0], "mae_rise_time_s": 1e-3, "mae_overshoot_pct": 2.0}
+    pdf = render_pdf(data, tmp_path / "r.pdf", figures=[])
+    with pdfplumber.open(pdf) as doc:
+        text = " ".join(" ".join((p.extract_text() or "").split()) for p in doc.pages[:2])
+    assert "Key figures (continued)" in text and "more rows in the HTML report" not in text
+    for label in ("plant rounds", "model validation gap", "control: overshoot, mean abs error", "warnings"):
+        assert label in text
+    assert "… and 6 more (all are in the notes)" in text
+    assert overlaps(pdf) == []
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("capture", ["rig-quadcopter", "sim-slow"])
 def test_report_of_a_real_capture_has_no_overlapping_text(capture: str, tmp_path: Path) -> None:

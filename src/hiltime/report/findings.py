@@ -30,6 +30,8 @@ PARTS: dict[str, str] = {
     "D_q2": "waiting in the plant's input buffer (D_q2)",
 }
 UNKNOWN = "unknown"
+#: Warnings quoted in the findings (the notes list every one).
+MAX_WARNINGS = 3
 
 
 @dataclass(frozen=True)
@@ -274,8 +276,8 @@ def _warnings(s: Mapping[str, Any]) -> Finding:
     w = [str(x) for x in s.get("warnings") or []]
     if not w:
         return Finding("warnings", "No warnings: nothing in these captures made a result doubtful.", {"warnings": 0})
-    shown = w[:5]
-    more = f" … and {len(w) - 5} more" if len(w) > 5 else ""
+    shown = w[:MAX_WARNINGS]
+    more = f" … and {len(w) - MAX_WARNINGS} more (all are in the notes)" if len(w) > MAX_WARNINGS else ""
     return Finding("warnings", f"{len(w)} warning(s): " + " | ".join(shown) + more, {"warnings": len(w)})
 
 

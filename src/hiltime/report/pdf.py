@@ -109,7 +109,7 @@ def _new_page() -> Figure:
     return fig
 
 
-def _title_page(data: ReportData, figures: list[ReportFigure], generated: datetime | None) -> Figure:
+def _title_page(data: ReportData, figures: list[ReportFigure], generated: datetime | None) -> list[Figure]:
     """Page 1: the findings in sentences, then the key figures (the full tables are in the appendix)."""
     fig = _new_page()
     fig.text(0.05, 0.94, mpl_text(data.title), fontsize=20, fontweight="bold", va="top")
@@ -126,13 +126,20 @@ def _title_page(data: ReportData, figures: list[ReportFigure], generated: dateti
     top.y -= 0.008
     left = _Column(fig, 0.05, top.y, 0.55)
     right = _Column(fig, 0.66, top.y, 0.29)
-    left.table(key_figures(data))
+    key = key_figures(data)
+    fit = left.rows_that_fit(key)
+    left.table(Table(key.caption, key.header, key.rows[:fit]))
     # a path's end says which file it is (the appendix and the HTML have it whole)
     facts = Table("Report", ("", ""), [(k, v if len(v) <= 40 else "…" + v[-39:])
                                        for k, v in front_matter(data, generated)])
     right.table(facts)
     right.text("The figures follow; all summary values are in the appendix.", size=8, colour="#444444")
-    return fig
+    pages = [fig]
+    if fit < len(key.rows):  # long findings: the rest of the key table on a page of its own
+        more = _new_page()
+        _Column(more, 0.05, 0.94, 0.6).table(Table(f"{key.caption} (continued)", key.header, key.rows[fit:]))
+        pages.append(more)
+    return pages
 
 
 def _appendix_pages(data: ReportData, figures: list[ReportFigure]) -> list[Figure]:
@@ -234,8 +241,10 @@ def render_pdf(
     meta = {"Title": data.title, "Creator": f"hiltime {__version__}", "Subject": f"rig {data.rig_name}"}
     # all pages go to a temporary file beside ``out``: an interrupted run never leaves a short PDF
     with atomic_path(out, what="report") as tmp, matplotlib.rc_context(RC), PdfPages(tmp, metadata=meta) as pdf:  # type: ignore[arg-type]
-        pdf.savefig(_title_page(data, figs, generated))
-        page = 2
+        page = 1
+        for fig in _title_page(data, figs, generated):
+            pdf.savefig(fig)
+            page += 1
         if data.notes:
             pdf.savefig(_notes_page(data))
             page += 1
