@@ -199,8 +199,9 @@ def _events(s: Mapping[str, Any]) -> Finding:
         if drift is not None and drift != 0 and isinstance(n_rounds, int):
             slips = n_rounds * abs(drift) * 1e-6
             why = (f"the drift alone slips the loops {slips:.3g} time(s) over {n_rounds} rounds"
-                   + ("; the rest are packets that jitter carries across the other loop's tick, read one "
-                      "period late or two in one period" if buf_n > 2 * max(slips, 1.0) else ""))
+                   + ("; the rest are most likely packets that jitter carries across the other loop's tick, "
+                      "read one period late or two in one period (hiltime diagnose tells)"
+                      if buf_n > 2 * max(slips, 1.0) else ", which accounts for them"))
         else:
             why = "jitter carries packets across the other loop's tick"
         causes.append(f"the buffer events come from the two unsynchronized loops: {why}")
