@@ -77,6 +77,7 @@ def test_check_sees_a_planted_overlap_and_passes_a_clean_page(tmp_path: Path) ->
     assert [(p, a, b) for p, a, b in found] == [(1, "A heading that is long", "a title drawn over it")]
 
 
+@pytest.mark.slow  # ~11 s: every figure drawn, 13 pages read back
 def test_synthetic_report_has_no_overlapping_text(tmp_path: Path) -> None:
     data = example_report_data(3_000, drift_ppm=-250.0, seed=4, step_at=1500)
     pdf = render_pdf(data, tmp_path / "report.pdf", figures=build_figures(data))
