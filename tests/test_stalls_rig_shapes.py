@@ -35,3 +35,20 @@ def test_a_skipping_loop_is_still_a_skip() -> None:
     t[31:] += 2 * T_S
     st = find_stalls(k, t, T_S)
     assert st.policy == "skip" and st.events == [(30, 12_000_000)] and st.missed == 2
+
+
+def test_a_catch_up_stall_of_whole_periods_is_not_a_skip() -> None:
+    """The rig injects stalls of exactly 40 ms at 5 ms: the burst's first tick then sits on a
+    whole period of the grid, as a skipping loop's next tick would -- but it runs right after."""
+    from hiltime.fitting.stalls import find_stalls
+
+    tp, n = 5_000_000, 300
+    t = [k * tp + 50_000 for k in range(n)]
+    for first in (100, 112):  # two such stalls, the second 3 ticks after the first's burst
+        resume = first * tp + 40_000_000 + 50_000
+        for i, k in enumerate(range(first, first + 9)):  # the late tick and the 8 it missed, 10 us apart
+            t[k] = resume + i * 10_000
+    st = find_stalls(list(range(n)), t, tp)
+    assert st.policy == "catch-up"
+    assert [g for g, _ in st.events] == [100, 112]
+    assert all(abs(length - 40_000_000) < 100_000 for _, length in st.events)

@@ -147,8 +147,12 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
         # a skipping loop stalled again among those later ticks is still a skip: its next tick
         # sits on a whole period of its grid (a catch-up's runs off it, a stall again after its
         # burst too)
+        # burst too) -- unless it ran right after the late one: that is a catch-up burst, whose
+        # first tick also sits on a whole period when the stall lasted whole periods (the rig
+        # injects stalls of exactly 40 ms at 5 ms)
         nxt = float(r[j + 1] - shift) if j + 1 < n else 0.0
-        on_grid = nxt > thr and abs(nxt - round(nxt / tp) * tp) <= 0.05 * tp
+        back_to_back = j + 1 < n and t[j + 1] - t[j] < 0.05 * tp
+        on_grid = nxt > thr and abs(nxt - round(nxt / tp) * tp) <= 0.05 * tp and not back_to_back
         if m >= 1 and k >= 1 and abs(jump - k * tp) < thr and (steady or on_grid):
             policy = "skip"
             shift += k * tp
