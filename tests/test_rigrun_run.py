@@ -473,7 +473,11 @@ def test_explicit_loopback_run(tmp_path: Path, tmp_path_factory: pytest.TempPath
     from hiltime.analysis import analyze
 
     clock_fit = analyze(out / "plant.pcap", out / "controller.pcap", out / "rig.toml").summary()["clock"]
-    assert abs(clock_fit["drift_ppm"] - 300.0) < 0.05 and abs(clock_fit["offset_s"] + 1.5e-3) < 5e-6, clock_fit
+    # the summary's offset is the one at the run's first round: the declared -1.5 ms at t_ref
+    # plus 300 ppm of the time from t_ref to the first send (7.6 us seen after a slow start)
+    expected_offset_ns = int(clock.to_local(t_plant[:1])[0] - t_plant[0])
+    assert abs(clock_fit["drift_ppm"] - 300.0) < 0.05, clock_fit
+    assert abs(clock_fit["offset_s"] * 1e9 - expected_offset_ns) < 1_000, (clock_fit, expected_offset_ns)
     assert run.manifest["tcpdump"]["plant"]["dropped_by_kernel"] == 0
     # refuses to overwrite without --force: one line, exit 2
     assert main(["rig", "run", str(tmp_path / "lo.toml"), "--duration", "1", "--network", "loopback",
