@@ -118,7 +118,13 @@ def test_diagnose_names_the_stall_with_its_host(stall_run: Run) -> None:
             k = d["tick"]
             if d["host"] != host or k not in sends:
                 continue
-            assert k in found[host], (host, d, sorted(found[host]))
+            if k not in found[host]:
+                # under load the OS may have stopped the process just before the injected stall
+                # (seen: VM freezes of 60-300 ms with a core busy): the two are then one stall,
+                # read at the earlier tick, that must still cover this one
+                before = [g for g in found[host] if g < k and g * T_S + found[host][g] >= k * T_S]
+                assert before, (host, d, sorted(found[host]))
+                continue
             got = found[host][k]
             send_late = sends[k] - (grid0[host] + k * T_S)
             assert d["length_ns"] - 500_000 <= got <= send_late + 500_000, (host, d, got, send_late)
