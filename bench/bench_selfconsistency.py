@@ -27,24 +27,7 @@ from hiltime.fitting import diagnose, load_measurement
 ROOT = Path(__file__).resolve().parents[1]
 ALLOWED = {"delivery-tail"}  # what the default simulation contains beyond the thesis base
 
-USER_RIG = """\
-name = "myrig"
-sample_time = 0.005
-[plant]
-address = "192.168.7.2"
-port = 5000
-receive_buffer = 8
-[controller]
-address = "192.168.7.3"
-port = 5001
-receive_buffer = 1
-[payload.plant_to_controller]
-round = { offset = 0, type = "f64" }
-consumed = { offset = 8, type = "f64" }
-[payload.controller_to_plant]
-round = { offset = 0, type = "f64" }
-seq = { offset = 8, type = "f64" }
-"""
+USER_RIG = (ROOT / "tests" / "data" / "rigs" / "myrig.toml").read_text()  # the test's user rig
 
 
 def rigs(work: Path) -> dict[str, tuple[Path, list[str]]]:

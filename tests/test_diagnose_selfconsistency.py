@@ -14,25 +14,8 @@ from hiltime.fitting import diagnose, load_measurement
 ROOT = Path(__file__).resolve().parents[1]
 ALLOWED = {"delivery-tail"}  # the default simulation's delivery spikes; its drift is in the thesis base
 
-# the new user's rig of the issue: buffers 8 / 1, f64 payload with round/consumed/seq, 192.168.7.x
-USER_RIG = """\
-name = "myrig"
-sample_time = 0.005
-[plant]
-address = "192.168.7.2"
-port = 5000
-receive_buffer = 8
-[controller]
-address = "192.168.7.3"
-port = 5001
-receive_buffer = 1
-[payload.plant_to_controller]
-round = { offset = 0, type = "f64" }
-consumed = { offset = 8, type = "f64" }
-[payload.controller_to_plant]
-round = { offset = 0, type = "f64" }
-seq = { offset = 8, type = "f64" }
-"""
+# the new user's rig of the issue (buffers 8 / 1, f64 payload with round/consumed/seq); the bench uses it too
+USER_RIG = (ROOT / "tests" / "data" / "rigs" / "myrig.toml").read_text()
 
 
 def _check(rig: Path, out: Path, seed: int, *opts: str) -> None:
