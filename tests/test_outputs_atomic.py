@@ -365,7 +365,7 @@ def test_rig_run_output_path_refuses_links_before_anything_starts(tmp_path: Path
 
 
 def test_rig_run_stale_work_dirs_are_removed(tmp_path: Path) -> None:
-    from hiltime.rigrun.run import remove_stale_work_dirs
+    from hiltime.rigrun.outputs import remove_stale_work_dirs
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
@@ -386,7 +386,7 @@ def test_rig_run_stale_work_dirs_are_removed(tmp_path: Path) -> None:
 @pytest.mark.skipif(os.geteuid() != 0 or shutil.which("tcpdump") is None, reason="needs root and tcpdump")
 def test_rig_run_tcpdump_writes_into_a_private_dir_and_files_are_moved_out(tmp_path: Path) -> None:
     from hiltime.io.capture import read_capture
-    from hiltime.rigrun.run import stage_outputs
+    from hiltime.rigrun.outputs import stage_outputs
     from hiltime.rigrun.tcpdump import Capture
 
     out = tmp_path / "run"

@@ -282,14 +282,14 @@ def test_counter_wraps():
 
 def test_without_root_falls_back_to_loopback_and_says_so(monkeypatch, tmp_path):
     from hiltime.errors import RigError
-    from hiltime.rigrun import netns
-    from hiltime.rigrun.run import RigRunConfig, _choose_network
+    from hiltime.rigrun import RigRunConfig, netns
+    from hiltime.rigrun.netplan import choose_network
 
     monkeypatch.setattr(netns.os, "geteuid", lambda: 1000)  # what an unprivileged user sees
     assert netns.netns_refusal() == "not running as root"
     notes: list[str] = []
     cfg = RigRunConfig(rig_path="x", out=tmp_path, duration_ns=10**9, impairment=parse_impairment("delay=1ms"))
-    assert _choose_network(cfg, notes) == ("loopback", "none")
+    assert choose_network(cfg, notes) == ("loopback", "none")
     assert any("fell back to loopback" in n for n in notes) and any("NOT applied" in n for n in notes)
     with pytest.raises(RigError, match="not running as root"):
-        _choose_network(RigRunConfig(rig_path="x", out=tmp_path, duration_ns=10**9, network="netns"), [])
+        choose_network(RigRunConfig(rig_path="x", out=tmp_path, duration_ns=10**9, network="netns"), [])

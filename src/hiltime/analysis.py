@@ -314,6 +314,7 @@ def _analyze(
     scope_pulses: dict[str, Any] | None = None,
 ) -> Analysis:
     profile = rig if isinstance(rig, RigProfile) else load_rig(rig)
+    profile.require_raw("the analyzer")
     sources: dict[str, str] = {"rig": profile.source}
     notes: list[str] = []
 

@@ -50,6 +50,23 @@ DIRECTION_FIELDS = {
     "plant_to_controller": ("round", "consumed"),
     "controller_to_plant": ("round", "seq"),
 }
+#: ``[payload] protocol``: fields at offsets (``raw``, the default) or named in a protocol's messages.
+PROTOCOLS = ("raw", "mavlink", "villas")
+#: Units of a named round field: a time (round = value x unit / sample time) or a counter (the round itself).
+ROUND_UNITS: dict[str, int | None] = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000, "count": None}
+#: The messages a MAVLink profile may name, with the integer fields that can key a round (common dialect).
+MAVLINK_ROUND_FIELDS: dict[str, tuple[str, ...]] = {
+    "HIL_SENSOR": ("time_usec",),
+    "HIL_ACTUATOR_CONTROLS": ("time_usec",),
+    "HIL_STATE_QUATERNION": ("time_usec",),
+    "HIL_GPS": ("time_usec",),
+    "HIL_CONTROLS": ("time_usec",),
+    "HIL_RC_INPUTS_RAW": ("time_usec",),
+    "HIL_OPTICAL_FLOW": ("time_usec",),
+    "SYSTEM_TIME": ("time_unix_usec", "time_boot_ms"),
+}
+#: A VILLASnode binary sample's header fields that can key a round.
+VILLAS_ROUND_FIELDS = ("sequence", "ts_origin")
 
 
 @dataclass(frozen=True)
@@ -111,6 +128,66 @@ class PayloadLayout:
 
 
 @dataclass(frozen=True)
+class RoundField:
+    """A named field that keys the round: ``value`` in ``unit``, over the sample time
+    (a time field), or the round itself (``unit = "count"``)."""
+
+    field: str
+    unit: str
+
+    def round_of(self, value: int, sample_time_ns: int) -> int:
+        """The round a field value stands for (integer arithmetic: exact for any int64 time).
+
+        Examples
+        --------
+        >>> RoundField("time_usec", "us").round_of(15_000, 5_000_000)
+        3
+        """
+        scale = ROUND_UNITS[self.unit]
+        return value if scale is None else (value * scale) // sample_time_ns
+
+    def to_toml_inline(self) -> str:
+        return f"{{ field = {toml_string(self.field)}, unit = {toml_string(self.unit)} }}"
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """One direction of a protocol payload: which message carries the round, and from whom.
+
+    Attributes
+    ----------
+    message : MAVLink message name (``HIL_SENSOR`` ...); None for VILLAS (one kind of sample).
+    round : the field that keys the round.
+    seq : ``"header"``: the MAVLink header's 8-bit ``seq`` (unwrapped) is the sender's
+        ``seq``; None: no seq.
+    sysid, compid : only frames from this system / component (None: any).
+    """
+
+    message: str | None
+    round: RoundField
+    seq: str | None = None
+    sysid: int | None = None
+    compid: int | None = None
+
+    def to_toml_lines(self) -> list[str]:
+        lines = [] if self.message is None else [f"message = {toml_string(self.message)}"]
+        lines.append(f"round = {self.round.to_toml_inline()}")
+        if self.seq is not None:
+            lines.append(f"seq = {toml_string(self.seq)}")
+        lines += [f"{k} = {v}" for k, v in (("sysid", self.sysid), ("compid", self.compid)) if v is not None]
+        return lines
+
+
+@dataclass(frozen=True)
+class ProtocolPayload:
+    """A profile's payload in a protocol's terms (``[payload] protocol = "mavlink"`` or ``"villas"``)."""
+
+    protocol: str
+    plant_to_controller: MessageSpec
+    controller_to_plant: MessageSpec
+
+
+@dataclass(frozen=True)
 class Host:
     """One endpoint of the rig."""
 
@@ -136,6 +213,19 @@ class RigProfile:
     controller_to_plant: PayloadLayout
     source: str = "<memory>"
     extra: dict[str, Any] = field(default_factory=dict)
+    #: The payload in a protocol's terms; None for ``raw`` (the two layouts above hold the offsets).
+    messages: ProtocolPayload | None = None
+
+    @property
+    def protocol(self) -> str:
+        """``raw``, ``mavlink`` or ``villas``."""
+        return "raw" if self.messages is None else self.messages.protocol
+
+    def require_raw(self, what: str) -> None:
+        """Refuse a protocol profile where only fields at offsets are understood (``what``: by whom)."""
+        if self.messages is not None:
+            raise RigProfileError(f"{self.source}: payload.protocol: {what} needs a raw payload layout "
+                                  f"(fields at offsets), this profile's protocol is {self.protocol!r}")
 
     def to_toml(self) -> str:
         """Serialise back to the profile format (round-trips through :func:`load_rig`)."""
@@ -150,6 +240,12 @@ class RigProfile:
             if host.sample_time_ns != self.sample_time_ns:
                 lines.append(f"sample_time = {host.sample_time_ns / 1e9!r}")
             lines.append("")
+        if self.messages is not None:
+            lines += ["[payload]", f"protocol = {toml_string(self.messages.protocol)}", ""]
+            for direction in DIRECTION_FIELDS:
+                message: MessageSpec = getattr(self.messages, direction)
+                lines += [f"[payload.{direction}]", *message.to_toml_lines(), ""]
+            return "\n".join(lines)
         for direction in DIRECTION_FIELDS:
             layout: PayloadLayout = getattr(self, direction)
             lines.append(f"[payload.{direction}]")
@@ -272,6 +368,79 @@ def _layout(doc: dict[str, Any], direction: str, source: str) -> PayloadLayout:
     return PayloadLayout(fields=fields, size=size_decl if size_decl is not None else need)
 
 
+def _id_filter(section: dict[str, Any], key: str, name: str, source: str) -> int | None:
+    value = section.get(name)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
+        what = "system" if name == "sysid" else "component"
+        raise _fail(source, f"{key}.{name}", f"must be an integer in 0..255 (a MAVLink {what} id), got {value!r}")
+    return value
+
+
+def _message_spec(section: Any, protocol: str, direction: str, source: str) -> MessageSpec:
+    key = f"payload.{direction}"
+    if not isinstance(section, dict):
+        raise _fail(source, f"[{key}]", "missing table")
+    known = ("message", "round", "seq", "sysid", "compid") if protocol == "mavlink" else ("round",)
+    for name in section:
+        if name not in known:
+            hint = " (a raw layout's offsets need protocol = \"raw\")" if name in ("size", "consumed") else ""
+            raise _fail(source, f"{key}.{name}", f"unknown key for protocol {protocol!r} (known: {', '.join(known)}){hint}")
+    message: str | None = None
+    if protocol == "mavlink":
+        message = section.get("message")
+        if message is None:
+            raise _fail(source, f"{key}.message", f"missing (one of {', '.join(MAVLINK_ROUND_FIELDS)})")
+        if message not in MAVLINK_ROUND_FIELDS:
+            raise _fail(source, f"{key}.message", f"must be one of {', '.join(MAVLINK_ROUND_FIELDS)}, got {message!r}")
+        allowed = MAVLINK_ROUND_FIELDS[message]
+    else:
+        allowed = VILLAS_ROUND_FIELDS
+    rnd = section.get("round")
+    if rnd is None:
+        raise _fail(source, f"{key}.round", "missing (the round key is required), e.g. "
+                    + ('{ field = "time_usec", unit = "us" }' if protocol == "mavlink" else '{ field = "sequence", unit = "count" }'))
+    if not isinstance(rnd, dict) or set(rnd) - {"field", "unit"}:
+        raise _fail(source, f"{key}.round", f"must be a table {{ field, unit }}, got {rnd!r}")
+    fname, unit = rnd.get("field"), rnd.get("unit")
+    if fname not in allowed:
+        where = f"message {message}" if message else "a VILLAS sample"
+        raise _fail(source, f"{key}.round.field", f"must be one of {', '.join(allowed)} (in {where}), got {fname!r}")
+    if unit not in ROUND_UNITS:
+        raise _fail(source, f"{key}.round.unit", f"must be one of {', '.join(ROUND_UNITS)}, got {unit!r}")
+    if fname == "sequence" and unit != "count":
+        raise _fail(source, f"{key}.round.unit", f"the VILLAS sequence is a counter: unit must be 'count', got {unit!r}")
+    if fname != "sequence" and unit == "count":
+        raise _fail(source, f"{key}.round.unit", f"{fname} is a time: unit must be one of ns, us, ms, s, got 'count'")
+    seq = section.get("seq")
+    if seq is not None and (direction != "controller_to_plant" or seq != "header"):
+        raise _fail(source, f"{key}.seq", "only the controller's replies may take a seq, and only 'header' "
+                    f"(the MAVLink header's sequence number), got {seq!r}")
+    return MessageSpec(message=message, round=RoundField(field=str(fname), unit=str(unit)), seq=seq,
+                       sysid=_id_filter(section, key, "sysid", source), compid=_id_filter(section, key, "compid", source))
+
+
+def _protocol(doc: dict[str, Any], source: str) -> ProtocolPayload | None:
+    payload = doc.get("payload")
+    if not isinstance(payload, dict):
+        raise _fail(source, "[payload]", "missing table")
+    protocol = payload.get("protocol", "raw")
+    if protocol not in PROTOCOLS:
+        raise _fail(source, "payload.protocol", f"must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    if protocol == "raw":
+        return None
+    unknown = set(payload) - {"protocol", *DIRECTION_FIELDS}
+    if unknown:
+        raise _fail(source, f"payload.{sorted(unknown)[0]}", "unknown key")
+    specs = {d: _message_spec(payload.get(d), protocol, d, source) for d in DIRECTION_FIELDS}
+    return ProtocolPayload(protocol=protocol, **specs)
+
+
+#: The raw layouts of a protocol profile: nothing at fixed offsets.
+NO_RAW_LAYOUT = PayloadLayout(fields={}, size=0)
+
+
 def parse_rig(doc: dict[str, Any], source: str = "<memory>") -> RigProfile:
     """Validate a parsed TOML document as a rig profile."""
     name = doc.get("name")
@@ -285,6 +454,13 @@ def parse_rig(doc: dict[str, Any], source: str = "<memory>") -> RigProfile:
     if (plant.address, plant.port) == (controller.address, controller.port):
         raise _fail(source, "controller.port", "plant and controller use the same address and port")
     extra = {k: v for k, v in doc.items() if k not in {"name", "sample_time", "plant", "controller", "payload"}}
+    messages = _protocol(doc, source)
+    if messages is not None:
+        return RigProfile(name=name, sample_time_ns=ts, plant=plant, controller=controller,
+                          plant_to_controller=NO_RAW_LAYOUT, controller_to_plant=NO_RAW_LAYOUT,
+                          source=source, extra=extra, messages=messages)
+    if "protocol" in doc["payload"]:
+        doc = {**doc, "payload": {k: v for k, v in doc["payload"].items() if k != "protocol"}}
     layouts = {d: _layout(doc, d, source) for d in DIRECTION_FIELDS}
     rig = RigProfile(
         name=name,

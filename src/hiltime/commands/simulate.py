@@ -359,6 +359,7 @@ def run(args: argparse.Namespace) -> int:
     from ..synth import SynthOptions, simulate_to_dir
 
     rig = load_rig(args.rig)
+    rig.require_raw("hiltime simulate")
     if not 1 <= args.rounds <= MAX_ROUNDS:
         raise ParameterError(f"--rounds: must be within 1..{MAX_ROUNDS:,}, got {args.rounds}")
     if not 0 <= args.seed <= SEED_MAX:

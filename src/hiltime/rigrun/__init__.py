@@ -11,10 +11,12 @@ stalled (``--stall``).  See README.md.
 from __future__ import annotations
 
 from .clockemu import EmulatedClock, parse_clock_step
+from .config import RigRunConfig
 from .impair import Impairment, parse_impairment
+from .outputs import RigRunResult, summary_text
 from .pcaptime import pcap_timestamps, rewrite_pcap_file, rewrite_pcap_times
 from .rt import SchedInfo, TickStats, set_realtime, sleep_until, tick_stats
-from .run import RigRunConfig, RigRunResult, run_rig, summary_text
+from .run import run_rig
 from .scope import scope_csv_text, write_scope_csv
 from .stall import StallSpec, parse_stall, stall_ticks
 
