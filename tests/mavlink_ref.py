@@ -84,3 +84,19 @@ def assert_same(table: mavlink.FrameTable, ref: Reading, check_fields: bool = Tr
                 continue  # pymavlink decodes text (its own way); the bytes are compared below
             want = np.array([getattr(m, fname) for _, m in items], dtype=arr.dtype)
             np.testing.assert_array_equal(arr, want, err_msg=f"{name}.{fname}")
+
+
+def hil_messages(i: int) -> list:
+    """The messages of a PX4 HIL exchange (and TIMESYNC, HEARTBEAT) for tick ``i``."""
+    t = 1_000_000 + 4000 * i
+    return [
+        mav2.MAVLink_hil_sensor_message(t, 0.1 * i, -9.81, 0.0, 0.01, 0.0, -0.02, 0.2, 0.0, 0.4,
+                                     1013.25, 0.0, 12.5, 21.0, 0x1FFF, 0),
+        mav2.MAVLink_hil_gps_message(t, 3, 473977420, 85455940, 488000, 65535, 65535, 0, 0, 0, 0,
+                                  65535, 10, 0, 0),
+        mav2.MAVLink_hil_state_quaternion_message(t, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 473977420,
+                                               85455940, 488000, 0, 0, 0, 0, 0, 0, 0, 0),
+        mav2.MAVLink_hil_actuator_controls_message(t, [0.5] * 4 + [0.0] * 12, 0, 1),
+        mav2.MAVLink_timesync_message(t * 1000, i * 7 - 3),
+        mav2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3),
+    ]

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as c
 
 from hiltime.io import mavlink
 from hiltime.io.capture import read_capture
-from mavlink_ref import assert_same, build, reference
+from mavlink_ref import assert_same, build, hil_messages, reference
 
 REAL = next((p / "shared" / "corpus" / "real" for p in Path(__file__).resolve().parents[1:4]
              if (p / "shared" / "corpus" / "real" / "README.md").is_file()),
@@ -35,21 +35,6 @@ def regions_of(parts: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def decode_parts(parts: list[bytes]) -> mavlink.FrameTable:
     return mavlink.decode(*regions_of(parts))
-
-
-def hil_messages(i: int) -> list:
-    t = 1_000_000 + 4000 * i
-    return [
-        c.MAVLink_hil_sensor_message(t, 0.1 * i, -9.81, 0.0, 0.01, 0.0, -0.02, 0.2, 0.0, 0.4,
-                                     1013.25, 0.0, 12.5, 21.0, 0x1FFF, 0),
-        c.MAVLink_hil_gps_message(t, 3, 473977420, 85455940, 488000, 65535, 65535, 0, 0, 0, 0,
-                                  65535, 10, 0, 0),
-        c.MAVLink_hil_state_quaternion_message(t, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 473977420,
-                                               85455940, 488000, 0, 0, 0, 0, 0, 0, 0, 0),
-        c.MAVLink_hil_actuator_controls_message(t, [0.5] * 4 + [0.0] * 12, 0, 1),
-        c.MAVLink_timesync_message(t * 1000, i * 7 - 3),
-        c.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3),
-    ]
 
 
 # --- the real capture ------------------------------------------------------------------------

@@ -53,6 +53,7 @@ from pymavlink.dialects.v20 import common as _common
 
 from . import _mavlink_kernel as _k
 from .capture.table import CaptureTable
+from .tcp import TcpStream
 
 I64 = npt.NDArray[np.int64]
 
@@ -353,3 +354,27 @@ def _gather(buf: npt.NDArray[np.uint8], poff: I64, plen: I64, f: FieldLayout) ->
         return np.array([bytes(r).rstrip(b"\x00") for r in raw], dtype=f"S{f.count}")
     vals = raw.view(dt).reshape(k, f.count) if k else np.zeros((0, f.count), dt)
     return vals[:, 0].astype(dt.newbyteorder("=")) if f.count == 1 else vals.astype(dt.newbyteorder("="))
+
+
+def frame_length(table: FrameTable) -> I64:
+    """Bytes of each frame on the wire (header, payload, CRC, signature)."""
+    return (np.where(table.version == 1, _k.HEADER_V1, _k.HEADER_V2) + table.payload_len.astype(np.int64)
+            + 2 + np.where(table.signed, _k.SIGNATURE_LEN, 0))
+
+
+def decode_tcp(stream: TcpStream) -> FrameTable:
+    """The frames of a reassembled TCP direction (:func:`hiltime.io.tcp.tcp_streams`).
+
+    No frame is read across a gap in the stream; ``FrameTable.record`` is the record that
+    delivered the frame's last byte (the capture time at which the receiver had it whole).
+    ``FrameTable.offset`` is into ``stream.data``.
+
+    Examples
+    --------
+    >>> frames = decode_tcp(tcp_streams(read_capture("sitl.pcap"))[0])  # doctest: +SKIP
+    """
+    starts = np.array([r[0] for r in stream.regions], np.int64)
+    lengths = np.array([r[1] for r in stream.regions], np.int64)
+    t = decode(stream.data, starts, lengths)
+    t.record = stream.record_at(t.offset + frame_length(t) - 1) if len(t) else t.record
+    return t

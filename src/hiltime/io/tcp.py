@@ -1,0 +1,286 @@
+"""TCP byte streams from a capture: one per direction, reassembled as the receiver reads it.
+
+Pure functions of the capture's bytes.  For every TCP direction (src, sport -> dst, dport)
+the segments are put in sequence order: retransmitted bytes are taken once (the first
+copy captured), out-of-order segments wait for the bytes before them, several frames in
+a segment and frames split over segments come out as one byte stream.  Each stream byte
+is tagged with the record that *delivered* it: the segment that carried it or, when bytes
+before it were still missing, the later segment that filled the last hole before it -- the
+moment a receiving application could first read it.  In order, that is simply the segment
+carrying the byte.
+
+Bytes that no captured segment carries (lost by the capture: the hosts did not miss them,
+or the stream would have stalled) are *gaps*: reported with their stream position and
+size, never papered over; the stream is split into :attr:`TcpStream.regions` at them so
+that no frame is decoded across one.
+
+Supported below TCP: what :mod:`hiltime.io.capture.decode` decodes (Ethernet with VLAN
+tags, Linux SLL/SLL2, raw IP, BSD NULL/LOOP; IPv4 with options; IPv6 without extension
+headers before TCP).  Segments inside IP fragments are not reassembled (counted).
+
+Examples
+--------
+>>> streams = tcp_streams(read_capture("px4-sitl.pcap"))  # doctest: +SKIP
+>>> frames = mavlink.decode_tcp(streams[0])  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from .capture import FORMATS
+from .capture.table import CaptureTable, bytes16_to_ip
+
+I64 = npt.NDArray[np.int64]
+SYN, FIN, RST = 0x02, 0x01, 0x04
+_ETHER_VLAN = (0x8100, 0x88A8, 0x9100)
+
+
+@dataclass(frozen=True)
+class Gap:
+    """Stream bytes no captured segment carried."""
+
+    stream_offset: int  # position in the stream (relative sequence number)
+    size: int  # bytes missing
+    before_record: int  # the first record after the gap (its bytes resume the stream)
+
+
+@dataclass(eq=False)
+class TcpStream:
+    """One direction of a TCP connection, reassembled.
+
+    Attributes
+    ----------
+    src, sport, dst, dport : the direction
+    data : uint8[m]
+        The captured stream bytes in sequence order (gaps left out).
+    piece_data : int64[k]
+        Offset in :attr:`data` where each piece starts (a piece = bytes delivered at once).
+    piece_record : int64[k]
+        The record that delivered the piece.
+    regions : list of (start, length)
+        Runs of :attr:`data` with no gap inside.
+    gaps : list of Gap
+    segments, retransmitted, out_of_order, fragments : int
+        Segments with payload; those that brought no new byte; those that came before
+        bytes ahead of them; TCP in IP fragments (not read).
+    syn_seen : bool
+        The handshake was captured (else the stream starts at the first captured byte).
+    """
+
+    src: str
+    sport: int
+    dst: str
+    dport: int
+    data: npt.NDArray[np.uint8]
+    piece_data: I64
+    piece_record: I64
+    regions: list[tuple[int, int]]
+    gaps: list[Gap] = field(default_factory=list)
+    segments: int = 0
+    retransmitted: int = 0
+    out_of_order: int = 0
+    fragments: int = 0
+    syn_seen: bool = False
+
+    def record_at(self, pos: npt.ArrayLike) -> I64:
+        """The record that delivered the stream bytes at ``data`` offsets ``pos``.
+
+        Examples
+        --------
+        >>> s.record_at([0, len(s.data) - 1])  # doctest: +SKIP
+        """
+        p = np.asarray(pos, dtype=np.int64)
+        return self.piece_record[np.searchsorted(self.piece_data, p, side="right") - 1]
+
+
+@dataclass(eq=False)
+class _Segments:
+    row: I64
+    key: I64  # direction number
+    seq: I64
+    flags: I64
+    data_off: I64  # in the capture buffer
+    data_len: I64  # captured payload bytes
+    fragments: I64  # per direction key: TCP records inside IP fragments
+
+
+def _be16(buf: npt.NDArray[np.uint8], o: I64) -> I64:
+    return (buf[o].astype(np.int64) << 8) | buf[o + 1].astype(np.int64)
+
+
+def _be32(buf: npt.NDArray[np.uint8], o: I64) -> I64:
+    return (_be16(buf, o) << 16) | _be16(buf, o + 2)
+
+
+def _l3_offsets(cap: CaptureTable, rows: I64, record_starts: I64) -> I64:
+    """Offset of the IP header in the buffer per row (-1 where the link layer is not read)."""
+    buf = cap.buffer
+    from_ = np.full(rows.size, -1, np.int64)
+    lt = cap.link_type[rows].astype(np.int64)
+    starts = record_starts[rows]
+    cl = cap.caplen[rows]
+    eth = lt == 1
+    if eth.any():
+        o = np.full(rows.size, 14, np.int64)
+        et = np.where(eth & (cl >= 14), _be16(buf, np.where(eth, starts + 12, 0)), -1)
+        for _ in range(3):
+            tag = np.isin(et, _ETHER_VLAN) & (cl >= o + 4)
+            et = np.where(tag, _be16(buf, np.where(tag, starts + o + 2, 0)), et)
+            o = np.where(tag, o + 4, o)
+        from_ = np.where(eth & np.isin(et, (0x0800, 0x86DD)), starts + o, from_)
+    from_ = np.where(lt == 113, starts + 16, from_)
+    from_ = np.where(lt == 276, starts + 20, from_)
+    from_ = np.where(np.isin(lt, (101, 12, 14, 228, 229)), starts, from_)
+    from_ = np.where(np.isin(lt, (0, 108)), starts + 4, from_)
+    return from_
+
+
+def _record_starts(cap: CaptureTable) -> I64:
+    """Each record's data offset in the buffer: the table keeps only the UDP payload's, so the
+    record headers are walked again (a compiled pass, small beside the decode)."""
+    rec = FORMATS[cap.format].parse(cap.buffer, cap.path)
+    return rec.data_off
+
+
+def _segments(cap: CaptureTable) -> tuple[_Segments, list[tuple[bytes, int, bytes, int]]]:
+    rows = np.flatnonzero((cap.ip_proto == 6) & (cap.ip_version > 0)).astype(np.int64)
+    buf = cap.buffer
+    rstart = _record_starts(cap) if rows.size else np.zeros(0, np.int64)
+    l3 = _l3_offsets(cap, rows, rstart)
+    ok = l3 >= 0
+    rows, l3 = rows[ok], l3[ok]
+    starts = rstart[rows]
+    end = starts + cap.caplen[rows]
+    v4 = cap.ip_version[rows] == 4
+    ihl = np.where(v4, (buf[l3] & 0x0F).astype(np.int64) * 4, 40)
+    total = np.where(v4, _be16(buf, l3 + 2), _be16(buf, l3 + 4) + 40)
+    nh_ok = v4 | (buf[np.minimum(l3 + 6, buf.size - 1)] == 6)
+    frag = cap.fragment[rows]
+    l4 = l3 + ihl
+    good = nh_ok & ~frag & (end >= l4 + 20)
+    th = np.where(good, l4, 0)
+    doff = (buf[th + 12] >> 4).astype(np.int64) * 4
+    good &= (doff >= 20) & (end >= l4 + doff)
+    sport = _be16(buf, th)
+    dport = _be16(buf, th + 2)
+    seq = _be32(buf, th + 4)
+    flags = buf[th + 13].astype(np.int64)
+    data_off = l4 + doff
+    data_len = np.clip(np.minimum(l3 + total, end) - data_off, 0, None)
+    keys: dict[tuple[bytes, int, bytes, int], int] = {}
+    key = np.empty(rows.size, np.int64)
+    src, dst = cap.src_ip[rows], cap.dst_ip[rows]
+    for i in range(rows.size):  # one dict lookup per TCP record; flows are few
+        k = (bytes(src[i]), int(sport[i]), bytes(dst[i]), int(dport[i]))
+        key[i] = keys.setdefault(k, len(keys))
+    nfrag = np.bincount(key[frag], minlength=len(keys)) if rows.size else np.zeros(0, np.int64)
+    sel = good
+    segs = _Segments(rows[sel], key[sel], seq[sel], flags[sel], data_off[sel], data_len[sel],
+                     nfrag.astype(np.int64))
+    return segs, list(keys)
+
+
+def _unwrap(seq: I64, isn: int) -> I64:
+    """Sequence numbers relative to ``isn``, unwrapped past 2**32: each one the nearest (mod
+    2**32) to the one captured before it."""
+    if seq.size == 0:
+        return seq.astype(np.int64)
+    half, full = 1 << 31, 1 << 32
+    step = (np.diff(seq, prepend=isn) + half) % full - half
+    return np.cumsum(step).astype(np.int64)
+
+
+def _reassemble(cap: CaptureTable, s: _Segments, k: int, names: tuple[bytes, int, bytes, int]) -> TcpStream:
+    m = s.key == k
+    row, seq, flags = s.row[m], s.seq[m], s.flags[m]
+    doff, dlen = s.data_off[m], s.data_len[m]
+    syn = np.flatnonzero(flags & SYN)
+    syn_seen = syn.size > 0
+    isn = int(seq[syn[0]]) + 1 if syn_seen else int(seq[np.flatnonzero(dlen > 0)[0]]) if (dlen > 0).any() else 0
+    rel = _unwrap(seq, isn)
+    rel = np.where(flags & SYN, rel + 1, rel)  # a SYN's payload (rare) starts after it
+    carry = np.flatnonzero(dlen > 0)
+    row, rel, doff, dlen = row[carry], rel[carry], doff[carry], dlen[carry]
+    # pass 1: what the capture covers at all; holes never filled are gaps
+    order = np.lexsort((np.arange(rel.size), rel))
+    cov_end = np.maximum.accumulate(rel[order] + dlen[order]) if rel.size else rel
+    hole_at = np.flatnonzero(rel[order][1:] > cov_end[:-1]) if rel.size > 1 else np.zeros(0, np.int64)
+    gaps_sp = [(int(cov_end[i]), int(rel[order][i + 1])) for i in hole_at]
+    if syn_seen and rel.size and int(rel[order][0]) > 0:
+        gaps_sp.insert(0, (0, int(rel[order][0])))
+    gap_start = {a: b for a, b in gaps_sp}
+    # pass 2: the receiver, in capture order
+    start = 0 if syn_seen else (int(rel[order][0]) if rel.size else 0)
+    nxt = start
+    while nxt in gap_start:
+        nxt = gap_start[nxt]
+    pieces: list[tuple[int, int, int, int]] = []  # (stream pos, buffer offset, length, record)
+    pending: list[tuple[int, int, int, int]] = []  # heap of (rel, end, index) not yet deliverable
+    retrans = ooo = 0
+    for i in range(rel.size):
+        a, b = int(rel[i]), int(rel[i] + dlen[i])
+        if b <= nxt:
+            retrans += 1
+            continue
+        if a > nxt:
+            ooo += 1
+            heapq.heappush(pending, (a, b, i, int(row[i])))
+            continue
+        pieces.append((nxt, int(doff[i]) + (nxt - a), b - nxt, int(row[i])))
+        nxt = b
+        while True:
+            while nxt in gap_start:
+                nxt = gap_start[nxt]
+            if not pending or pending[0][0] > nxt:
+                break
+            pa, pb, pi, _ = heapq.heappop(pending)
+            if pb > nxt:
+                pieces.append((nxt, int(doff[pi]) + (nxt - pa), pb - nxt, int(row[i])))
+                nxt = pb
+    # segments that a hole that never filled still holds: delivered as they came (after a gap)
+    while pending:
+        pa, pb, pi, prow = heapq.heappop(pending)
+        if pb > nxt:
+            nxt = max(nxt, pa)
+            pieces.append((nxt, int(doff[pi]) + (nxt - pa), pb - nxt, prow))
+            nxt = pb
+    buf = cap.buffer
+    lengths = np.array([p[2] for p in pieces], np.int64)
+    piece_data = (np.cumsum(lengths) - lengths).astype(np.int64)
+    if pieces:
+        idx = np.repeat(np.array([p[1] for p in pieces], np.int64) - piece_data, lengths) + np.arange(
+            int(lengths.sum()), dtype=np.int64)
+        data = buf[idx]
+    else:
+        data = np.zeros(0, np.uint8)
+    # regions: split where the stream position jumps (a gap)
+    pos = np.array([p[0] for p in pieces], np.int64)
+    jump = np.flatnonzero(pos[1:] != pos[:-1] + lengths[:-1]) + 1 if pos.size > 1 else np.zeros(0, np.int64)
+    cuts = np.concatenate(([0], piece_data[jump], [data.size])).astype(np.int64) if pieces else np.zeros(0, np.int64)
+    regions = [(int(a), int(b - a)) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+    gaps = []
+    for a, b in gaps_sp:
+        after = np.flatnonzero(pos >= b)
+        gaps.append(Gap(a - start, b - a,
+                        int(pieces[int(after[0])][3]) if after.size else -1))
+    src, sport, dst, dport = names
+    return TcpStream(bytes16_to_ip(src), sport, bytes16_to_ip(dst), dport, data, piece_data,
+                     np.array([p[3] for p in pieces], np.int64), regions, gaps,
+                     int(carry.size), retrans, ooo, int(s.fragments[k]), bool(syn_seen))
+
+
+def tcp_streams(cap: CaptureTable) -> list[TcpStream]:
+    """Every TCP direction of ``cap``, reassembled, in order of first appearance.
+
+    Examples
+    --------
+    >>> [(s.sport, s.dport, len(s.data), len(s.gaps)) for s in tcp_streams(cap)]  # doctest: +SKIP
+    [(4560, 50312, 10240, 0), (50312, 4560, 2048, 0)]
+    """
+    segs, names = _segments(cap)
+    return [_reassemble(cap, segs, k, names[k]) for k in range(len(names))]
