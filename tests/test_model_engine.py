@@ -211,7 +211,9 @@ def test_replay_of_hand_made_trace() -> None:
     res = run_engine(tr, ModelConfig(5000, 5000, plant_buffer=1, controller_buffer=1))
     r = res.rounds
     assert r["apply_tick"].tolist() == [1, 2, -1]
-    assert r["T_r"].tolist() == [4990, 4990, -1]
+    assert r["T_r_tick"].tolist() == [4990, 4990, -1]  # to the applying tick
+    assert r["T_r"].tolist() == [5000, 5000, -1]  # as the captures see it: to that tick's send
+    assert r["D_q2"].tolist() == [5010 - 520, 10010 - 5520, -1]
     assert r["fwd_lost"].tolist() == [False, False, True]
     assert res.controller_ticks["round_used"].tolist() == [0, 1, 1]
     assert res.controller_ticks["empty"].tolist() == [False, False, True]

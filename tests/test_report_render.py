@@ -100,7 +100,7 @@ def test_missing_parts_become_notes_with_the_reason(partial: ReportData) -> None
 def test_generic_reason_names_what_is_needed(full: ReportData) -> None:
     rounds = full.rounds.copy()
     rounds["dt_B"] = pd.array([pd.NA] * len(rounds), dtype="Int64")
-    rounds["T_r"] = -1  # the other spelling of unknown
+    rounds["T_r"] = pd.array([pd.NA] * len(rounds), dtype="Int64")
     data = ReportData(full.title, full.rig_name, full.sources, full.summary, rounds, full.clock, None, [])
     figs = {f.section.key: f for f in build_figures(data)}
     assert not figs["dt_B"].measurable and "controller-side capture" in (figs["dt_B"].note or "")
@@ -217,6 +217,12 @@ def test_long_capture_is_decimated_and_keeps_its_spike() -> None:
 def test_bad_input_and_unwritable_output(full: ReportData, tmp_path: Path) -> None:
     with pytest.raises(ParameterError, match="missing column"):
         ReportData("t", "r", {}, {}, full.rounds.drop(columns=["T_r"]), {}, None, [])
+    minus_one = full.rounds.copy()
+    minus_one["T_r"] = -1  # unknown is pd.NA in a DataFrame (hiltime.schema), never -1
+    with pytest.raises(ParameterError, match="holds -1"):
+        ReportData("t", "r", {}, {}, minus_one, {}, None, [])
+    with pytest.raises(ParameterError, match="not a nanosecond column"):
+        full.ns("fate")  # type: ignore[arg-type]
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(OutputError, match="cannot write report"):

@@ -23,12 +23,12 @@ import pandas as pd
 
 from . import checks
 from .errors import AnalysisError, InputFileError
-from .outdir import atomic_path, atomic_write_text
+from .outdir import atomic_write_text
 from .rig import RigProfile, load_rig
+from .schema import FATES, SUMMARY_STATS
 from .timeline.layout import layout_of
 from .timeline.outliers import round_range, set_aside_outliers
 from .timeline.rounds import (
-    FATES,
     Timeline,
     align_epoch,
     build_timeline,
@@ -36,6 +36,7 @@ from .timeline.rounds import (
     join_replies,
 )
 from .timeline.select import Direction, select_direction, wrap_bits
+from .timeline.write import write_rounds
 from .units import ns_to_s
 from .warnlog import collect_warnings
 
@@ -75,19 +76,8 @@ class Analysis:
             "sample_time_s": ns_to_s(self.rig.sample_time_ns),
             "clock": self._clock_summary(),
             "captures": [r for r in ("plant", "controller") if r in self.sources],
-            "dt_P_s": _stats(c["dt_P"], ("median", "p99", "max")),
-            "dt_B_s": _stats(c["dt_B"], ("median", "p99", "max")),
-            "delivery_s": _stats(c["T_d"], ("median", "p99", "max")),
-            "roundtrip_s": _stats(c["T_r"], ("median", "p99", "max")),
-            "queue_s": {
-                "controller": _stats(c["D_q1"], ("mean", "max")),
-                "plant": _stats(c["D_q2"], ("mean", "max")),
-            },
+            **_round_stats(c),
             "exec_s": _stats(self.exec_ns if self.exec_ns is not None else np.empty(0, np.int64), ("median", "max")),
-            "one_way_s": {
-                "plant_to_controller": _stats(c["d_fwd"], ("min", "median", "p99", "max")),
-                "controller_to_plant": _stats(c["d_rev"], ("min", "median", "p99", "max")),
-            },
             "counts": dict(self.timeline.counts),
             "fates": {f: n for f in FATES if (n := int((c["fate"] == f).sum()))},
             "scope": self._scope_summary(),
@@ -142,17 +132,19 @@ class Analysis:
         return atomic_write_text(path, json.dumps(self.summary(), indent=2) + "\n")
 
     def write_rounds(self, path: str | Path) -> Path:
-        """Write the per-round table as Parquet (``.parquet``) or CSV (``.csv``)."""
-        p = Path(path)
-        if p.suffix not in (".parquet", ".csv"):
-            raise AnalysisError(f"{p}: --rounds-out must end in .parquet or .csv")
-        df = self.to_pandas()
-        with atomic_path(p) as tmp:  # the temporary file keeps the suffix
-            if p.suffix == ".parquet":
-                df.to_parquet(tmp, index=False)
-            else:
-                df.to_csv(tmp, index=False)
-        return p
+        """Write the per-round table as Parquet (``.parquet``, the schema in its field metadata) or CSV."""
+        return write_rounds(self.to_pandas(), path)
+
+
+def _round_stats(cols: dict[str, npt.NDArray[Any]]) -> dict[str, Any]:
+    """The summary's per-round statistics, as :data:`hiltime.schema.SUMMARY_STATS` lists them."""
+    out: dict[str, Any] = {}
+    for path, (column, which) in SUMMARY_STATS.items():
+        node = out
+        for key in path[:-1]:
+            node = node.setdefault(key, {})
+        node[path[-1]] = _stats(cols[column], which)
+    return out
 
 
 def _float_or_none(x: Any) -> float | None:

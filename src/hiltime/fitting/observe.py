@@ -5,8 +5,8 @@ model-time origin ``t0`` (epoch ns of plant tick 0) and the controller tick time
 read from the captures (and the scope).  :class:`Observables` is what is compared:
 per-round values, per-tick samples and counts, computed by :func:`observe_measurement`
 from the analyzer's timeline and by :func:`observe_result` from a model run with the
-*same* definitions (e.g. ``T_r`` ends at the plant's send of the applying round, as the
-analyzer measures it, not at the plant tick).
+*same* definitions: those of :mod:`hiltime.schema`, which the model's result shares (``T_r``
+ends at the plant's send of the applying round in both).
 
 Examples
 --------
@@ -387,8 +387,7 @@ def observe_result(result: Any, has_scope: bool = True) -> Observables:
     n = len(r["round"])
     po = r["t_PO"]
     app = r["apply_tick"]
-    t_apply_send = np.where(app >= 0, po[np.maximum(app, 0)], -1)
-    tr = _f(t_apply_send - po, app >= 0)
+    tr = _f(r["T_r"], app >= 0)  # the model's T_r is the analyzer's (hiltime.schema)
     dtp = _f(r["t_BD"] - po, r["t_BD"] >= 0)
     popped = r["ctrl_tick"] >= 0
     dq1 = r["D_q1"] + (0 if has_scope else r["T_e"])
@@ -396,7 +395,7 @@ def observe_result(result: Any, has_scope: bool = True) -> Observables:
     values = {
         "T_r": tr,
         "D_q1": dq1,
-        "D_q2": tr - dtp,
+        "D_q2": _f(r["D_q2"], r["D_q2"] >= 0),
         "dt_P": dtp,
         "d_fwd": _f(r["d_fwd"], r["d_fwd"] >= 0),
         "d_rev": _f(r["d_rev"], r["d_rev"] >= 0),

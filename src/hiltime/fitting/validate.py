@@ -30,6 +30,7 @@ from scipy.stats import wasserstein_distance
 
 from ..model import ModelConfig, run_engine, trace_from_measurements
 from ..model.trace import Trace
+from ..schema import SETTLED_FATES
 from .gap import VALIDATION_SERIES, Gap, compute_gap, ks_statistic, lowpass, series_term
 from .observe import Measurement, Observables
 
@@ -38,7 +39,6 @@ TOLERANCE_NS = 20_000
 #: an arrival this close to the reading host's tick may go either way (capture timestamps are
 #: not the application's reads; the plant's ticks and the clock are estimated)
 AMBIGUOUS_NS = 30_000
-KNOWN_FATES = ("applied", "delivered", "dropped_controller", "lost_rev", "dropped_plant")
 
 
 def replay_trace(m: Measurement) -> Trace:
@@ -169,14 +169,11 @@ def replay(m: Measurement, cfg: ModelConfig) -> Replay:
     c = m.cols
     fate = np.asarray(c["fate"]).astype(str)
     amb = ambiguous_rounds(tr)
-    comparable = np.isin(fate, KNOWN_FATES) & ~amb
+    comparable = np.isin(fate, SETTLED_FATES) & ~amb
     meas_used = fate != "dropped_controller"
     sim_used = r["ctrl_tick"] >= 0
-    po = r["t_PO"]
-    app = r["apply_tick"]
-    sim_tr = np.where(app >= 0, po[np.maximum(app, 0)] - po, -1)
-    sim_dtp = np.where(r["t_BD"] >= 0, r["t_BD"] - po, -1)
-    sim_dq2 = np.where((sim_tr >= 0) & (sim_dtp >= 0), sim_tr - sim_dtp, -1)
+    sim_tr = r["T_r"]  # the analyzer's definitions (hiltime.schema)
+    sim_dq2 = r["D_q2"]
     sim_dq1 = np.where(sim_used, r["D_q1"] + (0 if m.has_scope else r["T_e"]), -1)
     out_a: dict[str, float] = {}
     out_n: dict[str, int] = {}

@@ -209,8 +209,8 @@ def _core(plant_tick, plant_exec, fwd_arr, fwd_lost, ctrl_tick, ctrl_exec, rev_d
 
 
 # Row layout of the output blocks of _core.
-_RI = ("t_PO", "t_PD", "t_BI", "t_BO", "t_BD", "t_apply", "ctrl_tick", "apply_tick", "reply_seq", "T_r", "D_q1",
-       "D_q2", "T_e", "T_d", "d_fwd", "d_rev", "consumed", "_p_popped", "round")
+_RI = ("t_PO", "t_PD", "t_BI", "t_BO", "t_BD", "t_apply_tick", "ctrl_tick", "apply_tick", "reply_seq", "T_r_tick",
+       "D_q1", "D_q2_tick", "T_e", "T_d", "d_fwd", "d_rev", "consumed", "_p_popped", "round")
 _RB = ("ctrl_dropped", "rev_lost", "plant_dropped", "applied", "plant_empty")
 _CI = ("t_BO_true", "_rev_arr", "round_used", "popped_round", "applied_tick", "arrival_true", "seq")
 _CB = ("empty", "plant_dropped")
@@ -231,6 +231,15 @@ def _arrival_order(arrival: I64, lost: npt.NDArray[np.bool_]) -> tuple[bool, I64
     if bool(np.all(a[1:] >= a[:-1])):
         return True, np.empty(0, np.int64)
     return False, order[np.argsort(a, kind="stable")]
+
+
+def _as_measured(t_po: I64, apply_tick: I64, t_bd: I64) -> dict[str, I64]:
+    """``t_apply``, ``T_r``, ``D_q2`` as the captures measure them (:mod:`hiltime.schema`): ending
+    at the plant's send of the applying round, not at its tick."""
+    app = apply_tick >= 0
+    t_apply = np.where(app, t_po[np.maximum(apply_tick, 0)], -1)
+    return {"t_apply": t_apply, "T_r": np.where(app, t_apply - t_po, -1),
+            "D_q2": np.where(app & (t_bd >= 0), t_apply - t_bd, -1)}
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -290,6 +299,7 @@ def run_engine(trace: Trace, config: ModelConfig | CoreParams) -> ModelResult:
     # columns taken from the trace are read-only views (they share its memory)
     rounds = {name: R[name] for name in ROUND_COLUMNS if name in R}
     rounds["t_PI"] = _readonly(tr.plant_tick_ns)
+    rounds.update(_as_measured(R["t_PO"], R["apply_tick"], R["t_BD"]))
     rounds["fwd_lost"] = _readonly(tr.fwd_lost)
     if p.plant_policy == "fifo" and p.controller_policy == "fifo" and fwd_nat and rev_nat:
         rounds.update(eq34_terms(tr, R["ctrl_tick"], R["ctrl_dropped"], C["popped_round"], R["_p_popped"],

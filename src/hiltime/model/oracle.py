@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import simpy
 
+from ..schema import MODEL_COLUMNS
 from .config import ModelConfig
 from .effects import CoreParams
 from .result import ModelResult
@@ -190,27 +191,31 @@ def run_oracle(trace: Trace, config: ModelConfig | CoreParams) -> ModelResult:
     ctick_local = clock.to_local(tr.ctrl_tick_ns).tolist()
     csend_local = clock.to_local(tr.ctrl_send_ns).tolist()
     rows: dict[str, list[Any]] = {c: [] for c in (
-        "round", "t_PI", "t_PO", "t_PD", "t_BI", "t_BO", "t_BD", "t_apply", "ctrl_tick", "apply_tick",
-        "reply_seq", "T_r", "D_q1", "D_q2", "T_e", "T_d", "d_fwd", "d_rev", "fwd_lost", "ctrl_dropped",
-        "rev_lost", "plant_dropped", "applied", "plant_empty", "consumed")}
+        "round", "t_PI", "t_PO", "t_PD", "t_BI", "t_BO", "t_BD", "t_apply", "t_apply_tick", "ctrl_tick",
+        "apply_tick", "reply_seq", "T_r", "T_r_tick", "D_q1", "D_q2", "D_q2_tick", "T_e", "T_d", "d_fwd", "d_rev",
+        "fwd_lost", "ctrl_dropped", "rev_lost", "plant_dropped", "applied", "plant_empty", "consumed")}
     for k in range(np_):
         j = f_popped_by[k]
         a = apply_tick[k]
         ja = reply_seq[k]
         arrived = not fwd_lost[k]
         first_ok = j >= 0 and not rev_lost[j]
-        t_apply = plant_tick[a] if a >= 0 else -1
+        t_tick = plant_tick[a] if a >= 0 else -1
+        t_apply = plant_send[a] if a >= 0 else -1  # as the captures see it: the applying round's send
+        t_bd = rev_arr[j] if first_ok else -1
         d_fwd = fwd_arr[k] - plant_send[k] if arrived else -1
         row = {
             "round": k, "t_PI": plant_tick[k], "t_PO": plant_send[k],
             "t_PD": fwd_local[k] if arrived else -1,
             "t_BI": ctick_local[j] if j >= 0 else -1,
             "t_BO": csend_local[j] if j >= 0 else -1,
-            "t_BD": rev_arr[j] if first_ok else -1,
-            "t_apply": t_apply, "ctrl_tick": j, "apply_tick": a, "reply_seq": ja,
+            "t_BD": t_bd,
+            "t_apply": t_apply, "t_apply_tick": t_tick, "ctrl_tick": j, "apply_tick": a, "reply_seq": ja,
             "T_r": t_apply - plant_send[k] if a >= 0 else -1,
+            "T_r_tick": t_tick - plant_send[k] if a >= 0 else -1,
             "D_q1": ctrl_tick[j] - fwd_arr[k] if j >= 0 else -1,
-            "D_q2": t_apply - rev_arr[ja] if a >= 0 else -1,
+            "D_q2": t_apply - t_bd if a >= 0 and t_bd >= 0 else -1,
+            "D_q2_tick": t_tick - rev_arr[ja] if a >= 0 else -1,
             "T_e": ctrl_exec[j] if j >= 0 else -1,
             "T_d": d_fwd + (rev_arr[ja] - ctrl_tick[ja] - ctrl_exec[ja]) if a >= 0 else -1,
             "d_fwd": d_fwd,
@@ -228,6 +233,7 @@ def run_oracle(trace: Trace, config: ModelConfig | CoreParams) -> ModelResult:
         rounds[c] = np.asarray(rows[c], dtype=np.bool_)
     for c, v in (("n1", n1), ("n2", n2), ("n_f", nf), ("n_e", ne), ("n_d", nd)):
         rounds[c] = np.asarray(v, dtype=np.int64) if defined else np.full(np_, -1, dtype=np.int64)
+    rounds = {c: rounds[c] for c in MODEL_COLUMNS}
     ctrl = {
         "seq": np.arange(nc, dtype=np.int64),
         "t_BI_true": np.asarray(ctrl_tick, dtype=np.int64),

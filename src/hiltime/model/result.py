@@ -11,14 +11,18 @@ t_PD           arrival of P_k at the controller host (CONTROLLER clock; -1 lost)
 t_BI           controller tick that popped P_k (controller clock)
 t_BO           send of the first reply carrying round k (controller clock)
 t_BD           arrival of that reply at the plant host (plant clock; -1 lost)
-t_apply        plant tick that first applies a reply carrying round k
+t_apply        plant send of the round whose tick first applies a reply carrying k
+               (as the captures see it; :mod:`hiltime.schema`)
+t_apply_tick   plant tick that first applies a reply carrying round k
 ctrl_tick      j, the controller tick that popped P_k (= seq of the first reply)
 apply_tick     k', the plant tick that applied it
 reply_seq      seq of the reply that was applied (= ctrl_tick unless the first
                reply was lost/dropped and a stale one carrying k got through)
-T_r            t_apply - t_PO
+T_r            t_apply - t_PO (the analyzer's T_r)
+T_r_tick       t_apply_tick - t_PO (to the applying tick: eq. 3.3, 3.4)
 D_q1           t_BI - t_PD in true time (wait in the controller buffer)
-D_q2           t_apply - arrival of the applied reply (wait in the plant buffer)
+D_q2           t_apply - t_BD (the analyzer's D_q2 = T_r - dt_P; -1 if the first reply was lost)
+D_q2_tick      t_apply_tick - arrival of the applied reply (wait in the plant buffer)
 T_e            controller execution time of tick j
 T_d            forward delivery + delivery of the applied reply (true)
 d_fwd          forward delivery time (true; -1 lost)
@@ -37,7 +41,8 @@ n_e n_d
 =============  ==============================================================
 
 When ``reply_seq == ctrl_tick``, ``T_r = (t_PD - t_PO) + D_q1 + T_e + d_rev + D_q2``
-exactly (eq. 3.2 with D_q = D_q1 + D_q2), all in true time.
+and ``T_r_tick = ... + D_q2_tick`` exactly (eq. 3.2 with D_q = D_q1 + D_q2), all in true time.
+The columns and their definitions are those of :mod:`hiltime.schema` (``MODEL_COLUMNS``).
 
 ``controller_ticks`` (one entry per controller tick j): seq, t_BI_true, t_BI
 (controller clock), t_BO_true, t_BO (controller clock), round_used (-1 none yet),
@@ -54,16 +59,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
+from ..schema import MODEL_COLUMNS
+
 if TYPE_CHECKING:
     from .config import ModelConfig
     from .effects import CoreParams
     from .trace import Trace
 
-ROUND_COLUMNS = (
-    "round", "t_PI", "t_PO", "t_PD", "t_BI", "t_BO", "t_BD", "t_apply", "ctrl_tick", "apply_tick",
-    "reply_seq", "T_r", "D_q1", "D_q2", "T_e", "T_d", "d_fwd", "d_rev", "fwd_lost", "ctrl_dropped",
-    "rev_lost", "plant_dropped", "applied", "plant_empty", "consumed", "n1", "n2", "n_f", "n_e", "n_d",
-)
+#: The model's per-round columns (:data:`hiltime.schema.MODEL_COLUMNS`).
+ROUND_COLUMNS = MODEL_COLUMNS
 CTRL_COLUMNS = (
     "seq", "t_BI_true", "t_BI", "t_BO_true", "t_BO", "round_used", "popped_round", "empty",
     "rev_lost", "plant_dropped", "arrival_true", "applied_tick",
@@ -148,5 +152,5 @@ class ModelResult:
             "fates": {f: int((fates == f).sum()) for f in ("applied", "fwd_lost", "ctrl_dropped", "reply_lost", "pending")},
             "T_r": stats(tr),
             "D_q1": stats(r["D_q1"][r["D_q1"] >= 0]),
-            "D_q2": stats(r["D_q2"][applied]),
+            "D_q2": stats(r["D_q2"][r["D_q2"] >= 0]),
         }

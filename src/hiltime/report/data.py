@@ -8,27 +8,28 @@ JSON summary (seconds, ``None`` = unknown).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from .. import schema
 from ..errors import ParameterError
 
-#: Nanosecond columns of :attr:`ReportData.rounds` (nullable Int64; ``pd.NA`` or -1 = unknown).
-NS_COLUMNS: tuple[str, ...] = (
-    "t_PO", "t_PD", "t_BO", "t_BD", "t_apply",
-    "dt_P", "dt_B", "dt_B_corr", "T_d", "D_q1", "D_q2", "T_r", "T_e",
-)
+#: Nanosecond columns of :attr:`ReportData.rounds` (nullable Int64, ``pd.NA`` = unknown).
+NS_COLUMNS: tuple[str, ...] = schema.NS_COLUMNS
 #: Boolean flag columns of :attr:`ReportData.rounds`.
-FLAG_COLUMNS: tuple[str, ...] = ("controller_empty", "plant_empty", "stale")
+FLAG_COLUMNS: tuple[str, ...] = schema.FLAG_COLUMNS
 #: Every column :attr:`ReportData.rounds` must have.
 REQUIRED_COLUMNS: tuple[str, ...] = ("round", *NS_COLUMNS, "fate", *FLAG_COLUMNS)
-#: The values of the ``fate`` column.
-FATES: tuple[str, ...] = (
-    "applied", "lost_fwd", "dropped_controller", "lost_rev", "dropped_plant", "in_flight", "unknown",
-)
+#: The values of the ``fate`` column (:data:`hiltime.schema.FATES`).
+FATES: tuple[str, ...] = schema.FATES
+#: A nanosecond column's name.
+NsColumn = Literal[
+    "t_PO", "t_PD", "t_BO", "t_BD", "t_apply", "dt_P", "dt_B", "dt_B_corr", "d_fwd", "d_rev",
+    "T_d", "D_q1", "D_q2", "T_r", "T_e",
+]
 
 
 @dataclass
@@ -49,7 +50,7 @@ class ReportData:
         ``queue_s``, ``exec_s``, ``counts``; further keys are listed generically.
     rounds : pandas.DataFrame
         One row per plant round, columns :data:`REQUIRED_COLUMNS` (ns as nullable
-        Int64, ``pd.NA`` or -1 = unknown; ``fate`` str; flags bool).
+        Int64, ``pd.NA`` = unknown; ``fate`` str; flags bool).
     clock : dict
         ``t_ref_ns``, ``offset_ns``, ``fit_offset_ns`` (int64 arrays of equal length),
         ``drift_ppm``, ``offset_s`` (float) and ``steps`` (list of dicts with
@@ -90,6 +91,12 @@ class ReportData:
             raise ParameterError(f"ReportData.rounds: missing column(s) {', '.join(missing)}")
         if self.rounds["round"].isna().any():
             raise ParameterError("ReportData.rounds: column 'round' has unknown values")
+        for c in NS_COLUMNS:
+            col = self.rounds[c]
+            if not pd.api.types.is_integer_dtype(col.dtype) and not col.isna().all():
+                raise ParameterError(f"ReportData.rounds: column {c!r} is {col.dtype}, not int64 ns")
+            if (col == schema.UNKNOWN_INT).any():
+                raise ParameterError(f"ReportData.rounds: column {c!r} holds -1; unknown is pd.NA in a DataFrame")
         n_ref = len(self.clock.get("t_ref_ns", ()))
         for key in ("offset_ns", "fit_offset_ns"):
             if n_ref and key not in self.clock:
@@ -112,11 +119,17 @@ class ReportData:
         """The ``round`` column as float64 (the x axis of every per-round plot)."""
         return self.rounds["round"].to_numpy(dtype=np.float64)
 
-    def ns(self, column: str) -> npt.NDArray[np.float64]:
-        """A nanosecond column as float64 with NaN for unknown (``pd.NA`` or -1)."""
-        values = self.rounds[column].to_numpy(dtype=np.float64, na_value=np.nan)
-        values[values == -1] = np.nan
-        return values
+    def ns(self, column: NsColumn) -> npt.NDArray[np.float64]:
+        """A nanosecond column as float64, NaN for unknown (``pd.NA`` in :attr:`rounds`).
+
+        Raises
+        ------
+        ParameterError
+            When ``column`` is not a nanosecond column of :mod:`hiltime.schema`.
+        """
+        if column not in NS_COLUMNS:
+            raise ParameterError(f"ReportData.ns: {column!r} is not a nanosecond column ({', '.join(NS_COLUMNS)})")
+        return self.rounds[column].to_numpy(dtype=np.float64, na_value=np.nan)
 
     def flag(self, column: str) -> npt.NDArray[np.bool_]:
         """A bool column (unknown counts as ``False``)."""
@@ -125,3 +138,4 @@ class ReportData:
     def fate_is(self, *fates: str) -> npt.NDArray[np.bool_]:
         """Rows whose ``fate`` is one of ``fates``."""
         return self.rounds["fate"].isin(fates).to_numpy(dtype=bool)
+

@@ -148,6 +148,8 @@ def example_report_data(
     matched = ~lost_fwd
     t_pd_c[~matched] = np.nan
 
+    one_way_fwd = np.where(matched, d_fwd, np.nan)
+    one_way_rev = np.where(np.isfinite(t_bd), d_rev, np.nan)
     clock: dict[str, object] = {}
     if "controller" not in missing:
         off = (t_pd_c - t_po)[matched]
@@ -169,6 +171,7 @@ def example_report_data(
                 {"round": int(step_at), "ref_time_ns": int(t0 + step_at * ts), "size_s": float(step_s)}],
         }
     else:  # the plant alone cannot tell where a round without reply was lost
+        one_way_fwd = one_way_rev = np.full(n_rounds, np.nan)
         t_pd_c = t_bo_c = dt_b = dt_b_corr = t_d = d_q1 = np.full(n_rounds, np.nan)
         fate[np.isin(fate, ["lost_fwd", "dropped_controller", "lost_rev"])] = "unknown"
         ctrl_empty[:] = False
@@ -181,9 +184,9 @@ def example_report_data(
         "t_BD": _int64(t_bd, t0), "t_apply": _int64(t_apply, t0),
         "dt_P": _int64(dt_p), "dt_B": _int64(dt_b), "dt_B_corr": _int64(dt_b_corr),
         "T_d": _int64(t_d), "D_q1": _int64(d_q1), "D_q2": _int64(d_q2), "T_r": _int64(t_r),
-        "T_e": _int64(t_e),
+        "d_fwd": _int64(one_way_fwd), "d_rev": _int64(one_way_rev), "T_e": _int64(t_e),
         "fate": fate.astype(str),
-        "controller_empty": ctrl_empty, "plant_empty": plant_empty, "stale": plant_empty.copy(),
+        "controller_empty": ctrl_empty, "plant_empty": plant_empty, "stale": ctrl_empty.copy(),
     })
 
     def stats(v: np.ndarray, **which: float) -> dict[str, float | None] | None:

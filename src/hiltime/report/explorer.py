@@ -16,14 +16,14 @@ from html import escape
 import numpy as np
 import numpy.typing as npt
 
-from .data import ReportData
+from .data import NsColumn, ReportData
 from .decimate import m4_indices
 from .style import COLOURS, time_unit
 
 #: Rounds embedded at most (all of them below this).
 MAX_POINTS = 24_000
 #: Series of the explorer: column -> (label, colour key).
-SERIES: dict[str, tuple[str, str]] = {
+SERIES: dict[NsColumn, tuple[str, str]] = {
     "T_r": ("round-trip time T_r", "roundtrip"),
     "dt_P": ("Δt_P (plant clock)", "plant"),
     "dt_B": ("Δt_B (controller clock)", "controller"),

@@ -20,7 +20,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.transforms import blended_transform_factory
 
-from .data import ReportData
+from .data import NsColumn, ReportData
 from .decimate import m4_indices, occupancy_indices, padded_range
 from .style import BOTTOM, COLOURS, TOP, time_unit
 
@@ -68,7 +68,7 @@ class Section:
 # ---------------------------------------------------------------------------- helpers
 
 
-def _known(data: ReportData, column: str, why: str) -> FloatArray:
+def _known(data: ReportData, column: NsColumn, why: str) -> FloatArray:
     """The column in ns (NaN unknown), or NotMeasurable with the analyzer's or our reason."""
     values = data.ns(column)
     if not np.isfinite(values).any():

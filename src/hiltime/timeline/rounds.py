@@ -13,7 +13,8 @@ Then Δt_P = t_BD − t_PO and Δt_B = t_BO − t_PD (thesis §3.5.2), Δt_B cor
 for the controller clock's drift, the delivery time T_d = Δt_P − Δt_B (eq. 3.5),
 D_q1 = Δt_P − T_d − T_e and D_q2 = T_r − Δt_P (eq. 4.2), and each round's fate.
 A quantity the captures or the profile cannot determine is -1 (unknown) in
-the arrays and ``<NA>`` in the DataFrame — never guessed.
+the arrays and ``<NA>`` in the DataFrame — never guessed.  The columns, their units,
+clocks and definitions are those of :mod:`hiltime.schema` (``MEASURED_COLUMNS``).
 """
 
 from __future__ import annotations
@@ -27,25 +28,14 @@ import numpy.typing as npt
 import pandas as pd
 
 from ..errors import AnalysisError
+from ..schema import COLUMNS, FATES, MEASURED_COLUMNS, UNKNOWN_INT
 from .layout import Layout
 from .match import match_by_round
 from .select import Direction, wrap_bits
 
 I64 = npt.NDArray[np.int64]
 B = npt.NDArray[np.bool_]
-UNK = np.int64(-1)
-
-FATES = (
-    "applied",  # a reply carrying the round was applied by the plant
-    "delivered",  # its reply reached the plant host (whether applied is not measurable)
-    "lost_fwd",  # lost on the wire plant -> controller
-    "dropped_controller",  # reached the controller host, never used (full buffer / discarded)
-    "lost_rev",  # its reply was lost on the wire controller -> plant
-    "dropped_plant",  # its reply reached the plant host and was dropped at the full buffer
-    "in_flight",  # still under way when a capture ended
-    "outside_capture",  # sent while the other host was not capturing
-    "unknown",
-)
+UNK = np.int64(UNKNOWN_INT)
 
 ClockMap = Callable[[I64], I64]
 
@@ -92,16 +82,19 @@ class Timeline:
         return int(self.cols["round"].size)
 
     def to_pandas(self) -> pd.DataFrame:
+        """One row per plant round, the columns of :data:`hiltime.schema.MEASURED_COLUMNS` in order
+        (ns as nullable Int64 with ``<NA>`` = unknown; ``fate`` categorical over ``FATES``)."""
         data: dict[str, Any] = {}
-        for name, arr in self.cols.items():
-            if arr.dtype == np.int64 and name != "round":
+        for name in MEASURED_COLUMNS:
+            arr = self.cols[name]
+            if COLUMNS[name].dtype == "int64" and name != "round":
                 data[name] = pd.array(np.where(arr == UNK, 0, arr), dtype="Int64")
                 data[name][arr == UNK] = pd.NA
+            elif COLUMNS[name].dtype == "category":
+                data[name] = pd.Categorical(arr, categories=list(FATES))
             else:
                 data[name] = arr
-        df = pd.DataFrame(data)
-        df["fate"] = pd.Categorical(df["fate"], categories=list(FATES))
-        return df
+        return pd.DataFrame(data)
 
 
 def _first_index_by_key(keys: I64, ts: I64, base: int, n: int) -> I64:
@@ -478,4 +471,4 @@ def _rev_loss(rep: Replies, covered_plant: Callable[[I64], B], to_ref: ClockMap 
     return int(rep.lost.sum())
 
 
-__all__ = ["FATES", "Replies", "Timeline", "align_epoch", "build_timeline", "check_counters", "join_replies", "wrap_bits"]
+__all__ = ["Replies", "Timeline", "align_epoch", "build_timeline", "check_counters", "join_replies", "wrap_bits"]
