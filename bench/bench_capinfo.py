@@ -14,15 +14,19 @@ to per-flow packet counts:
 - ``tshark -T fields`` printing the 5-tuple of every packet (``--tshark-slice`` packets,
   extrapolated linearly; 0 = the whole file).
 
-The best of ``--repeat`` wall times is kept; the ratios are hiltime's speed-up.  Targets
-(issue 11): >= 4x scapy, >= 30x tshark.  The flow counts of all three are checked equal.
+The contenders run interleaved (hiltime, scapy, tshark, hiltime, ...) ``--repeat`` times, so
+that a busy machine slows all of them alike; the medians of wall time and of CPU time
+(user + system, from the child's rusage) are printed, and the ratios are hiltime's speed-up.
+Targets (issue 11): >= 4x scapy, >= 30x tshark.  The flow counts of all three are checked equal.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -49,21 +53,23 @@ print(sorted(flows.values()))
 '''
 
 
-def best(cmd: list[str], repeat: int) -> tuple[float, str]:
-    times, out = [], ""
-    for _ in range(repeat):
-        t = time.perf_counter()
-        r = subprocess.run(cmd, capture_output=True, text=True, check=True)
-        times.append(time.perf_counter() - t)
-        out = r.stdout
-    return min(times), out
+def once(cmd: list[str]) -> tuple[float, float, str]:
+    """Wall seconds, CPU seconds (user + system of the child) and stdout of one fresh process."""
+    t = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    out = proc.stdout.read() if proc.stdout else ""
+    _, status, ru = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t
+    if os.waitstatus_to_exitcode(status):
+        raise SystemExit(f"failed: {' '.join(cmd)}")
+    return wall, ru.ru_utime + ru.ru_stime, out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--file", type=Path)
     ap.add_argument("--packets", type=int, default=1_000_000)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--tshark-slice", type=int, default=200_000)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -74,28 +80,43 @@ def main() -> int:
                             str(args.packets // 2), "--out", str(out), "--quiet", "--no-scope", "--no-background"],
                            check=True)
             path = out / "plant.pcap"
-        t_h, out_h = best([str(BIN / "hiltime"), "capinfo", "--json", str(path)], args.repeat)
-        doc = json.loads(out_h)
-        counts = sorted(f["packets"] for f in doc["udp_flows"])
-        n = doc["records"]
-        print(f"file: {path} ({n:,} records)")
-        print(f"hiltime capinfo --json       {t_h:8.3f} s")
-        t_s, out_s = best([str(BIN / "python"), "-c", SCAPY, str(path)], args.repeat)
-        assert json.loads(out_s) == counts, (out_s, counts)
-        print(f"scapy RawPcapReader+struct   {t_s:8.3f} s   hiltime {t_s / t_h:6.1f}x faster (target >= 4x)")
+        hil = [str(BIN / "hiltime"), "capinfo", "--json", str(path)]
+        scapy = [str(BIN / "python"), "-c", SCAPY, str(path)]
+        contenders = {"hiltime": hil, "scapy": scapy}
+        n = json.loads(once(hil)[2])["records"]
+        k = args.tshark_slice
+        scale = 1.0
         if shutil.which("tshark"):
-            k = args.tshark_slice
             src = path
             if k and k < n:
                 src = Path(tmp) / "slice.pcap"
                 subprocess.run(["editcap", "-r", str(path), str(src), f"1-{k}"], check=True)
-            cmd = ["tshark", "-r", str(src), "-n", "-T", "fields", "-e", "ip.src", "-e", "udp.srcport",
-                   "-e", "ip.dst", "-e", "udp.dstport"]
-            t_t, _ = best(cmd, 1)
-            if k and k < n:
-                t_t *= n / k
-            print(f"tshark -T fields             {t_t:8.3f} s{' (extrapolated)' if k and k < n else ''}"
-                  f"   hiltime {t_t / t_h:6.1f}x faster (target >= 30x)")
+                scale = n / k
+            contenders["tshark"] = ["tshark", "-r", str(src), "-n", "-T", "fields", "-e", "ip.src", "-e",
+                                    "udp.srcport", "-e", "ip.dst", "-e", "udp.dstport"]
+        wall: dict[str, list[float]] = {c: [] for c in contenders}
+        cpu: dict[str, list[float]] = {c: [] for c in contenders}
+        outs: dict[str, str] = {}
+        for _ in range(args.repeat):  # interleaved: a load spike slows every contender alike
+            for name, cmd in contenders.items():
+                w, c, outs[name] = once(cmd)
+                f = scale if name == "tshark" else 1.0
+                wall[name].append(w * f)
+                cpu[name].append(c * f)
+        doc = json.loads(outs["hiltime"])
+        counts = sorted(f["packets"] for f in doc["udp_flows"])
+        assert json.loads(outs["scapy"]) == counts, (outs["scapy"], counts)
+        print(f"file: {path} ({n:,} records), {args.repeat} interleaved runs each, medians")
+        mw = {c: statistics.median(v) for c, v in wall.items()}
+        mc = {c: statistics.median(v) for c, v in cpu.items()}
+        labels = {"hiltime": "hiltime capinfo --json", "scapy": "scapy RawPcapReader+struct",
+                  "tshark": "tshark -T fields" + (" (extrapolated)" if scale != 1.0 else "")}
+        targets = {"scapy": 4, "tshark": 30}
+        print(f"{'':34s} {'wall s':>8s} {'cpu s':>8s}   hiltime faster by (wall / cpu)")
+        for c in contenders:
+            ratio = "" if c == "hiltime" else (f"{mw[c] / mw['hiltime']:6.1f}x / {mc[c] / mc['hiltime']:6.1f}x"
+                                               f"   (target >= {targets[c]}x)")
+            print(f"{labels[c]:34s} {mw[c]:8.3f} {mc[c]:8.3f}   {ratio}")
     return 0
 
 

@@ -31,7 +31,10 @@ from test_capture_frames import (
     udp,
 )
 
-CORPUS = Path(__file__).resolve().parents[1] / ".." / "shared" / "corpus" / "tcpdump"
+# ../shared beside the clone (CI), or a level or two above (a worktree), as conftest looks for it
+CORPUS = next((p / "shared" / "corpus" / "tcpdump" for p in Path(__file__).resolve().parents[1:4]
+               if (p / "shared" / "corpus" / "tcpdump").is_dir()),
+              Path(__file__).resolve().parents[1] / ".." / "shared" / "corpus" / "tcpdump")
 WELL_FORMED = [
     "syslog_udp.pcap", "ahcp.pcapng", "dhcpv6-ia-pd.pcap", "RADIUS-RFC4675.pcap", "babel_rtt.pcap",
     "LINKTYPE_IPV4.pcap", "LINKTYPE_IPV6.pcap", "geneve-gcp.pcap", "ntp-control.pcap", "ptp.pcap",

@@ -4,7 +4,8 @@ One entry point, :func:`read_capture`; each format is a module with an
 ``is_format(head)`` sniffer and a ``parse(buf, name)`` reader, registered in
 :data:`FORMATS`.  The native backend reads the file once (no memory map: a
 file truncated under a map kills the process with SIGBUS), walks the record
-headers with a compiled loop and decodes L2-L4 in one compiled pass; the
+headers (:mod:`.walk`: vectorised guesses, each verified; the compiled loop for
+files without a pattern) and decodes L2-L4 with numpy gathers; the
 ``scapy`` and ``pyshark`` backends are independent readings of the same file
 (see :mod:`.backends`).
 """
@@ -186,7 +187,7 @@ def sniff_format(head: bytes, name: str = "<input>") -> str:
 
 
 def table_from_records(rec: Records, buf: npt.NDArray[np.uint8], name: str,
-                       engine: str = "numba") -> CaptureTable:
+                       engine: str = "numpy") -> CaptureTable:
     """Decode L2-L4 of indexed records into a :class:`CaptureTable`.
 
     Examples
@@ -205,7 +206,7 @@ def table_from_records(rec: Records, buf: npt.NDArray[np.uint8], name: str,
     )
 
 
-def read_capture(source: Source, backend: str = "native", *, engine: str = "numba",
+def read_capture(source: Source, backend: str = "native", *, engine: str = "numpy",
                  warn: bool = True) -> CaptureTable:
     """Read a pcap or pcapng file into a :class:`CaptureTable`.
 
@@ -217,8 +218,9 @@ def read_capture(source: Source, backend: str = "native", *, engine: str = "numb
     backend : {"native", "scapy", "pyshark"}
         Who reads the file: the native reader (fast, default), scapy, or
         tshark through pyshark (slow; for cross-checks).
-    engine : {"numba", "numpy"}
-        Native backend only: the L2-L4 decoder (same results).
+    engine : {"numpy", "numba"}
+        Native backend only: the L2-L4 decoder (same results; numpy is the default:
+        loading numba costs more than it saves on one file).
     warn : bool
         Issue a :class:`~hiltime.errors.HiltimeWarning` per damage found.
 

@@ -12,20 +12,21 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-# pcap walk status codes (the Python side turns them into Damage messages)
-PCAP_OK = 0
-PCAP_TRUNC_HEADER = 1  # EOF inside a record header
-PCAP_TOO_BIG = 2  # caplen above the maximum libpcap accepts for the link type
-PCAP_TRUNC_DATA = 3  # EOF inside the record data
-
-# pcapng walk status codes
-NG_OK = 0
-NG_TRUNC_HEADER = 1
-NG_BAD_LENGTH = 2  # total length < 12 or not a multiple of 4
-NG_TRUNC_BODY = 3
-NG_TRAILER = 4  # trailer length != header length
-NG_BAD_BOM = 5  # section header with an unknown byte-order magic
-NG_TOO_BIG = 6  # block larger than libpcap accepts
+# walk status codes: defined beside the record index (numba-free), so that reading their
+# meaning does not load the compiler
+from .records import (  # noqa: F401 - re-exported for the format modules
+    NG_BAD_BOM,
+    NG_BAD_LENGTH,
+    NG_OK,
+    NG_TOO_BIG,
+    NG_TRAILER,
+    NG_TRUNC_BODY,
+    NG_TRUNC_HEADER,
+    PCAP_OK,
+    PCAP_TOO_BIG,
+    PCAP_TRUNC_DATA,
+    PCAP_TRUNC_HEADER,
+)
 
 NG_MAX_BLOCK = 16 * 1024 * 1024  # libpcap's INITIAL_MAX_BLOCKSIZE
 

@@ -24,12 +24,15 @@ Rules
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from . import _kernels
+I64 = npt.NDArray[np.int64]
+
 
 DECODED_LINK_TYPES: dict[int, str] = {
     0: "NULL",
@@ -125,6 +128,8 @@ def decode_numba(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
     --------
     >>> d = decode_numba(buf, data_off, caplen, link_type)  # doctest: +SKIP
     """
+    from . import _kernels  # numba loads in ~0.5 s: only when this engine is asked for
+
     parts = _empty(data_off.shape[0], payload_off=data_off if in_place else None)
     if data_off.shape[0]:
         _kernels.decode_kernel(buf, data_off, caplen, link_type, *parts)
@@ -132,22 +137,24 @@ def decode_numba(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
 
 
 class _Bytes:
-    """Gathers of big-endian integers at arbitrary byte offsets of one buffer.
+    """Gathers of integers at arbitrary byte offsets of one buffer.
 
     Each width is a strided view (stride 1 byte) over the same memory, so a
-    16/32/64-bit field is one gather instead of one per byte.
+    16/32/64-bit field is one gather instead of one per byte.  The views are in
+    the machine's byte order (numpy gathers a byte-swapped dtype several times
+    slower); big-endian values are swapped after the gather, raw words (bytes
+    to copy as they are) not at all.
     """
 
     def __init__(self, buf: npt.NDArray[np.uint8]) -> None:
         b = np.asarray(buf)  # a plain ndarray: np.memmap adds overhead to every operation
         self.u8v = b
-        self.be16 = self._view(b, ">u2")
-        self.be32 = self._view(b, ">u4")
-        self.le32 = self._view(b, "<u4")
-        self.be64 = self._view(b, ">u8")
+        self.w16 = self._view(b, np.uint16)
+        self.w32 = self._view(b, np.uint32)
+        self.w64 = self._view(b, np.uint64)
 
     @staticmethod
-    def _view(b: np.ndarray, dt: str) -> np.ndarray:
+    def _view(b: np.ndarray, dt: type[np.unsignedinteger[Any]]) -> np.ndarray:
         k = np.dtype(dt).itemsize
         m = max(b.shape[0] - k + 1, 0)
         return np.ndarray(shape=(m,), dtype=dt, buffer=b if m else np.zeros(k, np.uint8), strides=(1,))
@@ -156,12 +163,33 @@ class _Bytes:
         return self.u8v[idx].astype(np.int64)
 
     def u16(self, idx: np.ndarray) -> np.ndarray:
-        return self.be16[idx].astype(np.int64)
+        """Big-endian 16-bit values."""
+        v = self.w16[idx]
+        return (v.byteswap() if _LITTLE else v).astype(np.int64)
+
+    def u32(self, idx: np.ndarray, big: bool = True) -> np.ndarray:
+        v = self.w32[idx]
+        return (v.byteswap() if big == _LITTLE else v).astype(np.int64)
+
+    def raw32(self, idx: np.ndarray) -> np.ndarray:
+        return self.w32[idx]
+
+    def raw64(self, idx: np.ndarray) -> np.ndarray:
+        return self.w64[idx]
+
+
+_LITTLE = sys.byteorder == "little"
+#: bytes 00 00 ff ff (the ::ffff: of an IPv4-mapped address, bytes 8-11) as a raw 32-bit word
+_V4_MAPPED_WORD = np.frombuffer(b"\x00\x00\xff\xff", dtype=np.uint32)[0]
 
 
 def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
                  caplen: npt.NDArray[np.int64], link_type: npt.NDArray[np.int32]) -> Decoded:
     """Decode with vectorised numpy gathers (same rules as :func:`decode_numba`).
+
+    The records that are the rule (Ethernet, IPv4 without options, not a fragment,
+    UDP) are decoded from four 64-bit gathers per record; every other record
+    goes through the general rules (:func:`_decode_general`).
 
     Examples
     --------
@@ -169,13 +197,67 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
     """
     n = data_off.shape[0]
     parts = _empty(n)
-    ipv, src, dst, proto_out, frag, sp, dp, poff, plen = parts
     if n == 0:
         return _finish(parts)
     B = _Bytes(buf)
     base = data_off.astype(np.int64)
     cl = caplen.astype(np.int64)
-    lt = link_type.astype(np.int64)
+    cand = np.flatnonzero((link_type == 1) & (cl >= 42))  # 42 = Ethernet + IPv4 + UDP headers
+    ok, udp = _plain_udp4(B, base[cand] if cand.size < n else base)
+    fast = cand[ok]
+    ipv, src, dst, proto_out, frag, sp, dp, poff, plen = parts
+    if fast.size:
+        # the usual file has nothing else: slices, not index arrays (several times faster to assign)
+        sel: slice | I64 = slice(None) if fast.size == n else fast
+        if fast.size < cand.size:
+            udp = udp[ok]
+        b = base[sel]
+        ipv[sel] = 4
+        proto_out[sel] = 17
+        addr = B.raw64(b + 26).view(np.uint32).reshape(-1, 2)  # bytes 26-29 (source), 30-33 (destination)
+        src32, dst32 = src.view(np.uint32), dst.view(np.uint32)  # (n, 4) raw words
+        src32[sel, 2] = _V4_MAPPED_WORD
+        dst32[sel, 2] = _V4_MAPPED_WORD
+        src32[sel, 3] = addr[:, 0]
+        dst32[sel, 3] = addr[:, 1]
+        sp[sel] = udp >> np.uint64(48)
+        dp[sel] = (udp >> np.uint64(32)) & np.uint64(0xFFFF)
+        ulen = ((udp >> np.uint64(16)) & np.uint64(0xFFFF)).astype(np.int64)
+        poff[sel] = b + 42
+        plen[sel] = np.minimum(ulen - 8, cl[sel] - 42)
+    if fast.size == n:
+        return _finish(parts)
+    rest = np.setdiff1d(np.arange(n), fast, assume_unique=True) if fast.size else np.arange(n)
+    other = _decode_general(B, base[rest], cl[rest], link_type[rest].astype(np.int64))
+    for out, part in zip(parts, other, strict=True):
+        out[rest] = part
+    return _finish(parts)
+
+
+def _big64(w: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
+    """Raw 8-byte words as big-endian values."""
+    return w.byteswap() if _LITTLE else w
+
+
+def _plain_udp4(B: _Bytes, base: I64) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.uint64]]:
+    """Which Ethernet records (>= 42 bytes captured) are IPv4 without options, unfragmented, UDP, length >= 8.
+
+    Also returns bytes 34-41 of every record (ports, UDP length, checksum) as big-endian words.
+    """
+    head = _big64(B.raw64(base + 12))  # EtherType, version/IHL, TOS, total length, id
+    ok = (head >> np.uint64(40)) == np.uint64(0x080045)
+    ip = _big64(B.raw64(base + 20))  # flags/offset, TTL, protocol, checksum, source (2 bytes)
+    ok &= (ip >> np.uint64(32)) & np.uint64(0x3FFF00FF) == np.uint64(17)  # no MF, offset 0, UDP
+    udp = _big64(B.raw64(base + 34))
+    ok &= ((udp >> np.uint64(16)) & np.uint64(0xFFFF)) >= np.uint64(8)
+    return ok, udp
+
+
+def _decode_general(B: _Bytes, base: I64, cl: I64, lt: I64) -> tuple[np.ndarray, ...]:
+    """The decoding rules for every link type and IP header, on the records given."""
+    n = base.shape[0]
+    parts = _empty(n)
+    ipv, src, dst, proto_out, frag, sp, dp, poff, plen = parts
     l3 = np.full(n, -1, dtype=np.int64)
     fam = np.full(n, -1, dtype=np.int64)  # 0 = by version nibble
 
@@ -215,8 +297,8 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
     r = np.flatnonzero(((lt == 0) | (lt == 108)) & (cl >= 4))
     if r.size:
         b = base[r]
-        le = B.le32[b].astype(np.int64)
-        be = B.be32[b].astype(np.int64)
+        le = B.u32(b, big=False)
+        be = B.u32(b)
         af = np.where((lt[r] == 108) | ((le & 0xFFFF0000) != 0), be, le)
         f = np.where(af == 2, 4, np.where(np.isin(af, (10, 24, 28, 30)), 6, -1))
         fam[r] = f
@@ -242,11 +324,11 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
         good = (ihl >= 20) & (avail >= ihl)
         v4, o, ihl = v4[good], o[good], ihl[good]
         ipv[v4] = 4
-        src32, dst32 = src.view(">u4"), dst.view(">u4")  # (n, 4) words, network order
-        src32[v4, 2] = 0xFFFF  # ::ffff:a.b.c.d
-        dst32[v4, 2] = 0xFFFF
-        src32[v4, 3] = B.be32[o + 12]
-        dst32[v4, 3] = B.be32[o + 16]
+        src32, dst32 = src.view(np.uint32), dst.view(np.uint32)  # (n, 4) raw words
+        src32[v4, 2] = _V4_MAPPED_WORD  # ::ffff:a.b.c.d
+        dst32[v4, 2] = _V4_MAPPED_WORD
+        src32[v4, 3] = B.raw32(o + 12)
+        dst32[v4, 3] = B.raw32(o + 16)
         proto_out[v4] = B.u8(o + 9)
         ff = B.u16(o + 6)
         frag[v4] = ((ff & 0x2000) != 0) | ((ff & 0x1FFF) != 0)
@@ -259,11 +341,11 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
         v6 = v6[cl[v6] - l3[v6] >= 40]
         o = base[v6] + l3[v6]
         ipv[v6] = 6
-        src64, dst64 = src.view(">u8"), dst.view(">u8")  # (n, 2)
-        src64[v6, 0] = B.be64[o + 8]
-        src64[v6, 1] = B.be64[o + 16]
-        dst64[v6, 0] = B.be64[o + 24]
-        dst64[v6, 1] = B.be64[o + 32]
+        src64, dst64 = src.view(np.uint64), dst.view(np.uint64)  # (n, 2) raw words
+        src64[v6, 0] = B.raw64(o + 8)
+        src64[v6, 1] = B.raw64(o + 16)
+        dst64[v6, 0] = B.raw64(o + 24)
+        dst64[v6, 1] = B.raw64(o + 32)
         nh = B.u8(o + 6)
         p = l3[v6] + 40
         for _ in range(16):
@@ -304,7 +386,7 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
         dp[u] = B.u16(o + 2)
         poff[u] = o + 8
         plen[u] = np.minimum(ulen - 8, cl[u] - l4[u] - 8)
-    return _finish(parts)
+    return parts
 
 
 ENGINES = {"numba": decode_numba, "numpy": decode_numpy}
@@ -312,7 +394,7 @@ ENGINES = {"numba": decode_numba, "numpy": decode_numpy}
 
 def decode(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
            caplen: npt.NDArray[np.int64], link_type: npt.NDArray[np.int32],
-           engine: str = "numba", in_place: bool = False) -> tuple[Decoded, list[str]]:
+           engine: str = "numpy", in_place: bool = False) -> tuple[Decoded, list[str]]:
     """Decode every record and say what could not be decoded.
 
     With ``in_place`` (numba engine), ``data_off`` is consumed: it becomes the

@@ -26,8 +26,15 @@ import numpy as np
 import numpy.typing as npt
 
 from ...errors import CaptureFormatError
-from . import _kernels
-from .records import Records, adjust_snapshot, max_snaplen_for_linktype
+from . import walk
+from .records import (
+    PCAP_TOO_BIG,
+    PCAP_TRUNC_DATA,
+    PCAP_TRUNC_HEADER,
+    Records,
+    adjust_snapshot,
+    max_snaplen_for_linktype,
+)
 from .table import Damage
 
 # magic (as read little-endian) -> (big-endian file, nanosecond, record header size)
@@ -85,25 +92,19 @@ def parse(buf: npt.NDArray[np.uint8], name: str) -> Records:
     else:
         lengths_mode = 0
     maxsnap = max_snaplen_for_linktype(lt)
-    dummy_i = np.empty(0, dtype=np.int64)
-    args = (buf, 24, big, hdrsize, nano, snapshot, maxsnap, lengths_mode)
-    n = _kernels.walk_pcap(*args, False, dummy_i, dummy_i, dummy_i, dummy_i)[0]
-    ts = np.empty(n, dtype=np.int64)
-    off = np.empty(n, dtype=np.int64)
-    cl = np.empty(n, dtype=np.int64)
-    ol = np.empty(n, dtype=np.int64)
-    n2, status, where, value, n_over, first_over = _kernels.walk_pcap(*args, True, ts, off, cl, ol)
-    assert n2 == n
+    n, status, where, value, n_over, first_over, ts, off, cl, ol = walk.walk_pcap(
+        buf, 24, big, hdrsize, nano, snapshot, maxsnap, lengths_mode,
+        fallback=lambda pos: _compiled_walk(buf, pos, big, hdrsize, nano, snapshot, maxsnap, lengths_mode))
     damage: list[Damage] = []
     kept = f"{n} records before it kept"
-    if status == _kernels.PCAP_TRUNC_HEADER:
+    if status == PCAP_TRUNC_HEADER:
         damage.append(Damage(where, f"{name}: offset {where}: truncated record header "
                                     f"({value} of {hdrsize} bytes); {kept}", True))
-    elif status == _kernels.PCAP_TOO_BIG:
+    elif status == PCAP_TOO_BIG:
         damage.append(Damage(where, f"{name}: offset {where}: record caplen {value} is larger than "
                                     f"the maximum {maxsnap} (snapshot length {snapshot}); "
                                     f"reading stopped, {kept}", True))
-    elif status == _kernels.PCAP_TRUNC_DATA:
+    elif status == PCAP_TRUNC_DATA:
         damage.append(Damage(where, f"{name}: offset {where}: truncated record data (caplen {value}, "
                                     f"{len(buf) - where - hdrsize} bytes left); {kept}", True))
     if n_over:
@@ -119,3 +120,17 @@ def parse(buf: npt.NDArray[np.uint8], name: str) -> Records:
         interface=np.zeros(n, dtype=np.int32),
         damage=damage,
     )
+
+
+def _compiled_walk(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, nano: bool, snapshot: int,
+                   maxsnap: int, lengths_mode: int) -> walk.WalkResult:
+    """The compiled walk from ``start``: for files whose record sizes have no pattern to guess."""
+    from . import _kernels  # numba loads in ~0.5 s: only for the files that need it
+
+    args = (buf, start, big, hdrsize, nano, snapshot, maxsnap, lengths_mode)
+    dummy = np.empty(0, dtype=np.int64)
+    n = _kernels.walk_pcap(*args, False, dummy, dummy, dummy, dummy)[0]
+    ts, off, cl, ol = (np.empty(n, dtype=np.int64) for _ in range(4))
+    n2, status, where, value, n_over, first_over = _kernels.walk_pcap(*args, True, ts, off, cl, ol)
+    assert n2 == n
+    return n, status, where, value, n_over, first_over, ts, off, cl, ol

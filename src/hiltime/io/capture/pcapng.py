@@ -28,8 +28,18 @@ import numpy as np
 import numpy.typing as npt
 
 from ...errors import CaptureFormatError
-from . import _kernels
-from .records import Records, adjust_snapshot, max_snaplen_for_linktype
+from .records import (
+    NG_BAD_BOM,
+    NG_BAD_LENGTH,
+    NG_OK,
+    NG_TOO_BIG,
+    NG_TRAILER,
+    NG_TRUNC_BODY,
+    NG_TRUNC_HEADER,
+    Records,
+    adjust_snapshot,
+    max_snaplen_for_linktype,
+)
 from .table import Damage
 
 NAME = "pcapng"
@@ -41,12 +51,12 @@ BT_SPB = 3
 BT_EPB = 6
 
 _WALK_MESSAGES = {
-    _kernels.NG_TRUNC_HEADER: "truncated block header ({v} of 8 bytes)",
-    _kernels.NG_BAD_LENGTH: "block total length {v} is < 12 or not a multiple of 4",
-    _kernels.NG_TRUNC_BODY: "truncated block (total length {v} runs past the end of the file)",
-    _kernels.NG_TRAILER: "block trailer does not repeat the total length {v}",
-    _kernels.NG_BAD_BOM: "section header with an unknown byte-order magic",
-    _kernels.NG_TOO_BIG: "block total length {v} exceeds the 16 MiB maximum",
+    NG_TRUNC_HEADER: "truncated block header ({v} of 8 bytes)",
+    NG_BAD_LENGTH: "block total length {v} is < 12 or not a multiple of 4",
+    NG_TRUNC_BODY: "truncated block (total length {v} runs past the end of the file)",
+    NG_TRAILER: "block trailer does not repeat the total length {v}",
+    NG_BAD_BOM: "section header with an unknown byte-order magic",
+    NG_TOO_BIG: "block total length {v} exceeds the 16 MiB maximum",
 }
 
 
@@ -132,6 +142,8 @@ def parse(buf: npt.NDArray[np.uint8], name: str) -> Records:
         raise CaptureFormatError(f"{name}: offset 0: not a pcapng file")
     if len(head) < 28:
         raise CaptureFormatError(f"{name}: offset 0: truncated pcapng section header ({len(head)} bytes)")
+    from . import _kernels  # numba loads in ~0.5 s: not when only classic pcap files are read
+
     z = np.empty(0, dtype=np.int64)
     zb = np.empty(0, dtype=np.bool_)
     n = _kernels.walk_pcapng(buf, 0, False, False, z, z, z, zb)[0]
@@ -147,7 +159,7 @@ def parse(buf: npt.NDArray[np.uint8], name: str) -> Records:
     damage: list[Damage] = []
     stop = n  # blocks at index >= stop are not used (damage at `stop`)
     stop_off, stop_why = -1, ""  # the damage that ended reading, if any
-    if status != _kernels.NG_OK:
+    if status != NG_OK:
         stop_off, stop_why = int(where), _WALK_MESSAGES[status].format(v=value)
 
     # Section headers and interface descriptions (few): a Python loop.

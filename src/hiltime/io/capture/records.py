@@ -9,6 +9,21 @@ import numpy.typing as npt
 
 from .table import Damage
 
+# pcap walk status codes (the format modules turn them into Damage messages)
+PCAP_OK = 0
+PCAP_TRUNC_HEADER = 1  # EOF inside a record header
+PCAP_TOO_BIG = 2  # caplen above the maximum libpcap accepts for the link type
+PCAP_TRUNC_DATA = 3  # EOF inside the record data
+
+# pcapng walk status codes
+NG_OK = 0
+NG_TRUNC_HEADER = 1
+NG_BAD_LENGTH = 2  # total length < 12 or not a multiple of 4
+NG_TRUNC_BODY = 3
+NG_TRAILER = 4  # trailer length != header length
+NG_BAD_BOM = 5  # section header with an unknown byte-order magic
+NG_TOO_BIG = 6  # block larger than libpcap accepts
+
 
 @dataclass
 class Records:

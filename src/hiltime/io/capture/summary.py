@@ -5,14 +5,16 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from ...units import ns_to_s
 from .decode import link_type_name
-from .table import CaptureTable
+from .table import CaptureTable, UdpFlows
+
+if TYPE_CHECKING:  # pandas loads in ~0.3 s: capinfo --json does without it
+    import pandas as pd
 
 
 @dataclass
@@ -32,8 +34,8 @@ class CaptureInfo:
         ``last_ns - first_ns``.
     out_of_order : int
         Records whose timestamp is earlier than the previous record's.
-    udp_flows : pandas.DataFrame
-        :meth:`CaptureTable.udp_flows`.
+    flows : UdpFlows
+        :meth:`CaptureTable.flows` (``udp_flows``: the same as a DataFrame).
     fragments : int
         IP fragments (not reassembled).
     damage : list of dict
@@ -50,10 +52,15 @@ class CaptureInfo:
     last_ns: int | None
     duration_ns: int | None
     out_of_order: int
-    udp_flows: pd.DataFrame
+    flows: UdpFlows
     fragments: int
     damage: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def udp_flows(self) -> pd.DataFrame:
+        """The UDP flows table (:meth:`CaptureTable.udp_flows`)."""
+        return self.flows.to_pandas()
 
     def to_pandas(self) -> pd.DataFrame:
         """The UDP flows table."""
@@ -61,11 +68,7 @@ class CaptureInfo:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ints stay ints (ns), flows as a list of objects."""
-        flows = [
-            {k: (None if isinstance(v, float) and np.isnan(v) else (v.item() if hasattr(v, "item") else v))
-             for k, v in row.items()}
-            for row in self.udp_flows.to_dict(orient="records")
-        ]
+        flows = self.flows.to_records()
         return {
             "path": self.path,
             "format": self.format,
@@ -105,11 +108,10 @@ class CaptureInfo:
             lines.append(f"Out of order:        {self.out_of_order} records")
         if self.fragments:
             lines.append(f"IP fragments:        {self.fragments}")
-        lines.append(f"UDP flows:           {len(self.udp_flows)}")
-        for row in self.udp_flows.itertuples(index=False):
-            r = float(row.rate_pps)  # type: ignore[arg-type]
-            rate = "-" if np.isnan(r) else f"{r:.3f} pkt/s"
-            lines.append(f"  {row.src}:{row.sport} -> {row.dst}:{row.dport}  {row.packets} packets  {rate}")
+        lines.append(f"UDP flows:           {len(self.flows)}")
+        for row in self.flows.to_records():
+            rate = "-" if row["rate_pps"] is None else f"{row['rate_pps']:.3f} pkt/s"
+            lines.append(f"  {row['src']}:{row['sport']} -> {row['dst']}:{row['dport']}  {row['packets']} packets  {rate}")
         lines.append(f"Damage:              {len(self.damage) or 'none'}")
         for d in self.damage:
             lines.append(f"  {d['message']}")
@@ -119,6 +121,8 @@ class CaptureInfo:
 
 
 def _fmt_ts(ns: int) -> str:
+    import pandas as pd  # text output only (nanosecond ISO time)
+
     stamp = pd.Timestamp(ns, unit="ns", tz="UTC") if -(2**63) < ns < 2**63 else None
     return f"{ns} ns ({stamp.isoformat() if stamp is not None else '?'})"
 
@@ -147,7 +151,7 @@ def summarize(cap: CaptureTable) -> CaptureInfo:
         last_ns=last,
         duration_ns=(last - first) if first is not None and last is not None else None,
         out_of_order=int(np.count_nonzero(np.diff(cap.ts_ns) < 0)),
-        udp_flows=cap.udp_flows(),
+        flows=cap.flows(),
         fragments=int(np.count_nonzero(cap.fragment)),
         damage=[{"offset": d.offset, "message": d.message, "stopped": d.stopped} for d in cap.damage],
         notes=list(cap.notes),

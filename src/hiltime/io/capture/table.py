@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import ipaddress
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from ...units import NS_PER_S
+
+if TYPE_CHECKING:  # pandas loads in ~0.3 s: only for .to_pandas(), not for capinfo --json
+    import pandas as pd
 
 I64 = npt.NDArray[np.int64]
 
@@ -82,6 +84,8 @@ def bytes16_to_ip(raw: bytes | np.bytes_) -> str:
 
 def _addr_strings(values: npt.NDArray[np.bytes_]) -> pd.Categorical[str]:
     """Addresses as a categorical of strings (formats each distinct value once)."""
+    import pandas as pd
+
     uniq, inverse = np.unique(values, return_inverse=True)
     # distinct S16 values format to distinct strings (b'' and all-zero are one value)
     names = [bytes16_to_ip(u) for u in uniq]
@@ -206,6 +210,8 @@ class CaptureTable:
 
     def to_pandas(self) -> pd.DataFrame:
         """One row per record; addresses as text (categorical)."""
+        import pandas as pd
+
         return pd.DataFrame(
             {
                 "ts_ns": self.ts_ns,
@@ -230,16 +236,27 @@ class CaptureTable:
 
         ``rate_pps`` is ``(packets - 1) / (last - first)`` in packets per second
         (NaN for a single packet), i.e. the mean rate of a periodic flow.
+        The table of :meth:`flows`.
         """
-        cols = ["src", "sport", "dst", "dport", "packets", "first_ns", "last_ns", "rate_pps"]
+        return self.flows().to_pandas()
+
+    def flows(self) -> UdpFlows:
+        """The UDP flows as a :class:`UdpFlows` (numpy columns; :meth:`UdpFlows.to_pandas`).
+
+        Examples
+        --------
+        >>> read_capture("plant.pcap").flows().packets  # doctest: +SKIP
+        array([250000, 250000])
+        """
         sel = np.flatnonzero(self.sport >= 0)
         if sel.size == 0:
-            return pd.DataFrame({c: pd.Series(dtype=object if c in ("src", "dst") else "int64")
-                                 for c in cols}).astype({"rate_pps": "float64"})
+            z = np.empty(0, np.int64)
+            return UdpFlows([], z, [], z, z, z, z, np.empty(0, np.float64))
+        ts = self.ts_ns[sel]
         inverse, first_of = _group_flows(self.src_ip[sel], self.sport[sel], self.dst_ip[sel], self.dport[sel])
         counts = np.bincount(inverse, minlength=first_of.size)
         uniq_rows = sel[first_of]
-        ts = self.ts_ns[sel]
+        del sel
         first = np.full(first_of.size, np.iinfo(np.int64).max, dtype=np.int64)
         last = np.full(first_of.size, np.iinfo(np.int64).min, dtype=np.int64)
         np.minimum.at(first, inverse, ts)
@@ -247,19 +264,63 @@ class CaptureTable:
         span = (last - first).astype(np.float64)
         with np.errstate(divide="ignore", invalid="ignore"):
             rate = np.where(span > 0, (counts - 1) * float(NS_PER_S) / span, np.nan)
-        df = pd.DataFrame(
-            {
-                "src": [bytes16_to_ip(u) for u in self.src_ip[uniq_rows]],
-                "sport": self.sport[uniq_rows].astype(np.int64),
-                "dst": [bytes16_to_ip(u) for u in self.dst_ip[uniq_rows]],
-                "dport": self.dport[uniq_rows].astype(np.int64),
-                "packets": counts.astype(np.int64),
-                "first_ns": first,
-                "last_ns": last,
-                "rate_pps": rate,
-            }
+        order = np.lexsort((first, -counts))  # most packets first, then earliest; stable
+        rows = uniq_rows[order]
+        return UdpFlows(
+            src=[bytes16_to_ip(u) for u in self.src_ip[rows]],
+            sport=self.sport[rows].astype(np.int64),
+            dst=[bytes16_to_ip(u) for u in self.dst_ip[rows]],
+            dport=self.dport[rows].astype(np.int64),
+            packets=counts[order].astype(np.int64),
+            first_ns=first[order],
+            last_ns=last[order],
+            rate_pps=rate[order],
         )
-        return df.sort_values(["packets", "first_ns"], ascending=[False, True], ignore_index=True)
+
+
+@dataclass(eq=False)
+class UdpFlows:
+    """The UDP flows of a capture, most packets first (ties: the earliest first).
+
+    Attributes
+    ----------
+    src, dst : list of str
+        Addresses as text.
+    sport, dport, packets, first_ns, last_ns : int64[k]
+        Ports, packet count, first and last timestamp (ns since the epoch).
+    rate_pps : float64[k]
+        ``(packets - 1) / (last - first)`` in packets per second; NaN for one packet.
+    """
+
+    src: list[str]
+    sport: npt.NDArray[np.int64]
+    dst: list[str]
+    dport: npt.NDArray[np.int64]
+    packets: npt.NDArray[np.int64]
+    first_ns: npt.NDArray[np.int64]
+    last_ns: npt.NDArray[np.int64]
+    rate_pps: npt.NDArray[np.float64]
+
+    COLUMNS = ("src", "sport", "dst", "dport", "packets", "first_ns", "last_ns", "rate_pps")
+
+    def __len__(self) -> int:
+        return len(self.src)
+
+    def to_pandas(self) -> pd.DataFrame:
+        """One row per flow (the columns of :data:`COLUMNS`)."""
+        import pandas as pd
+
+        if not len(self):
+            return pd.DataFrame({c: pd.Series(dtype=object if c in ("src", "dst") else "int64")
+                                 for c in self.COLUMNS}).astype({"rate_pps": "float64"})
+        return pd.DataFrame({c: getattr(self, c) for c in self.COLUMNS})
+
+    def to_records(self) -> list[dict[str, Any]]:
+        """JSON-ready rows: ints stay ints, a NaN rate is None."""
+        cols = [getattr(self, c) if isinstance(getattr(self, c), list) else getattr(self, c).tolist()
+                for c in self.COLUMNS]
+        return [{c: (None if isinstance(v, float) and v != v else v) for c, v in zip(self.COLUMNS, row, strict=True)}
+                for row in zip(*cols, strict=True)]
 
 
 def _group_flows(src: npt.NDArray[np.bytes_], sport: npt.NDArray[np.integer[Any]],
@@ -267,7 +328,7 @@ def _group_flows(src: npt.NDArray[np.bytes_], sport: npt.NDArray[np.integer[Any]
     """Group rows by (src, sport, dst, dport) in O(n): hash, factorize, verify.
 
     The four keys are mixed into one 64-bit hash per row (each 16-byte address
-    as two words), which pandas factorizes with its hash table in one pass.
+    as two words), which :func:`_factorize` numbers.
     Every row is then compared with its group's first row, so a hash collision
     cannot merge two flows: if one is ever found, the rows are grouped exactly
     by the (sorting) structured-array path instead.  Returns each row's group
@@ -283,12 +344,7 @@ def _group_flows(src: npt.NDArray[np.bytes_], sport: npt.NDArray[np.integer[Any]
             h ^= word
             h *= np.uint64(0xBF58476D1CE4E5B9)
             h ^= h >> np.uint64(31)
-    codes, _ = pd.factorize(h, sort=False)
-    codes = codes.astype(np.int64)
-    # factorize numbers groups in order of first appearance: a row opens a group
-    # exactly where its code exceeds every code before it
-    prev_max = np.maximum.accumulate(np.concatenate(([-1], codes[:-1])))
-    first_of = np.flatnonzero(codes > prev_max).astype(np.int64)
+    codes, first_of = _factorize(h)
     head = first_of[codes]
     same = (a == a[head]).all(axis=1) & (b == b[head]).all(axis=1) & (ports == ports[head])
     if bool(same.all()):
@@ -307,3 +363,35 @@ def _group_flows_exact(src: npt.NDArray[np.bytes_], sport: npt.NDArray[np.intege
     rank = np.empty_like(order)
     rank[order] = np.arange(order.size)
     return rank[inverse.ravel()].astype(np.int64), first_sorted[order].astype(np.int64)
+
+
+#: :func:`_factorize` peels off this many groups one by one before sorting what is left
+_PEEL = 16
+
+
+def _factorize(h: npt.NDArray[np.uint64]) -> tuple[I64, I64]:
+    """Number the distinct values of ``h`` in order of first appearance; also each group's first row.
+
+    A capture has a few flows with most of its packets: those are taken one at a time
+    (the group of the first row not yet numbered; one comparison per remaining row),
+    and only what is left after :data:`_PEEL` groups is sorted (``np.unique``).
+    """
+    n = h.shape[0]
+    codes = np.empty(n, dtype=np.int64)
+    firsts: list[int] = []
+    rest = np.arange(n, dtype=np.int64)
+    hr = h
+    while rest.size and len(firsts) < _PEEL:
+        firsts.append(int(rest[0]))
+        same = hr == hr[0]
+        codes[rest[same]] = len(firsts) - 1
+        keep = ~same
+        rest, hr = rest[keep], hr[keep]
+    if rest.size:
+        _, first_sorted, inverse = np.unique(hr, return_index=True, return_inverse=True)
+        order = np.argsort(first_sorted, kind="stable")  # renumber by first appearance
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        codes[rest] = rank[inverse.ravel()] + len(firsts)
+        firsts += rest[first_sorted[order]].tolist()
+    return codes, np.array(firsts, dtype=np.int64)

@@ -1,0 +1,193 @@
+"""The pcap record walk in numpy: guess where the records are, verify every guess.
+
+Walking a pcap file is sequential (each record's caplen says where the next one
+starts), which is why :func:`hiltime.io.capture._kernels.walk_pcap` is a compiled
+loop.  Loading numba costs more than walking a million records, though, so this
+walk does without it for the files that are the rule: record sizes that repeat
+(a HIL rig's datagrams have a few fixed sizes, in a steady order).
+
+Each step guesses the next ``k`` record offsets from the period of the sizes seen
+so far, reads every guessed header in one gather and keeps the guesses up to the
+first one that the previous record's caplen does not confirm.  A kept offset is
+therefore exactly where the sequential walk puts it: a wrong guess costs time,
+never a wrong record.  A record that is damage (caplen over the maximum, data or
+header past the end) ends the walk as the compiled loop ends it.  When guessing
+does not pay (sizes without a pattern), the rest of the file goes to the compiled
+loop (:data:`FALLBACK`).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from .records import PCAP_OK, PCAP_TOO_BIG, PCAP_TRUNC_DATA, PCAP_TRUNC_HEADER
+
+I64 = npt.NDArray[np.int64]
+
+#: (n, status, status_offset, status_value, n_over_snap, first_over_snap_off, ts_ns, data_off, caplen, origlen)
+WalkResult = tuple[int, int, int, int, int, int, I64, I64, I64, I64]
+
+_K_MIN = 64
+_K_MAX = 1 << 17
+_PERIOD_MAX = 32  # longest repeating pattern of record sizes looked for
+_PERIOD_WINDOW = 512  # over this many of the latest records
+_RESYNC = 4  # records read one by one where the pattern broke
+#: after this many guessing steps, keep guessing only while a step keeps this many records on average
+_GIVE_UP_STEPS = 64
+_GIVE_UP_MEAN = 256
+
+
+class _U32:
+    """The unsigned 32-bit integer at any byte offset of ``buf``, in the file's byte order.
+
+    A strided view (no copy) in the machine's byte order: numpy gathers a byte-swapped
+    dtype several times slower, so a big-endian file's words are swapped after the gather.
+    """
+
+    def __init__(self, buf: npt.NDArray[np.uint8], big: bool) -> None:
+        m = max(buf.shape[0] - 3, 0)
+        src = buf if m else np.zeros(4, np.uint8)
+        self.words = np.ndarray(shape=(m,), dtype=np.uint32, buffer=src, strides=(1,))
+        self.swap = big == (sys.byteorder == "little")
+
+    def __getitem__(self, idx: I64) -> I64:
+        v = self.words[idx]
+        return (v.byteswap() if self.swap else v).astype(np.int64)
+
+
+def _period(strides: I64) -> int:
+    """The shortest p <= 32 with which the latest record sizes repeat (best match if none repeats)."""
+    h = strides[-_PERIOD_WINDOW:]
+    best, best_hits = 1, -1
+    for p in range(1, min(_PERIOD_MAX, h.size - 1) + 1):
+        hits = int(np.count_nonzero(h[p:] == h[:-p]))
+        if hits == h.size - p:
+            return p
+        if hits > best_hits:
+            best, best_hits = p, hits
+    return best
+
+
+def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, nano: bool, snapshot: int,
+              maxsnap: int, lengths_mode: int,
+              fallback: Callable[[int], WalkResult] | None = None) -> WalkResult:
+    """Walk the pcap records of ``buf`` from ``start``: the result of the compiled walk, in numpy.
+
+    ``fallback(pos)`` walks from offset ``pos`` to the end (the compiled loop), used
+    when the record sizes have no pattern to guess from; without one, guessing goes on.
+
+    Examples
+    --------
+    >>> from hiltime.synth.pcapwrite import pcap_bytes  # doctest: +SKIP
+    >>> n, status, *_ = walk_pcap(buf, 24, False, 16, False, 262144, 262144, 0)  # doctest: +SKIP
+    """
+    end = int(buf.shape[0])
+    u32 = _U32(buf, big)
+    pos = int(start)
+    kept: list[I64] = []  # record offsets, verified
+    recent = np.empty(0, np.int64)  # latest record strides (header + caplen)
+    k = _K_MIN
+    steps = n_kept = 0
+    status, where, value = PCAP_OK, end, 0
+    rest: WalkResult | None = None
+    while True:
+        if pos == end:
+            break
+        if end - pos < hdrsize:
+            status, where, value = PCAP_TRUNC_HEADER, pos, end - pos
+            break
+        if recent.size == 0:
+            pattern = np.array([hdrsize + _caplen(u32, pos, lengths_mode)], np.int64)
+        else:
+            pattern = recent[-_period(recent):]
+        guess = np.tile(pattern, k // pattern.size + 1)[:k]
+        offs = np.empty(k, np.int64)
+        offs[0] = pos
+        np.cumsum(guess[:-1], out=offs[1:])
+        offs[1:] += pos
+        offs = offs[: int(np.searchsorted(offs, end - hdrsize, side="right"))]  # whole headers only
+        cl = _lengths(u32, offs, lengths_mode)[0]
+        nxt = offs + hdrsize + cl
+        # record i is where the walk puts it if every record before it was confirmed
+        wrong = np.flatnonzero(nxt[:-1] != offs[1:])
+        m = int(wrong[0]) + 1 if wrong.size else offs.size
+        bad = np.flatnonzero((cl[:m] > maxsnap) | (nxt[:m] > end))
+        if bad.size:
+            m = int(bad[0])
+        if m:
+            kept.append(offs[:m])
+            n_kept += m
+            recent = np.concatenate((recent[-_PERIOD_WINDOW:], nxt[:m] - offs[:m]))
+            pos = int(nxt[m - 1])
+        if bad.size:  # the record at pos is damage: the walk stops there
+            c = int(cl[m])
+            status, where, value = (PCAP_TOO_BIG if c > maxsnap else PCAP_TRUNC_DATA), pos, c
+            break
+        steps += 1
+        if m == offs.size:
+            k = min(2 * k, _K_MAX)
+            continue
+        # the pattern broke (a reordered or odd-sized record): step over the next few records
+        # one by one, then guess again from the pattern around them
+        k = max(_K_MIN, min(k, 4 * m))
+        one: list[int] = []
+        for _ in range(_RESYNC):
+            if end - pos < hdrsize:
+                break
+            c = _caplen(u32, pos, lengths_mode)
+            if c > maxsnap or end - pos - hdrsize < c:
+                break  # damage: the next step finds it and stops
+            one.append(pos)
+            pos += hdrsize + c
+        if one:
+            o = np.array(one, np.int64)
+            kept.append(o)
+            n_kept += o.size
+            recent = np.concatenate((recent, np.diff(o), [pos - one[-1]]))
+        if fallback is not None and steps >= _GIVE_UP_STEPS and n_kept < _GIVE_UP_MEAN * steps:
+            rest = fallback(pos)
+            break
+    off = np.concatenate(kept) if kept else np.empty(0, np.int64)
+    del kept
+    cl, ol = _lengths(u32, off, lengths_mode)
+    scale = 1 if nano else 1000
+    sec = u32[off]
+    frac = u32[off + 4]
+    frac[frac >= 2**31] -= 2**32  # the fraction is signed, as libpcap reads it
+    ts = sec * 1_000_000_000 + frac * scale
+    del sec, frac
+    off += hdrsize
+    over = cl > snapshot
+    n_over = int(np.count_nonzero(over))
+    first_over = int(off[int(np.argmax(over))]) - hdrsize if n_over else -1
+    if n_over:
+        cl[over] = snapshot  # libpcap reads `snapshot` bytes and reports that caplen
+    n = int(off.size)
+    if rest is not None:
+        n2, status, where, value, over2, first2, ts2, off2, cl2, ol2 = rest
+        n += n2
+        if first_over < 0:
+            first_over = first2
+        n_over += over2
+        ts, off, cl, ol = (np.concatenate(p) for p in ((ts, ts2), (off, off2), (cl, cl2), (ol, ol2)))
+    return n, status, where, value, n_over, first_over, ts, off, cl, ol
+
+
+def _caplen(u32: _U32, pos: int, lengths_mode: int) -> int:
+    return int(_lengths(u32, np.array([pos], np.int64), lengths_mode)[0][0])
+
+
+def _lengths(u32: _U32, offs: I64, lengths_mode: int) -> tuple[I64, I64]:
+    """(caplen, origlen) of the record headers at ``offs``, swapped as the file's version says."""
+    cl = u32[offs + 8]
+    ol = u32[offs + 12]
+    if lengths_mode == 1:
+        return ol, cl
+    if lengths_mode == 2:
+        swap = cl > ol
+        return np.where(swap, ol, cl), np.where(swap, cl, ol)
+    return cl, ol
