@@ -28,6 +28,7 @@ from .rig import RigProfile, load_rig
 from .schema import FATES, SUMMARY_STATS
 from .timeline.layout import layout_of
 from .timeline.outliers import round_range, set_aside_outliers
+from .timeline.protocol import replies_without_lockstep, select_protocol
 from .timeline.rounds import (
     Timeline,
     align_epoch,
@@ -306,7 +307,6 @@ def _analyze(
     scope_pulses: dict[str, Any] | None = None,
 ) -> Analysis:
     profile = rig if isinstance(rig, RigProfile) else load_rig(rig)
-    profile.require_raw("the analyzer")
     sources: dict[str, str] = {"rig": profile.source}
     notes: list[str] = []
 
@@ -332,12 +332,15 @@ def _analyze(
             notes += [f"{name}: {n}" for n in getattr(cap, "notes", [])]
             notes += [f"{name}: damage at byte {d.offset}: {d.message}" for d in getattr(cap, "damage", [])]
             out_, in_ = ("plant out", "plant in") if role == "plant" else ("controller in", "controller out")
-            checks.payload_fits(cap, "plant->controller", p, c, profile.plant_to_controller, str(cap.path))
-            checks.payload_fits(cap, "controller->plant", c, p, profile.controller_to_plant, str(cap.path))
-            checks.counter_layout(cap, "plant->controller", p, c, profile.plant_to_controller, str(cap.path))
-            checks.counter_layout(cap, "controller->plant", c, p, profile.controller_to_plant, str(cap.path))
-            fwd = select_direction(cap, out_, p, c, profile.plant_to_controller, dedupe_window_ns=win, replies=False)
-            rev = select_direction(cap, in_, c, p, profile.controller_to_plant, dedupe_window_ns=win, replies=True)
+            if profile.messages is not None:
+                fwd, rev = select_protocol(cap, role, profile, dedupe_window_ns=win)
+            else:
+                checks.payload_fits(cap, "plant->controller", p, c, profile.plant_to_controller, str(cap.path))
+                checks.payload_fits(cap, "controller->plant", c, p, profile.controller_to_plant, str(cap.path))
+                checks.counter_layout(cap, "plant->controller", p, c, profile.plant_to_controller, str(cap.path))
+                checks.counter_layout(cap, "controller->plant", c, p, profile.controller_to_plant, str(cap.path))
+                fwd = select_direction(cap, out_, p, c, profile.plant_to_controller, dedupe_window_ns=win, replies=False)
+                rev = select_direction(cap, in_, c, p, profile.controller_to_plant, dedupe_window_ns=win, replies=True)
             # a stray round or timestamp must not size the arrays or the clock windows;
             # every direction keeps the part of the run the first plant direction kept
             fwd = set_aside_outliers(fwd, ts, str(cap.path), prefer=kept_rounds)
@@ -359,13 +362,18 @@ def _analyze(
     pd_, bo = (cs.fwd, cs.rev) if cs is not None else (empty, empty)
     for d in (po, bd, pd_, bo):
         notes += d.notes
-    fwd_bits = wrap_bits(profile.plant_to_controller["round"])
-    rev_bits = wrap_bits(profile.controller_to_plant["round"])
+    if profile.messages is not None:
+        fwd_bits = rev_bits = None  # a time key does not wrap; the header seq is unwrapped at selection
+        if bo.lockstep is False or bd.lockstep is False:
+            replies_without_lockstep(pd_, bo, bd, c.receive_buffer, notes)
+    else:
+        fwd_bits = wrap_bits(profile.plant_to_controller["round"])
+        rev_bits = wrap_bits(profile.controller_to_plant["round"])
     ref = po if not po.empty else pd_
     for d, bits in ((pd_, fwd_bits), (bd, rev_bits), (bo, rev_bits)):
         if d is not ref:
             align_epoch(d, ref, bits)
-    rdesc = _field_desc(profile.plant_to_controller["round"])
+    rdesc = _field_desc(profile)
     if ps is not None:
         check_counters(po, ps.path, rdesc)
     if cs is not None:
@@ -432,7 +440,11 @@ def _single_note(side: str) -> str:
             "plant clock is claimed (they need the plant's capture too)")
 
 
-def _field_desc(spec: Any) -> str:
+def _field_desc(profile: RigProfile) -> str:
+    if profile.messages is not None:
+        msg = profile.messages.plant_to_controller
+        return f"{msg.message or 'the sample'}'s {msg.round.field} in {msg.round.unit} over the sample time"
+    spec = profile.plant_to_controller["round"]
     return f"'round' at offset {spec.offset} as {spec.type} {spec.endian}-endian"
 
 

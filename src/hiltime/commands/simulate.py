@@ -124,6 +124,9 @@ def register(subparsers: Any) -> None:
     g.add_argument("--start", metavar="TIME", default=DEFAULT_START, help=f"epoch time of the plant's first tick: ISO 8601 (UTC unless an offset is given; up to 9 decimals) or epoch seconds (default: {DEFAULT_START})")
     g.add_argument("--no-background", action="store_true", help="no unrelated traffic (ARP, NTP, DNS, mDNS, SSDP) in the captures")
     g.add_argument("--no-scope", action="store_true", help="do not write scope.csv")
+    g.add_argument("--no-lockstep", action="store_true",
+                   help="MAVLink profiles: replies carry the board's own clock in time_usec and no lockstep flag "
+                        "(HITL), not the triggering HIL_SENSOR's time_usec (PX4 SITL's lockstep, the default)")
     g.add_argument("--force", action="store_true", help="overwrite existing output files")
     g.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=run)
@@ -359,7 +362,8 @@ def run(args: argparse.Namespace) -> int:
     from ..synth import SynthOptions, simulate_to_dir
 
     rig = load_rig(args.rig)
-    rig.require_raw("hiltime simulate")
+    if rig.protocol == "villas":
+        rig.require_raw("hiltime simulate (MAVLink or raw; VILLAS pairs are not simulated)")
     if not 1 <= args.rounds <= MAX_ROUNDS:
         raise ParameterError(f"--rounds: must be within 1..{MAX_ROUNDS:,}, got {args.rounds}")
     if not 0 <= args.seed <= SEED_MAX:
@@ -377,6 +381,7 @@ def run(args: argparse.Namespace) -> int:
         scope=not args.no_scope,
         precision=args.precision,
         fmt=args.format,
+        lockstep=not args.no_lockstep,
     )
     out = simulate_to_dir(rig, cfg, args.rounds, args.seed, args.out, options, force=args.force, command=_command_line(args))
     if not args.quiet:

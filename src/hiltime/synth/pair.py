@@ -28,6 +28,7 @@ from ..errors import ParameterError
 from ..rig import RigProfile
 from .background import BgFlow, background_flows
 from .frames import FrameBatch, MergedFrames, merge_batches, set_ipv4_ids, udp_batch
+from .mavlink import hil_actuator_payloads, hil_sensor_payloads
 from .payload import build_payloads
 from .scope import pulse_transitions
 
@@ -60,6 +61,9 @@ class SynthOptions:
     scope_pretrigger_ns : int or None
         Scope zero this long before the first step starts; None = drawn from
         the seed, 0.2-2 ms.
+    lockstep : bool
+        MAVLink profiles: replies carry the simulator's time (PX4 SITL's lockstep);
+        False: the board's own clock (HITL), see :mod:`hiltime.synth.mavlink`.
     """
 
     start_ns: int = 1_748_858_400_000_000_000  # 2025-06-02T10:00:00Z
@@ -68,6 +72,7 @@ class SynthOptions:
     precision: str = "ns"
     fmt: str = "pcap"
     scope_pretrigger_ns: int | None = None
+    lockstep: bool = True
 
 
 @dataclass
@@ -185,7 +190,10 @@ def build_capture_pair(rig: RigProfile, result: Any, seed: int, options: SynthOp
             used = _col(ticks, "round_used").astype(np.int64)
             cons = np.where((cons >= 0) & (cons < used.size), used[np.clip(cons, 0, max(used.size - 1, 0))], -1)
         counters_p["consumed"] = cons
-    pay_p = build_payloads(rig.plant_to_controller, counters_p, t_po, 0, rng)
+    if rig.messages is not None:
+        pay_p = hil_sensor_payloads(k, rig.sample_time_ns, rig.messages.plant_to_controller, rng)
+    else:
+        pay_p = build_payloads(rig.plant_to_controller, counters_p, t_po, 0, rng)
 
     # replies R_j: sent at tick + exec (true), t_BO in the controller clock, arrive at arrival_true
     seq = _col(ticks, "seq").astype(np.int64)
@@ -193,7 +201,11 @@ def build_capture_pair(rig: RigProfile, result: Any, seed: int, options: SynthOp
     rev_lost = _col(ticks, "rev_lost").astype(bool)
     arrival = _col(ticks, "arrival_true").astype(np.int64)
     send_true = _col(ticks, "t_BO_true").astype(np.int64)
-    pay_r = build_payloads(rig.controller_to_plant, {"round": _col(ticks, "round_used").astype(np.int64), "seq": seq}, send_true, 1, rng)
+    used = _col(ticks, "round_used").astype(np.int64)
+    if rig.messages is not None:
+        pay_r = hil_actuator_payloads(used, seq, t_bo, opt.lockstep, rig.sample_time_ns, rig.messages.controller_to_plant, rng)
+    else:
+        pay_r = build_payloads(rig.controller_to_plant, {"round": used, "seq": seq}, send_true, 1, rng)
 
     # background in true time, spanning the rig traffic with a little margin
     bg: list[BgFlow] = []

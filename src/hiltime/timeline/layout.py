@@ -87,6 +87,8 @@ class Layout:
 
 def layout_of(profile: RigProfile) -> Layout:
     """The :class:`Layout` of a rig profile."""
+    if profile.messages is not None:
+        return Layout(has_seq=profile.messages.controller_to_plant.seq is not None, consumed=None)
     has_seq = profile.controller_to_plant.get("seq") is not None
     consumed = None if profile.plant_to_controller.get("consumed") is None else ("seq" if has_seq else "round")
     return Layout(has_seq=has_seq, consumed=consumed)

@@ -196,6 +196,7 @@ def set_aside_outliers(d: Direction, sample_time_ns: int, source: str,
         round=d.round[keep],
         seq=d.seq[keep] if d.seq is not None else None,
         consumed=d.consumed[keep] if d.consumed is not None else None,
+        stamp_ns=d.stamp_ns[keep] if d.stamp_ns is not None else None,
         notes=[*d.notes],
     )
 

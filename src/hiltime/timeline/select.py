@@ -38,6 +38,10 @@ class Direction:
     duplicates: int = 0
     short_payloads: int = 0
     notes: list[str] = field(default_factory=list)
+    #: protocol rigs: the key field per packet in ns (the simulator's or the board's time), None for raw
+    stamp_ns: I64 | None = None
+    #: MAVLink replies: they carry the lockstep flag (HIL_ACTUATOR_CONTROLS.flags bit 0); None: not told
+    lockstep: bool | None = None
 
     def __len__(self) -> int:
         return int(self.ts_ns.size)
@@ -124,22 +128,11 @@ def unwrap_near(values: I64, bits: int | None, expected: I64) -> I64:
     return values + k * mod
 
 
-def select_direction(
-    cap: Any,
-    name: str,
-    src: Host,
-    dst: Host,
-    layout: PayloadLayout,
-    *,
-    dedupe_window_ns: int,
-    replies: bool,
-) -> Direction:
-    """Select the datagrams ``src -> dst`` of the rig in ``cap`` and decode their counters.
+def rig_records(cap: Any, name: str, src: Host, dst: Host) -> tuple[I64, I64, list[str]]:
+    """The records of the rig's datagrams ``src -> dst`` in ``cap``, in time order: (index, ts_ns, notes).
 
-    Packets are matched on the UDP ports; the addresses are required to match
-    too when the rig's addresses occur in the capture at all (a capture taken
-    behind NAT, or of a rig whose profile gives other addresses, still works
-    on the ports alone, with a note).
+    Matched on the UDP ports; the addresses must match too when the rig's addresses occur
+    in the capture at all (else a note says the ports alone were used).
     """
     notes: list[str] = []
     sport = np.asarray(cap.sport)
@@ -163,6 +156,28 @@ def select_direction(
     # capture order is file order; sort by time (stable) in case of multi-interface pcapng
     order = np.argsort(ts, kind="stable")
     index, ts = index[order], ts[order]
+
+    return index, ts, notes
+
+
+def select_direction(
+    cap: Any,
+    name: str,
+    src: Host,
+    dst: Host,
+    layout: PayloadLayout,
+    *,
+    dedupe_window_ns: int,
+    replies: bool,
+) -> Direction:
+    """Select the datagrams ``src -> dst`` of the rig in ``cap`` and decode their counters.
+
+    Packets are matched on the UDP ports; the addresses are required to match
+    too when the rig's addresses occur in the capture at all (a capture taken
+    behind NAT, or of a rig whose profile gives other addresses, still works
+    on the ports alone, with a note).
+    """
+    index, ts, notes = rig_records(cap, name, src, dst)
 
     rspec = layout["round"]
     raw, ok = _raw_field(cap, index, rspec)

@@ -1,0 +1,214 @@
+"""Pick one direction of a protocol rig's traffic (MAVLink, VILLAS) and key its messages to rounds.
+
+A protocol profile names the message and the field that keys the round (see
+:class:`hiltime.rig.MessageSpec`).  Each message of that kind from the named
+system/component is one packet of the direction, at its datagram's capture time
+(several frames in one datagram share it); other messages, other senders and
+frames whose CRC fails are left out and counted in the notes.  MAVLink frames are
+decoded by :mod:`hiltime.io.mavlink`, VILLAS samples by :mod:`hiltime.io.villas`.
+
+Keys: a time field (``time_usec`` in us) keys round ``rint(value / sample time)``,
+exactly in integers; a counter (VILLAS ``sequence``) is the round.  A reply whose
+time is 0 has no round yet (PX4 sends none before its first HIL_SENSOR; a board
+that replies anyway has no simulator time to give).  The MAVLink header ``seq``
+(8 bits) is unwrapped in capture order when the profile makes it the seq.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from ..errors import AnalysisError
+from ..io.mavlink import FrameTable, decode_capture, fields
+from ..rig import ROUND_UNITS, Host, MessageSpec, RigProfile
+from .select import NONE, Direction, _unwrap, payload_digest, rig_records
+
+I64 = npt.NDArray[np.int64]
+#: HIL_ACTUATOR_CONTROLS.flags bit 0: the flight stack runs in lockstep with the simulator.
+LOCKSTEP_FLAG = 1
+#: Bytes of each datagram compared to tell a datagram seen twice from a new one.
+DIGEST_BYTES = 512
+
+
+def key_to_round(values: I64, spec: MessageSpec, sample_time_ns: int) -> I64:
+    """Round per key value: nearest whole sample time for a time field, the value for a counter.
+
+    Examples
+    --------
+    >>> from hiltime.rig import RoundField
+    >>> spec = MessageSpec("HIL_SENSOR", RoundField("time_usec", "us"))
+    >>> key_to_round(np.array([4000, 8001, 11999]), spec, 4_000_000).tolist()
+    [1, 2, 3]
+    """
+    scale = ROUND_UNITS[spec.round.unit]
+    v = np.asarray(values, dtype=np.int64)
+    if scale is None:
+        return v
+    ns = v * np.int64(scale)
+    return (ns + np.int64(sample_time_ns // 2)) // np.int64(sample_time_ns)
+
+
+def key_to_ns(values: I64, spec: MessageSpec) -> I64 | None:
+    """A time key in ns (None for a counter)."""
+    scale = ROUND_UNITS[spec.round.unit]
+    return None if scale is None else np.asarray(values, np.int64) * np.int64(scale)
+
+
+def _dedupe(cap: Any, index: I64, ts: I64, window_ns: int) -> npt.NDArray[np.bool_]:
+    """Records to keep: a datagram whose bytes equal the one before it within the window is a copy."""
+    keep = np.ones(index.size, dtype=bool)
+    if index.size > 1:
+        size = int(min(DIGEST_BYTES, int(np.asarray(cap.payload_len)[index].max())))
+        digest = payload_digest(cap, index, size)
+        keep[1:] = ~((digest[1:] == digest[:-1]) & ((ts[1:] - ts[:-1]) <= window_ns))
+    return keep
+
+
+def _mavlink_notes(name: str, frames: FrameTable, chosen: npt.NDArray[np.bool_], spec: MessageSpec) -> list[str]:
+    notes: list[str] = []
+    bad = ~frames.crc_ok
+    if bad.any():
+        notes.append(f"{name}: {int(bad.sum())} MAVLink frame(s) with a bad CRC or an unknown message id ignored")
+    other = frames.crc_ok & ~chosen
+    if other.any():
+        names = frames.names()[other]
+        who = [f"{n} {s}/{c}" for n, s, c in zip(names.tolist(), frames.sysid[other].tolist(),
+                                                   frames.compid[other].tolist(), strict=True)]
+        top = ", ".join(f"{k} x{v}" for k, v in Counter(who).most_common(6))
+        notes.append(f"{name}: {int(other.sum())} other MAVLink frame(s) ignored (message system/component: {top})")
+    if frames.garbage_bytes or frames.cut_frames:
+        notes.append(f"{name}: {frames.garbage_bytes} byte(s) that are no MAVLink frame and "
+                     f"{frames.cut_frames} frame(s) cut by the datagram's end ignored")
+    if not chosen.any() and len(frames):
+        notes.append(f"{name}: no {spec.message} frame" + (f" from system {spec.sysid}" if spec.sysid is not None else "")
+                     + (f" component {spec.compid}" if spec.compid is not None else ""))
+    return notes
+
+
+def select_mavlink(
+    cap: Any, name: str, src: Host, dst: Host, spec: MessageSpec, sample_time_ns: int, *,
+    dedupe_window_ns: int, replies: bool,
+) -> Direction:
+    """The ``spec.message`` frames ``src -> dst`` in ``cap`` as a :class:`Direction`.
+
+    ``Direction.stamp_ns`` holds the key field in ns (the simulator's time, or without
+    lockstep the board's), ``Direction.lockstep`` whether replies carry the lockstep
+    flag (HIL_ACTUATOR_CONTROLS.flags bit 0; None for other messages).
+    """
+    assert spec.message is not None
+    index, ts, notes = rig_records(cap, name, src, dst)
+    keep = _dedupe(cap, index, ts, dedupe_window_ns)
+    dups = int((~keep).sum())
+    if dups:
+        notes.append(f"{name}: {dups} duplicate datagram(s) removed")
+    index, ts = index[keep], ts[keep]
+    frames = decode_capture(cap, index)
+    want = [spec.round.field] + (["flags"] if spec.message == "HIL_ACTUATOR_CONTROLS" else [])
+    mf = fields(frames, spec.message, want, sysid=spec.sysid, compid=spec.compid)
+    chosen = np.zeros(len(frames), dtype=bool)
+    chosen[mf.frame] = True
+    notes += _mavlink_notes(name, frames, chosen, spec)
+    # frames come in the order of ``index`` (time order); each takes its datagram's time
+    pos = np.searchsorted(index, mf.record) if bool(np.all(index[1:] > index[:-1])) else _positions(index, mf.record)
+    f_ts = ts[pos]
+    key = np.asarray(mf[spec.round.field]).astype(np.int64)
+    rounds = key_to_round(key, spec, sample_time_ns)
+    if replies:
+        rounds = np.where(key == 0, NONE, rounds)
+    seq = None
+    if spec.seq == "header":
+        raw = frames.seq[mf.frame].astype(np.int64)
+        seq = _unwrap(raw, 8)
+    lockstep = None
+    if "flags" in want:
+        flags = np.asarray(mf["flags"]).astype(np.uint64)
+        lock = (flags & np.uint64(LOCKSTEP_FLAG)) != 0
+        lockstep = bool(lock[key != 0].mean() > 0.5) if (key != 0).any() else None
+    return Direction(name=name, ts_ns=f_ts, round=rounds, seq=seq, consumed=None, duplicates=dups,
+                     notes=notes, stamp_ns=key_to_ns(key, spec), lockstep=lockstep)
+
+
+def _positions(index: I64, records: I64) -> I64:
+    order = np.argsort(index, kind="stable")
+    return order[np.searchsorted(index[order], records)]
+
+
+
+
+def select_protocol(cap: Any, role: str, profile: RigProfile, *, dedupe_window_ns: int) -> tuple[Direction, Direction]:
+    """Both directions of a protocol rig in one host's capture: (plant -> controller, controller -> plant)."""
+    assert profile.messages is not None
+    if profile.messages.protocol != "mavlink":
+        raise AnalysisError(f"{profile.source}: payload.protocol: the analyzer reads {profile.messages.protocol!r} "
+                            "captures only through capinfo so far (no round timeline)")
+    p, c = profile.plant, profile.controller
+    out_, in_ = ("plant out", "plant in") if role == "plant" else ("controller in", "controller out")
+    ts = profile.sample_time_ns
+    fwd = select_mavlink(cap, out_, p, c, profile.messages.plant_to_controller, ts,
+                         dedupe_window_ns=dedupe_window_ns, replies=False)
+    rev = select_mavlink(cap, in_, c, p, profile.messages.controller_to_plant, ts,
+                         dedupe_window_ns=dedupe_window_ns, replies=True)
+    return fwd, rev
+
+
+@njit(cache=True, nogil=True)
+def _replay_fifo(arr_t: I64, arr_round: I64, send_t: I64, capacity: np.int64) -> I64:
+    """The round each send used: a FIFO of ``capacity`` that drops arrivals when full,
+    popped once per send (its oldest arrival; an empty FIFO repeats the last round)."""
+    out = np.full(send_t.shape[0], -1, np.int64)
+    fifo = np.empty(max(capacity, 1), np.int64)
+    head = 0
+    size = 0
+    i = 0
+    last = np.int64(-1)
+    for j in range(send_t.shape[0]):
+        while i < arr_t.shape[0] and arr_t[i] <= send_t[j]:
+            if size < capacity:
+                fifo[(head + size) % capacity] = arr_round[i]
+                size += 1
+            i += 1
+        if size > 0:
+            last = fifo[head]
+            head = (head + 1) % capacity
+            size -= 1
+        out[j] = last
+    return out
+
+
+def replies_without_lockstep(pd_: Direction, bo: Direction, bd: Direction, capacity: int, notes: list[str]) -> None:
+    """Key replies that carry the board's own time (no lockstep) to rounds, in place.
+
+    At the controller, the plant messages that reached it and the replies it sent are
+    replayed through its receive buffer as the profile gives it (``capacity`` messages,
+    arrivals dropped when full, one popped per reply, an empty buffer repeating the last
+    round).  A message that arrived while the controller computed the reply it then sent
+    is counted as if it had come before (the captures cannot tell).  The plant host's
+    copy of a reply takes the round of the controller's copy with the same header seq.
+    Without the controller's capture a reply's round is not known: it stays -1.
+    """
+    for d in (bo, bd):
+        if d.stamp_ns is not None:
+            d.round = np.full(d.ts_ns.size, NONE, np.int64)
+    if bo.empty or pd_.empty:
+        notes.append("replies carry the board's clock, not the simulator's time (no lockstep): without the "
+                     "controller's capture the round each reply answers is not known")
+        return
+    ok = pd_.round >= 0
+    bo.round = _replay_fifo(np.ascontiguousarray(pd_.ts_ns[ok]), np.ascontiguousarray(pd_.round[ok]),
+                            np.ascontiguousarray(bo.ts_ns), np.int64(capacity))
+    notes.append("replies carry the board's clock, not the simulator's time (no lockstep): each reply is keyed to "
+                 f"a round by replaying the controller's capture through its receive buffer ({capacity} message(s), "
+                 "full: arrivals dropped), one message per reply")
+    if not bd.empty and bd.seq is not None and bo.seq is not None and bo.seq.size:
+        order = np.argsort(bo.seq, kind="stable")
+        j = np.clip(np.searchsorted(bo.seq[order], bd.seq), 0, order.size - 1)
+        jj = order[j]
+        bd.round = np.where(bo.seq[jj] == bd.seq, bo.round[jj], NONE)
+
+
+__all__ = ["LOCKSTEP_FLAG", "key_to_ns", "key_to_round", "replies_without_lockstep", "select_mavlink", "select_protocol"]

@@ -1,0 +1,110 @@
+"""The analyzer on MAVLink HIL pairs (``hiltime simulate rigs/px4-hil.toml``), against the simulation's truth.
+
+The same model run (same seed and parameters) is also written with a raw profile of the
+same sample time: the analyzer must find the same timeline in both (two payload
+encodings, one truth), and each against the truth: timestamps exact, delays within
+2 us, every count exact, the drift within 0.05 ppm.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_layouts import Truth
+
+from hiltime.analysis import analyze
+from hiltime.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMON = ["--rounds", "4000", "--drift-ppm", "45", "--seed", "7", "--loss", "0.01", "--offset", "0.21",
+          "--sample-time", "0.004"]
+CASES = {
+    "mavlink": ["rigs/px4-hil.toml", *COMMON],
+    "raw": ["rigs/loopback.toml", *COMMON],
+    "no-lockstep": ["rigs/px4-hil.toml", *COMMON, "--no-lockstep"],
+}
+END_MARGIN = 12
+TIMES = ("t_PO", "t_PD", "t_BO", "t_BD")
+
+
+@pytest.fixture(scope="module")
+def pairs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = {}
+    for name, args in CASES.items():
+        d = tmp_path_factory.mktemp(name)
+        assert main(["simulate", str(ROOT / args[0]), *args[1:], "--out", str(d), "--force", "--quiet"]) == 0
+        out[name] = d
+    return out
+
+
+@pytest.fixture(scope="module")
+def analyses(pairs: dict[str, Path]) -> dict[str, object]:
+    return {k: analyze(d / "plant.pcap", d / "controller.pcap", d / "rig.toml") for k, d in pairs.items()}
+
+
+def test_the_pair_is_mavlink_as_pymavlink_reads_it(pairs: dict[str, Path]) -> None:
+    from pymavlink.dialects.v20 import common as mav
+
+    from hiltime.io.capture import read_capture
+
+    cap = read_capture(pairs["mavlink"] / "controller.pcap")
+    parser = mav.MAVLink(None)
+    names: dict[str, int] = {}
+    rig_ports = {4560, 14560}
+    for i in range(len(cap)):
+        if {int(cap.sport[i]), int(cap.dport[i])} != rig_ports:
+            continue  # the background traffic (DNS, NTP ...) beside the rig's
+        for m in parser.parse_buffer(cap.payload(i)) or []:
+            names[m.get_type()] = names.get(m.get_type(), 0) + 1
+            if m.get_type() == "HIL_ACTUATOR_CONTROLS":
+                assert m.flags & 1 and m.get_srcSystem() == 1 and m.get_srcComponent() == 1
+    truth = json.loads((pairs["mavlink"] / "truth.json").read_text())["counts"]
+    assert names == {"HIL_SENSOR": truth["controller_rig_fwd"], "HIL_ACTUATOR_CONTROLS": truth["controller_rig_rev"]}
+
+
+def test_same_timeline_as_the_raw_encoding_of_the_same_run(analyses: dict[str, object]) -> None:
+    m = analyses["mavlink"].to_pandas()  # type: ignore[attr-defined]
+    r = analyses["raw"].to_pandas()  # type: ignore[attr-defined]
+    # the simulator's time starts one sample time in: MAVLink round k+1 is raw round k
+    assert (m["round"].to_numpy() - 1).tolist() == r["round"].tolist()
+    for col in (*TIMES, "T_d", "D_q1"):  # (fates differ: no "consumed" in MAVLink, so "delivered", not "applied")
+        assert m[col].astype(str).tolist() == r[col].astype(str).tolist(), col
+    sm, sr = analyses["mavlink"].summary(), analyses["raw"].summary()  # type: ignore[attr-defined]
+    assert sm["clock"]["drift_ppm"] == pytest.approx(sr["clock"]["drift_ppm"], abs=1e-9)
+
+
+def _check_against_truth(d: Path, a: object) -> None:
+    t = pd.read_parquet(d / "truth.parquet")
+    epoch = json.loads((d / "truth.json").read_text())["epoch_start_ns"]
+    df = a.to_pandas()  # type: ignore[attr-defined]
+    assert (df["round"].to_numpy() - 1).tolist() == t["round"].tolist()
+    body = slice(0, len(t) - END_MARGIN)
+    for name in TIMES:
+        v = t[name].to_numpy()
+        want = np.where(v >= 0, v + epoch, np.nan)[body]
+        got = df[name].astype("float64").to_numpy()[body]
+        both = ~np.isnan(want)
+        assert np.array_equal(got[both], want[both]), name
+    td = df["T_d"].astype("float64").to_numpy() - np.where(t["T_d"] >= 0, t["T_d"], np.nan)
+    assert np.nanmax(np.abs(td)) < 2_000
+    s = a.summary()  # type: ignore[attr-defined]
+    assert abs(s["clock"]["drift_ppm"] - 45.0) < 0.05
+    want_counts = Truth(d).counts()
+    for q in ("plant_buffer_drops", "plant_empty_reads"):  # no 'consumed' in MAVLink HIL: unknown, with the reason
+        want_counts[q] = None
+    assert s["counts"] == want_counts
+    assert any("plant_buffer_drops" in n and "consumed" in n for n in s["notes"])
+
+
+def test_lockstep_pair_against_the_truth(pairs: dict[str, Path], analyses: dict[str, object]) -> None:
+    _check_against_truth(pairs["mavlink"], analyses["mavlink"])
+
+
+def test_pair_without_lockstep_against_the_truth(pairs: dict[str, Path], analyses: dict[str, object]) -> None:
+    _check_against_truth(pairs["no-lockstep"], analyses["no-lockstep"])
+    s = analyses["no-lockstep"].summary()  # type: ignore[attr-defined]
+    assert any("no lockstep" in n for n in s["notes"])
