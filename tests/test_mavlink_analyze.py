@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from test_layouts import Truth
 
 from hiltime.analysis import analyze
 from hiltime.cli import main
+from test_layouts import Truth
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMON = ["--rounds", "4000", "--drift-ppm", "45", "--seed", "7", "--loss", "0.01", "--offset", "0.21",

@@ -131,8 +131,8 @@ def test_cli_reports_a_bad_protocol_profile_in_one_line(tmp_path: Path, capsys: 
 
 
 def test_raw_only_parts_refuse_a_protocol_profile_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["simulate", str(PX4), "--out", str(tmp_path / "o"), "--rounds", "10"])
+    rc = main(["rig", "run", str(PX4), "--mode", "echo", "--out", str(tmp_path / "o"), "--duration", "1s"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2
-    assert err == [f"hiltime: error: {PX4}: payload.protocol: hiltime simulate needs a raw payload layout "
+    assert err == [f"hiltime: error: {PX4}: payload.protocol: --mode echo needs a raw payload layout "
                    "(fields at offsets), this profile's protocol is 'mavlink'"]

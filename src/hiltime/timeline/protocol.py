@@ -161,7 +161,7 @@ def _replay_fifo(arr_t: I64, arr_round: I64, send_t: I64, capacity: np.int64) ->
     """The round each send used: a FIFO of ``capacity`` that drops arrivals when full,
     popped once per send (its oldest arrival; an empty FIFO repeats the last round)."""
     out = np.full(send_t.shape[0], -1, np.int64)
-    fifo = np.empty(max(capacity, 1), np.int64)
+    fifo = np.empty(capacity + 1, np.int64)  # capacity >= 1 (the profile says so)
     head = 0
     size = 0
     i = 0
@@ -174,7 +174,7 @@ def _replay_fifo(arr_t: I64, arr_round: I64, send_t: I64, capacity: np.int64) ->
             i += 1
         if size > 0:
             last = fifo[head]
-            head = (head + 1) % capacity
+            head = int((head + 1) % capacity)
             size -= 1
         out[j] = last
     return out
