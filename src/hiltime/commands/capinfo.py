@@ -18,8 +18,14 @@ epoch; records out of time order are counted) and duration, the UDP flows found
 with their packet counts and rates, and any damage found (a truncated or
 corrupted file is read up to the damage; the damage is reported with its byte
 offset).  --json prints one JSON object per file (a list when several files),
-with at least the keys records, first_ns, last_ns, link_types, udp_flows and
-damage.  Exit code 2 if a file is not a readable capture.
+with at least the keys records, first_ns, last_ns, link_types, udp_flows,
+damage and protocols.  protocols: per UDP flow and per TCP direction
+(reassembled: retransmissions, out-of-order segments and capture gaps counted),
+the protocol detected by content (MAVLink v1/v2: CRC-checked frames carry at
+least half the bytes; VILLASnode binary samples), and for MAVLink a message
+table (message, system/component, frames, rate) and per sender the frames the
+header seq says are missing; for VILLAS the samples, sequence gaps and the
+capture-minus-origin delay.  Exit code 2 if a file is not a readable capture.
 """
 
 
@@ -36,15 +42,19 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..io.capture import read_capture  # the readers load pandas and numba: only when used
     from ..io.capture.summary import summarize
+    from ..io.protocols import flow_protocols, protocols_text
 
-    infos = []
+    docs, texts = [], []
     for path in args.files:
         # damage warnings reach stderr through the CLI's warning format; they are in the output too
-        infos.append(summarize(read_capture(path, backend=args.backend)))
+        cap = read_capture(path, backend=args.backend)
+        info, flows = summarize(cap), flow_protocols(cap)
+        docs.append({**info.to_dict(), "protocols": [f.to_dict() for f in flows]})
+        texts.append(info.to_text() + "\n" + protocols_text(flows))
     if args.json:
-        doc: Any = infos[0].to_dict() if len(infos) == 1 else [i.to_dict() for i in infos]
+        doc: Any = docs[0] if len(docs) == 1 else docs
         json.dump(doc, sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
-        sys.stdout.write("\n\n".join(i.to_text() for i in infos) + "\n")
+        sys.stdout.write("\n\n".join(texts) + "\n")
     return 0
