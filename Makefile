@@ -7,7 +7,7 @@ STAMP   = $(VENV)/.installed
 # seconds of the fuzz step of `make test` (environment or command line)
 HILTIME_FUZZ_BUDGET ?= 75
 
-.PHONY: demo test lint bench clean fuzz
+.PHONY: demo test lint bench clean fuzz mutation
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,19 @@ test: $(STAMP) lint
 
 fuzz: $(STAMP)
 	$(BIN)/python tests/fuzz_inputs.py --budget $(HILTIME_FUZZ_BUDGET)
+
+# mutation testing (mutmut, one worker) of the modules that produce the numbers a user sees; not
+# part of `make test` (slow). Each group runs its fast targeted tests only; prints the kill rate
+# per module and every survivor not listed in tests/mutation/equivalent.md (then exits 1).
+# MUTATION_GROUPS="report clock" runs some groups; MUTANTS='hiltime.clock.fit.*' some mutants.
+MUTATION_GROUPS ?=
+MUTANTS ?=
+$(VENV)/.mutation: pyproject.toml $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[test,mutation]'
+	touch $@
+
+mutation: $(VENV)/.mutation
+	$(BIN)/python tests/mutation/run_mutmut.py $(MUTATION_GROUPS) $(if $(MUTANTS),--mutants $(MUTANTS))
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

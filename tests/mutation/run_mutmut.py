@@ -1,0 +1,180 @@
+"""`make mutation`: mutmut over the modules that produce the numbers a user sees.
+
+Each group mutates a few modules and runs only their fast targeted test files (never the
+slow or real-rig tests), in its own scratch directory ``build/mutation/<group>`` (mutmut
+works in ``./mutants`` beside a ``pyproject.toml`` that names what to mutate).  mutmut
+runs, for each mutant, only the tests that executed the mutated function in a first clean
+run, stopping at the first failure.
+
+mutmut does not mutate decorated functions (the trampoline it puts in front of each
+function cannot stand between a decorator and its function), so the numba ``@njit``
+kernels (``clock/hull.py``, ``timeline/match.py``'s ``_match``, ``io/capture/_kernels.py``)
+are left out by the tool itself; so are ``@property`` bodies.
+
+A surviving mutant is either killed by a test in ``tests/`` or listed, with the reason it
+cannot change a result, in ``tests/mutation/equivalent.md`` (one ``- `name`: reason`` line
+each); the kill rate below counts those out.
+
+Usage::
+
+    python tests/mutation/run_mutmut.py                 # every group, every mutant
+    python tests/mutation/run_mutmut.py report clock    # some groups
+    python tests/mutation/run_mutmut.py --report-only   # the kill rates of the last run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+BUILD = ROOT / "build" / "mutation"
+EQUIVALENT = Path(__file__).with_name("equivalent.md")
+
+
+@dataclass(frozen=True)
+class Group:
+    """Modules mutated together and the fast test files that check them."""
+
+    modules: tuple[str, ...]  # paths under src/
+    tests: tuple[str, ...]  # test files under tests/
+
+
+GROUPS: dict[str, Group] = {
+    "report": Group(
+        ("hiltime/report/summary.py", "hiltime/report/data.py"),
+        ("test_report_findings.py", "test_report_summary_values.py"),
+    ),
+    "clock": Group(
+        ("hiltime/clock/fit.py", "hiltime/clock/detect.py", "hiltime/clock/envelope.py",
+         "hiltime/clock/result.py"),
+        ("test_clock_parts.py", "test_clock_fit.py"),
+    ),
+    "timeline": Group(
+        ("hiltime/timeline/layout.py", "hiltime/timeline/match.py", "hiltime/timeline/outliers.py",
+         "hiltime/timeline/rounds.py", "hiltime/timeline/select.py"),
+        ("test_layouts.py", "test_outliers.py", "test_analyze_timeline.py", "test_timeline_values.py"),
+    ),
+    "fitting": Group(
+        ("hiltime/fitting/catalog.py", "hiltime/fitting/diagnose.py"),
+        ("test_diagnose_params.py", "test_diagnose_words.py", "test_diagnose_pairs.py"),
+    ),
+    "capture": Group(
+        ("hiltime/io/capture/decode.py", "hiltime/io/capture/pcap.py", "hiltime/io/capture/pcapng.py"),
+        ("test_capture_decode.py", "test_capture_reading.py", "test_capture_formats.py",
+         "test_capture_damage.py"),
+    ),
+}
+
+#: Exit codes of mutmut's meta files -> what they mean here (see mutmut.stats).
+KILLED = {1, 3, 36, -24, 24, 152, 255, -11, -9}  # a failing test, a timeout, a crash
+SURVIVED = {0, 5, 33}  # every test passed, or no test ran the function
+
+
+def _toml_list(items: list[str]) -> str:
+    return "[" + ", ".join(json.dumps(i) for i in items) + "]"
+
+
+def prepare(name: str, group: Group) -> Path:
+    """The scratch directory of one group: the project's pyproject with a [tool.mutmut] table,
+    ``src``, ``tests`` and ``captures`` linked in, ``shared`` (the tcpdump corpus) beside it."""
+    work = BUILD / name
+    (work / "mutants").mkdir(parents=True, exist_ok=True)
+    text = (ROOT / "pyproject.toml").read_text()
+    if "[tool.mutmut]" in text:
+        raise SystemExit("pyproject.toml: has its own [tool.mutmut]; the groups are set in " + __file__)
+    tests = [f"tests/{t}" for t in group.tests if (ROOT / "tests" / t).exists()]
+    text += (
+        "\n[tool.mutmut]\n"
+        'source_paths = ["src"]\n'
+        f"only_mutate = {_toml_list(['src/' + m for m in group.modules])}\n"
+        f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
+        'pytest_add_cli_args = ["-m", "not slow and not rig", "-p", "no:cacheprovider"]\n'
+        "use_git_change_detection = false\n"
+    )
+    (work / "pyproject.toml").write_text(text)
+    links = {work / "src": ROOT / "src", work / "tests": ROOT / "tests",
+             work / "mutants" / "captures": ROOT / "captures"}
+    shared = ROOT.parent / "shared"
+    if shared.is_dir():  # tests look for ../shared a few levels above themselves
+        links[work / "shared"] = shared
+    for link, target in links.items():
+        if not link.is_symlink():
+            link.symlink_to(target)
+    return work
+
+
+def equivalent() -> dict[str, str]:
+    """Mutant name -> why it is equivalent, from equivalent.md."""
+    out: dict[str, str] = {}
+    for line in EQUIVALENT.read_text().splitlines() if EQUIVALENT.exists() else []:
+        if m := re.match(r"- `([^`]+)`: (.+)", line.strip()):
+            out[m.group(1)] = m.group(2)
+    return out
+
+
+def results(name: str, group: Group) -> list[tuple[str, int, int, int, list[str]]]:
+    """Per module: (module, killed, equivalent, checked, surviving mutant names)."""
+    eq = equivalent()
+    rows = []
+    for mod in group.modules:
+        meta = BUILD / name / "mutants" / "src" / (mod + ".meta")
+        if not meta.exists():
+            rows.append((mod, 0, 0, 0, []))
+            continue
+        codes: dict[str, int | None] = json.loads(meta.read_text())["exit_code_by_key"]
+        checked = {k: c for k, c in codes.items() if c is not None and c != 34}
+        killed = sum(c in KILLED for c in checked.values())
+        survivors = sorted(k for k, c in checked.items() if c in SURVIVED)
+        n_eq = sum(s in eq for s in survivors)
+        rows.append((mod, killed, n_eq, len(checked), [s for s in survivors if s not in eq]))
+    return rows
+
+
+def report(names: list[str]) -> int:
+    """Print the kill rate per module; 1 if a survivor is neither killed nor listed."""
+    open_survivors = 0
+    print(f"{'module':44} {'killed':>7} {'equiv':>6} {'checked':>8} {'rate':>7}")
+    for name in names:
+        for mod, killed, n_eq, checked, left in results(name, GROUPS[name]):
+            rate = f"{100 * killed / (checked - n_eq):.1f}%" if checked > n_eq else "-"
+            print(f"{mod:44} {killed:7d} {n_eq:6d} {checked:8d} {rate:>7}")
+            for s in left:
+                print(f"    survived: {s}")
+            open_survivors += len(left)
+    return 1 if open_survivors else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("groups", nargs="*", help=f"groups to run: {', '.join(GROUPS)} (default: all)")
+    ap.add_argument("--mutants", nargs="+", default=[],
+                    help="only these mutant names or globs (e.g. 'hiltime.clock.fit.*')")
+    ap.add_argument("--report-only", action="store_true", help="print the last run's kill rates")
+    ap.add_argument("--max-children", type=int, default=1, help="mutmut workers (default 1)")
+    args = ap.parse_args(argv)
+    names = list(args.groups) or list(GROUPS)
+    if unknown := [n for n in names if n not in GROUPS]:
+        ap.error(f"unknown group(s) {', '.join(unknown)}; the groups are {', '.join(GROUPS)}")
+    if not args.report_only:
+        mutmut = Path(sys.executable).with_name("mutmut")
+        for name in names:
+            work = prepare(name, GROUPS[name])
+            print(f"== mutation group {name}: {', '.join(GROUPS[name].modules)}", flush=True)
+            env = dict(os.environ, HILTIME_REQUIRE_TOOLS="0")
+            rc = subprocess.call([str(mutmut), "run", "--max-children", str(args.max_children),
+                                  *args.mutants], cwd=work, env=env)
+            if rc not in (0, 1):  # mutmut's own failure (the clean run failed ...)
+                print(f"mutmut failed in {work} (exit {rc})", file=sys.stderr)
+                return rc
+    return report(names)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
