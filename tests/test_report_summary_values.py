@@ -180,9 +180,21 @@ def test_report_data_refuses_rounds_and_clock_it_cannot_draw() -> None:
     ReportData("t", "r", {}, {}, ok, {"t_ref_ns": t, "offset_ns": t, "fit_offset_ns": t}, None, [])
 
 
+def test_report_data_refuses_ns_columns_that_are_no_int64_ns() -> None:
+    ok = _rounds(2)
+    with pytest.raises(ParameterError, match=r"^ReportData\.rounds: column 'T_d' holds -1; unknown is pd\.NA"):
+        ReportData("t", "r", {}, {}, ok.assign(T_d=[3, -1]), {}, None, [])
+    with pytest.raises(ParameterError, match=r"^ReportData\.rounds: column 'D_q1' is float64, not int64 ns$"):
+        ReportData("t", "r", {}, {}, ok.assign(D_q1=[0.5, 1.0]), {}, None, [])
+    # a column with nothing known may be of any dtype
+    ReportData("t", "r", {}, {}, ok.assign(D_q1=[np.nan, np.nan]), {}, None, [])
+    with pytest.raises(ParameterError, match=r"^ReportData\.ns: 'fate' is not a nanosecond column \(t_PO, "):
+        ReportData("t", "r", {}, {}, ok, {}, None, []).ns("fate")  # type: ignore[arg-type]
+
+
 def test_report_data_columns_read_back_with_unknowns_as_nan() -> None:
     r = _rounds(4)
-    r["T_d"] = pd.array([5, -1, None, 7], dtype="Int64")
+    r["T_d"] = pd.array([5, None, None, 7], dtype="Int64")
     r["stale"] = pd.array([True, None, False, True], dtype="boolean")
     r["fate"] = ["applied", "lost_fwd", "applied", "unknown"]
     r["round"] = [10, 11, 12, 13]
@@ -193,13 +205,12 @@ def test_report_data_columns_read_back_with_unknowns_as_nan() -> None:
     assert _data({}).sample_time_ns is None
     assert d.round_numbers().tolist() == [10.0, 11.0, 12.0, 13.0]
     assert d.round_numbers().dtype == np.float64
-    np.testing.assert_array_equal(d.ns("T_d"), [5.0, np.nan, np.nan, 7.0])
+    got = d.ns("T_d")
+    assert got.dtype == np.float64
+    np.testing.assert_array_equal(got, [5.0, np.nan, np.nan, 7.0])
+    plain = ReportData("t", "r", {}, {}, r.assign(T_d=np.array([2, 3, 0, 4], np.int64)), {}, None, []).ns("T_d")
+    assert plain.dtype == np.float64 and plain.tolist() == [2.0, 3.0, 0.0, 4.0]
     assert d.flag("stale").tolist() == [True, False, False, True]
     assert d.flag("stale").dtype == np.bool_
-    # a plain int64 column (no unknown but -1) reads as float64 too, -1 as NaN
-    plain = ReportData("t", "r", {}, {}, r.assign(T_d=np.array([-1, 3, -1, 4], np.int64)), {}, None, [])
-    got = plain.ns("T_d")
-    assert got.dtype == np.float64
-    np.testing.assert_array_equal(got, [np.nan, 3.0, np.nan, 4.0])
     assert d.fate_is("applied").tolist() == [True, False, True, False]
     assert d.fate_is("lost_fwd", "unknown").tolist() == [False, True, False, True]
