@@ -160,7 +160,7 @@ def _appendix_pages(data: ReportData, figures: list[ReportFigure]) -> list[Figur
         contents += [("      " + line,) for line in textwrap.wrap("" if rf.measurable else (rf.note or ""), 80)]
     blocks: list[Table] = [*summary_tables(data), Table("Sections", ("", ""), contents)]
     for t in blocks:
-        rows = list(t.rows)
+        rows, caption = list(t.rows), t.caption
         while rows:
             col = min(cols, key=lambda c: -c.y)  # the emptier column
             fit = col.rows_that_fit(t)
@@ -171,7 +171,7 @@ def _appendix_pages(data: ReportData, figures: list[ReportFigure]) -> list[Figur
             col.table(Table(t.caption, t.header, rows[:fit]))
             rows = rows[fit:]
             if rows:
-                t = Table(f"{t.caption} (continued)", t.header, rows)
+                t = Table(f"{caption} (continued)", t.header, rows)  # once, however many pages it takes
     return pages
 
 

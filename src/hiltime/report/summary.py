@@ -88,8 +88,8 @@ def _flatten(prefix: str, value: Any, seconds: bool = False) -> list[tuple[str, 
     if isinstance(value, Mapping):
         return [row for k, v in value.items()
                 for row in _flatten(f"{prefix}.{k}" if prefix else str(k), v, seconds or str(k).endswith("_s"))]
-    if isinstance(value, list):
-        return [(prefix, ", ".join(str(v) for v in value) if value else UNKNOWN)]
+    if isinstance(value, list):  # an empty list is known to be empty (no warnings), not unknown
+        return [(prefix, ", ".join(str(v) for v in value) if value else "none")]
     if seconds and isinstance(value, int | float) and not isinstance(value, bool):
         unit, scale = _unit_for([value])
         return [(prefix, _with_unit(_fmt(value, scale), unit))]
