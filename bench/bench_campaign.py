@@ -52,7 +52,7 @@ def plain_loop(runs: list[str]) -> tuple[float, float]:
     t0, c0 = time.perf_counter(), _cpu()
     for r in runs:
         f = find_capture_dir(r)
-        analyze(f["plant"], f["controller"], f["rig"], f["scope"]).summary()
+        _ = analyze(f["plant"], f["controller"], f["rig"], f["scope"]).summary
     return time.perf_counter() - t0, _cpu() - c0
 
 

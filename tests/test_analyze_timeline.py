@@ -101,7 +101,7 @@ def test_duplicates_are_removed_and_counted(pair: Path, base: pd.DataFrame, tmp_
     df = a.to_pandas()
     names = ("t_PO", "t_BD", "dt_P", "T_r", "fate")
     pd.testing.assert_frame_equal(_cols(df, names), _cols(base, names))
-    assert any(f"{len(idx)} duplicate" in n for n in a.summary()["notes"])
+    assert any(f"{len(idx)} duplicate" in n for n in a.summary["notes"])
 
 
 def test_reordering_on_the_wire(pair: Path, base: pd.DataFrame, tmp_path: Path) -> None:
@@ -150,7 +150,7 @@ def test_captures_that_start_and_stop_at_different_times(pair: Path, base: pd.Da
     lost = want != "applied"
     assert (fate[lost & ~inside_cov & (t_po < lo)] == "outside_capture").all()
     assert np.array_equal(fate[lost & inside_cov], want[lost & inside_cov])
-    assert a.summary()["counts"]["wire_loss_fwd"] == int((want[inside_cov] == "lost_fwd").sum())
+    assert a.summary["counts"]["wire_loss_fwd"] == int((want[inside_cov] == "lost_fwd").sum())
     # inside the overlap the per-round values are those of the full analysis
     inside = df["t_PD"].notna().to_numpy()
     # a reply sent after the controller's capture stopped is not in it (the capture's edge):
@@ -165,7 +165,7 @@ def test_captures_that_start_and_stop_at_different_times(pair: Path, base: pd.Da
         assert np.array_equal(gone, after_stop if c == "t_BO" else np.zeros_like(gone)), (c, np.flatnonzero(gone))
         assert df[c][known].equals(base[c][known]), c
     # the clock is still fitted on the overlap
-    assert abs(a.summary()["clock"]["drift_ppm"] - 150) < 0.5
+    assert abs(a.summary["clock"]["drift_ppm"] - 150) < 0.5
 
 
 def test_unrelated_traffic_is_ignored(pair: Path, base: pd.DataFrame, tmp_path: Path) -> None:

@@ -87,7 +87,7 @@ def test_counts_match_the_truth(pairs: dict[str, Path], case: str) -> None:
     applied to the truth's per-packet tables."""
     from test_layouts import Truth
 
-    s = _analyze(pairs[case]).summary()
+    s = _analyze(pairs[case]).summary
     assert s["counts"] == Truth(pairs[case]).counts()
 
 
@@ -129,7 +129,7 @@ def test_timestamps_and_delays_match_the_truth(pairs: dict[str, Path], case: str
 
 def test_clock_fit_and_steps(pairs: dict[str, Path]) -> None:
     t, truth = _truth(pairs["fast-step-loss"])
-    s = _analyze(pairs["fast-step-loss"]).summary()
+    s = _analyze(pairs["fast-step-loss"]).summary
     assert abs(s["clock"]["drift_ppm"] - 120.0) < 0.1
     steps = s["clock"]["steps"]
     assert len(steps) == 1
@@ -172,7 +172,7 @@ def test_partial_data_plant_only(pairs: dict[str, Path]) -> None:
     d = pairs["fast-step-loss"]
     t, _ = _truth(d)
     a = analyze(d / "plant.pcap", None, d / "rig.toml")
-    s = a.summary()
+    s = a.summary
     df = a.to_pandas()
     # the plant capture alone determines Δt_P, T_r and D_q2 ...
     assert df["dt_P"].notna().sum() > 0.9 * len(t)
@@ -188,7 +188,7 @@ def test_partial_data_plant_only(pairs: dict[str, Path]) -> None:
 def test_partial_data_controller_only(pairs: dict[str, Path]) -> None:
     d = pairs["thesis-slow"]
     a = analyze(None, d / "controller.pcap", d / "rig.toml", d / "scope.csv")
-    s = a.summary()
+    s = a.summary
     df = a.to_pandas()
     assert df["dt_B"].notna().sum() > 2000
     assert s["exec_s"]["median"] is not None and 20e-6 < s["exec_s"]["median"] < 40e-6

@@ -137,7 +137,7 @@ def test_batch_on_a_real_cluster_equals_the_local_cluster_and_the_library(cluste
     for i, name in enumerate(RUNS):
         f = find_capture_dir(CAPTURES / name)
         a = analyze(f["plant"], f["controller"], f["rig"], f["scope"])
-        s, df = a.summary(), a.to_pandas()
+        s, df = a.summary, a.to_pandas()
         row = remote.iloc[i]
         assert row["drift_ppm"] == pytest.approx(s["clock"]["drift_ppm"], rel=1e-12)
         assert row["rounds"] == s["rounds"] == len(df)

@@ -117,7 +117,7 @@ class Truth:
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_every_count_exact_or_unknown(dirs: dict[str, Path], analyses: dict[str, object], layout: str) -> None:
     truth = Truth(dirs[layout])
-    s = analyses[layout].summary()  # type: ignore[attr-defined]
+    s = analyses[layout].summary  # type: ignore[attr-defined]
     want = truth.counts()
     unknown = s["layout"]["unknown"]
     assert s["layout"]["name"] == layout
@@ -151,7 +151,7 @@ def test_delays_and_round_trip_per_layout(dirs: dict[str, Path], analyses: dict[
     t = truth.r
     a = analyses[layout]
     df = a.to_pandas()  # type: ignore[attr-defined]
-    s = a.summary()  # type: ignore[attr-defined]
+    s = a.summary  # type: ignore[attr-defined]
     assert abs(s["clock"]["drift_ppm"] - DRIFT) < 0.2
 
     def col(name: str) -> np.ndarray:
@@ -228,7 +228,7 @@ def test_controller_ticks_numbered_through_stalls(tmp_path: Path, policy: str) -
     _ticks_match_truth(a.timeline, truth)
     want = truth.counts()
     for name in ("wire_loss_fwd", "wire_loss_rev", "controller_buffer_drops", "controller_empty_reads"):
-        assert a.summary()["counts"][name] == want[name], name
+        assert a.summary["counts"][name] == want[name], name
 
 
 @pytest.mark.parametrize("layout", ["round", "round+consumed"])
@@ -313,7 +313,7 @@ def test_plant_capture_alone(dirs: dict[str, Path], analyses: dict[str, object],
     round the same as with both captures; nothing is claimed that needs the other one."""
     d = dirs[layout]
     a = analyze(d / "plant.pcap", None, d / "rig.toml")
-    s = a.summary()
+    s = a.summary
     both = analyses[layout].to_pandas()  # type: ignore[attr-defined]
     df = a.to_pandas()
     known = both["dt_P"].notna()  # where the first reply was lost, the plant sees only a later one
@@ -343,7 +343,7 @@ def test_real_rig_runs_read_as_every_layout(tmp_path: Path, run: str) -> None:
     a, b = full.to_pandas(), bare.to_pandas()
     for name in ("t_BO", "t_BD", "dt_P", "dt_B_corr", "d_rev", "T_d", "D_q1"):
         assert b[name].equals(a[name]), name
-    sa, sb = full.summary(), bare.summary()
+    sa, sb = full.summary, bare.summary
     for name, value in sb["counts"].items():
         assert value == (None if name in sb["layout"]["unknown"] else sa["counts"][name]), name
     assert sb["warnings"] == sa["warnings"]
@@ -389,9 +389,9 @@ def test_duplicates_without_seq(dirs: dict[str, Path], analyses: dict[str, objec
     rec.write(tmp_path / "plant.pcap", extra=[(int(rec.ts[i]) + 1_000, bytes(rec.frames[i])) for i in idx])
     a = analyze(tmp_path / "plant.pcap", d / "controller.pcap", d / "rig.toml", d / "scope.csv")
     base = analyses["round"]
-    assert a.summary()["counts"] == base.summary()["counts"]  # type: ignore[attr-defined]
+    assert a.summary["counts"] == base.summary["counts"]  # type: ignore[attr-defined]
     assert a.to_pandas().equals(base.to_pandas())  # type: ignore[attr-defined]
-    assert any(f"{len(idx)} duplicate" in n for n in a.summary()["notes"])
+    assert any(f"{len(idx)} duplicate" in n for n in a.summary["notes"])
 
 
 @settings(max_examples=12, deadline=None, derandomize=True)
@@ -409,7 +409,7 @@ def test_counts_exact_on_random_runs(tmp_path_factory: pytest.TempPathFactory, l
                  "--plant-buffer", str(plant_buffer), f"--drift-ppm={drift}", "--no-scope", "--out", str(d / "run"),
                  "--quiet"]) == 0
     r = d / "run"
-    s = analyze(r / "plant.pcap", r / "controller.pcap", r / "rig.toml").summary()
+    s = analyze(r / "plant.pcap", r / "controller.pcap", r / "rig.toml").summary
     want = Truth(r).counts()
     for name, value in s["counts"].items():
         assert value == (None if name in s["layout"]["unknown"] else want[name]), (name, value, want[name])
@@ -467,7 +467,7 @@ def test_counts_exact_with_effects(tmp_path_factory: pytest.TempPathFactory, lay
 
     simulate_to_dir(rig, cfg, 800, seed, d / "run", SynthOptions(scope=False), command="test")
     r = d / "run"
-    s = analyze(r / "plant.pcap", r / "controller.pcap", r / "rig.toml").summary()
+    s = analyze(r / "plant.pcap", r / "controller.pcap", r / "rig.toml").summary
     want = Truth(r).counts()
     for name, value in s["counts"].items():
         assert value == (None if name in s["layout"]["unknown"] else want[name]), (name, value, want[name])

@@ -149,8 +149,8 @@ def test_extra_round_is_set_aside_and_changes_nothing(tmp_path: Path, clean: obj
     a, warns = _analyze(extra_round(SRC, tmp_path / "h", value))
     assert any("plant out: 1 of" in w and f"round {value} set aside" in w for w in warns), warns
     assert a.timeline.n_rounds == clean.timeline.n_rounds  # type: ignore[attr-defined]
-    assert a.summary()["delivery_s"] == clean.summary()["delivery_s"]  # type: ignore[attr-defined]
-    assert a.summary()["counts"] == clean.summary()["counts"]  # type: ignore[attr-defined]
+    assert a.summary["delivery_s"] == clean.summary["delivery_s"]  # type: ignore[attr-defined]
+    assert a.summary["counts"] == clean.summary["counts"]  # type: ignore[attr-defined]
 
 
 def test_timestamp_years_off_is_set_aside(tmp_path: Path, clean: object) -> None:

@@ -38,7 +38,7 @@ def slipping_run(tmp_path_factory: pytest.TempPathFactory) -> Run:
 
 def _check_against_manifest(run: Run) -> dict:
     a = analyze(run.out / "plant.pcap", run.out / "controller.pcap", run.out / "rig.toml", run.out / "scope.csv")
-    s = a.summary()
+    s = a.summary
     m = run.manifest["endpoints"]
     c = s["counts"]
     # every packet sent is accounted for: nothing is "unknown", and exactly the rounds after

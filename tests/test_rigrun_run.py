@@ -472,7 +472,7 @@ def test_explicit_loopback_run(tmp_path: Path, tmp_path_factory: pytest.TempPath
     # and with a delivery time that does not move, the analyzer's clock fit is exact too
     from hiltime.analysis import analyze
 
-    clock_fit = analyze(out / "plant.pcap", out / "controller.pcap", out / "rig.toml").summary()["clock"]
+    clock_fit = analyze(out / "plant.pcap", out / "controller.pcap", out / "rig.toml").summary["clock"]
     # the summary's offset is the one at the run's first round: the declared -1.5 ms at t_ref
     # plus 300 ppm of the time from t_ref to the first send (7.6 us seen after a slow start)
     expected_offset_ns = int(clock.to_local(t_plant[:1])[0] - t_plant[0])

@@ -1,12 +1,31 @@
 """hiltime: timing analysis of network-based hardware-in-the-loop simulation.
 
-The public API: rig profiles (:func:`load_rig`), the latency model
-(:mod:`hiltime.model`), synthetic capture pairs (:mod:`hiltime.synth`), capture
-and scope readers (:mod:`hiltime.io`), the per-round timeline and clock fit
-(:mod:`hiltime.analysis`), and reports (:mod:`hiltime.report`).
+The public API (imported on first use, so that ``import hiltime`` stays light):
+
+- :func:`analyze` a capture directory or pair -> :class:`Analysis` (``.rounds``, ``.summary``,
+  ``.warnings``, ``.write_report()``), as ``hiltime analyze`` measures it;
+- :func:`read_capture` a pcap/pcapng file -> :class:`~hiltime.io.capture.CaptureTable`
+  (``.to_pandas()``: one row per record); :func:`read_scope` a scope CSV;
+- :func:`simulate` a synthetic capture pair with known truth; :func:`fit` the latency model;
+  :func:`diagnose` the effects the model misses -> :class:`~hiltime.fitting.Ledger`;
+- rig profiles (:func:`load_rig`) and the error family (:class:`HiltimeError` ...).
+
+The layers below: the latency model (:mod:`hiltime.model`), synthetic pairs
+(:mod:`hiltime.synth`), readers (:mod:`hiltime.io`), the analyzer (:mod:`hiltime.analysis`),
+the pipeline of later stages (:mod:`hiltime.pipeline`) and reports (:mod:`hiltime.report`).
+
+Examples
+--------
+>>> import hiltime
+>>> a = hiltime.analyze("captures/sim-slow")    # doctest: +SKIP
+>>> a.summary["clock"]["drift_ppm"]             # doctest: +SKIP
+-40.0
 """
 
 from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
 
@@ -24,7 +43,24 @@ from .errors import (
 )
 from .rig import FieldSpec, Host, PayloadLayout, RigProfile, load_rig, parse_rig
 
+if TYPE_CHECKING:
+    from .analysis import Analysis
+    from .api import analyze, diagnose, fit, read_capture, read_scope
+    from .fitting import Ledger
+
+#: Public name -> the module that defines it (imported on first use: pandas, numba ... load then).
+_LAZY = {
+    "analyze": ".api",
+    "diagnose": ".api",
+    "fit": ".api",
+    "read_capture": ".api",
+    "read_scope": ".api",
+    "Analysis": ".analysis",
+    "Ledger": ".fitting",
+}
+
 __all__ = [
+    "Analysis",
     "AnalysisError",
     "CaptureFormatError",
     "FieldSpec",
@@ -32,6 +68,7 @@ __all__ = [
     "HiltimeWarning",
     "Host",
     "InputFileError",
+    "Ledger",
     "OutputError",
     "ParameterError",
     "PayloadLayout",
@@ -40,6 +77,25 @@ __all__ = [
     "RigProfileError",
     "ScopeFormatError",
     "__version__",
+    "analyze",
+    "diagnose",
+    "fit",
     "load_rig",
     "parse_rig",
+    "read_capture",
+    "read_scope",
 ]
+
+
+def __getattr__(name: str) -> object:
+    """Import a public name's module on first use (PEP 562)."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'hiltime' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value  # once: later look-ups are plain attribute reads
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -3,9 +3,12 @@
 >>> from hiltime.analysis import analyze                       # doctest: +SKIP
 >>> a = analyze("captures/sim-slow/plant.pcap", "captures/sim-slow/controller.pcap",
 ...             rig="captures/sim-slow/rig.toml", scope="captures/sim-slow/scope.csv")
->>> a.summary()["clock"]["drift_ppm"]                           # doctest: +SKIP
+>>> a.summary["clock"]["drift_ppm"]                             # doctest: +SKIP
 -40.0
->>> df = a.to_pandas()                                         # one row per plant round
+>>> df = a.rounds                                              # one row per plant round
+
+The later stages (the control prediction, the model fit and its validation) and the
+report are in :mod:`hiltime.pipeline`; :func:`hiltime.analyze` runs them all.
 """
 
 from __future__ import annotations
@@ -14,22 +17,28 @@ import json
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from html import escape
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
 from . import checks
-from .errors import AnalysisError, InputFileError
-from .outdir import atomic_write_text
+from .errors import AnalysisError, InputFileError, ParameterError
+from .inputs import (
+    CAPTURE_NAMES as CAPTURE_NAMES,  # re-exported: where they were before hiltime.inputs
+)
+from .inputs import find_capture_dir as find_capture_dir
+from .outdir import Outputs, atomic_write_text
 from .rig import RigProfile, load_rig
 from .schema import FATES, SUMMARY_STATS
 from .timeline.layout import layout_of
 from .timeline.outliers import round_range, set_aside_outliers
 from .timeline.protocol import replies_without_lockstep, select_protocol
 from .timeline.rounds import (
+    Replies,
     Timeline,
     align_epoch,
     build_timeline,
@@ -41,41 +50,99 @@ from .timeline.write import write_rounds
 from .units import ns_to_s
 from .warnlog import collect_warnings
 
-I64 = npt.NDArray[np.int64]
-Progress = Callable[[str], Any]
+if TYPE_CHECKING:  # types only: these modules need the analyzer, not the other way round
+    from .clock import ClockFit
+    from .fitting.validate import Validation
+    from .io.capture import CaptureTable
+    from .io.scope import Alignment
+    from .quad.predict import ControlPrediction
 
-CAPTURE_NAMES = ("plant.pcap", "plant.pcapng", "controller.pcap", "controller.pcapng")
+I64 = npt.NDArray[np.int64]
+Progress = Callable[[str], object]
+
+
+class ScopeOptions(TypedDict, total=False):
+    """How :func:`analyze` reads the scope CSV (see :func:`hiltime.io.scope.extract_pulses`)."""
+
+    scope_format: str | None
+    scope_semantics: str
+    scope_channel: str | None
+    scope_threshold: float | None
+    scope_hysteresis: float | None
+    scope_min_glitch_ns: int | None
+
+
+class _PulseOptions(TypedDict):
+    """:func:`hiltime.io.scope.extract_pulses`' detection options (None: from the signal)."""
+
+    threshold: float | None
+    hysteresis: float | None
+    min_glitch_ns: int | None
+
 
 
 @dataclass
 class Analysis:
-    """Everything ``hiltime analyze`` measured, as a result object."""
+    """Everything ``hiltime analyze`` measured, as a result object.
+
+    Attributes
+    ----------
+    rig : RigProfile
+    timeline : Timeline
+        The per-round columns (int64 ns, -1 = unknown) and counts.
+    clock : ClockFit or None
+        The controller clock's offset, drift and steps (None: not estimable).
+    alignment : Alignment or None
+        The scope's timebase against the controller's captured replies.
+    exec_ns : ndarray or None
+        Every execution time the scope measured (int64 ns).
+    sources : dict
+        Role (``plant``, ``controller``, ``rig``, ``scope``) -> file.
+    control : ControlPrediction or None
+        The control performance predicted from the latency (a quadcopter run's trajectory;
+        :func:`hiltime.pipeline.predict`).
+    validation : Validation or None
+        The latency model fitted to these captures and validated against them
+        (:func:`hiltime.pipeline.validate`).
+    warnings : list of str
+        Every :class:`~hiltime.errors.HiltimeWarning` raised while analysing (and while
+        validating / predicting for the same summary), once each: the JSON's ``warnings``.
+    """
 
     rig: RigProfile
     timeline: Timeline
-    clock: Any | None  # hiltime.clock.ClockFit
-    alignment: Any | None  # hiltime.io.scope.Alignment
+    clock: ClockFit | None
+    alignment: Alignment | None
     exec_ns: I64 | None
     sources: dict[str, str]
     notes: list[str] = field(default_factory=list)
-    #: Every :class:`~hiltime.errors.HiltimeWarning` raised while analysing (and while
-    #: validating / predicting for the same summary), once each: the JSON's ``warnings``.
     warnings: list[str] = field(default_factory=list)
-    #: Results of later stages added to the JSON summary (e.g. ``"control"``).
-    extra_summary: dict[str, Any] = field(default_factory=dict)
+    control: ControlPrediction | None = None
+    validation: Validation | None = None
 
     def to_pandas(self) -> pd.DataFrame:
         """One row per plant round (ns, nullable Int64; ``<NA>`` = not measurable)."""
         return self.timeline.to_pandas()
 
+    @property
+    def rounds(self) -> pd.DataFrame:
+        """The per-round table, exactly as ``--rounds-out`` writes it (see :meth:`to_pandas`)."""
+        return self.to_pandas()
+
+    @property
     def summary(self) -> dict[str, Any]:
-        """The JSON summary (times in seconds, unknown = None)."""
+        """The JSON summary, as ``--json`` writes it (times in seconds, unknown = None)."""
         c = self.timeline.cols
+        later: dict[str, Any] = {}
+        if self.control is not None:
+            later["control"] = self.control.summary()
+        if self.validation is not None:
+            later["validation"] = self.validation.to_dict()
         return {
             "rounds": self.timeline.n_rounds,
             "layout": self.timeline.layout.to_dict(),
             "sample_time_s": ns_to_s(self.rig.sample_time_ns),
-            "clock": self._clock_summary(),
+            "clock": self.clock_summary(),
             "captures": [r for r in ("plant", "controller") if r in self.sources],
             **_round_stats(c),
             "exec_s": _stats(self.exec_ns if self.exec_ns is not None else np.empty(0, np.int64), ("median", "max")),
@@ -84,11 +151,12 @@ class Analysis:
             "scope": self._scope_summary(),
             "sources": dict(self.sources),
             "notes": list(self.notes) + list(self.timeline.notes),
-            **self.extra_summary,
+            **later,
             "warnings": list(self.warnings),
         }
 
-    def _clock_summary(self) -> dict[str, Any]:
+    def clock_summary(self) -> dict[str, Any]:
+        """The summary's ``clock``: drift, offset at the first matched round, steps by round."""
         if self.clock is None:
             return {"drift_ppm": None, "offset_s": None, "steps": [], "method": None}
         c = self.timeline.cols
@@ -100,14 +168,15 @@ class Analysis:
             "drift_ppm": float(self.clock.drift_ppm),
             "offset_s": ns_to_s(offset),
             "steps": [
-                {"round": self._round_at(int(s.ref_time_ns)), "size_s": ns_to_s(int(s.size_ns))}
+                {"round": self.round_at(int(s.ref_time_ns)), "size_s": ns_to_s(int(s.size_ns))}
                 for s in self.clock.steps
             ],
-            "method": getattr(self.clock, "method", None),
-            "drift_ppm_ols": _float_or_none(getattr(self.clock, "drift_ppm_ols", None)),
+            "method": self.clock.method,
+            "drift_ppm_ols": _float_or_none(self.clock.drift_ppm_ols),
         }
 
-    def _round_at(self, ref_ns: int) -> int:
+    def round_at(self, ref_ns: int) -> int:
+        """The plant round sent at (or next after) reference time ``ref_ns``; -1 without one."""
         c = self.timeline.cols
         po = c["t_PO"]
         ok = np.flatnonzero(po >= 0)
@@ -123,14 +192,43 @@ class Analysis:
             return None
         return {
             "offset_s": ns_to_s(int(a.offset_ns)),
-            "rate_ppm": _float_or_none(getattr(a, "rate_ppm", None)),
+            "rate_ppm": _float_or_none(a.rate_ppm),
             "residual_median_s": ns_to_s(int(a.residual_median_ns)),
             "residual_max_s": ns_to_s(int(a.residual_max_ns)),
             "matched_fraction": float(a.matched_fraction),
         }
 
     def write_json(self, path: str | Path) -> Path:
-        return atomic_write_text(path, json.dumps(self.summary(), indent=2) + "\n")
+        """Write :attr:`summary` as JSON (atomically), as ``--json`` does."""
+        return atomic_write_text(path, json.dumps(self.summary, indent=2) + "\n")
+
+    def write_report(self, html: str | Path | None = None, pdf: str | Path | None = None, *,
+                     title: str | None = None, force: bool = False) -> list[Path]:
+        """Write the timing report as HTML and/or PDF (atomically; an existing file only with ``force``).
+
+        Returns the paths written.  Refused (:class:`~hiltime.errors.OutputError`) before any
+        drawing: an existing file without ``force``, a symbolic link at an output, one path twice.
+        """
+        # the report draws with matplotlib: imported only when a report is written
+        from .report.assemble import render
+
+        if html is None and pdf is None:
+            raise ParameterError("write_report: give html=PATH and/or pdf=PATH")
+        outs = Outputs(force=force)
+        tmp_html = outs.add(html, "html") if html is not None else None
+        tmp_pdf = outs.add(pdf, "pdf") if pdf is not None else None
+        with outs:
+            render(self, tmp_html, tmp_pdf, title=title)
+        return outs.paths
+
+    def _repr_html_(self) -> str:
+        """What a notebook shows: the findings in sentences and the key figures (the report's top)."""
+        from .report.assemble import report_data
+        from .report.html import findings_html
+
+        rounds = self.timeline.n_rounds
+        head = f"<p><b>hiltime analysis</b> of {escape(self.rig.name)}: {rounds:,} rounds</p>"
+        return head + findings_html(report_data(self))
 
     def write_rounds(self, path: str | Path) -> Path:
         """Write the per-round table as Parquet (``.parquet``, the schema in its field metadata) or CSV."""
@@ -148,7 +246,7 @@ def _round_stats(cols: dict[str, npt.NDArray[Any]]) -> dict[str, Any]:
     return out
 
 
-def _float_or_none(x: Any) -> float | None:
+def _float_or_none(x: float | None) -> float | None:
     if x is None:
         return None
     f = float(x)
@@ -182,30 +280,6 @@ def _step(progress: Progress | None, what: str) -> Iterator[None]:
     yield
 
 
-def find_capture_dir(directory: str | Path, require_rig: bool = True) -> dict[str, Path | None]:
-    """The files of a capture directory as ``hiltime simulate`` and the rig write it."""
-    d = Path(directory)
-    if not d.is_dir():
-        raise InputFileError(f"{d}: not a directory")
-    found: dict[str, Path | None] = {"plant": None, "controller": None, "rig": None, "scope": None}
-    for role in ("plant", "controller"):
-        for ext in (".pcap", ".pcapng"):
-            if (d / f"{role}{ext}").exists():
-                found[role] = d / f"{role}{ext}"
-                break
-    if (d / "rig.toml").exists():
-        found["rig"] = d / "rig.toml"
-    if (d / "scope.csv").exists():
-        found["scope"] = d / "scope.csv"
-    if found["plant"] is None and found["controller"] is None:
-        others = sorted(p.name for p in d.iterdir() if p.suffix in (".pcap", ".pcapng", ".cap") and p.is_file())[:4]
-        hint = (f"; it has {', '.join(others)}: give them by name (PLANT CONTROLLER --rig RIG.toml)" if others else "")
-        raise InputFileError(f"{d}: no plant.pcap(ng) or controller.pcap(ng) in this directory{hint}")
-    if found["rig"] is None and require_rig:
-        raise InputFileError(f"{d}: no rig.toml in this directory (give --rig)")
-    return found
-
-
 @dataclass
 class _Side:
     """What the analyzer keeps of one host's capture: its two rig directions and its time span."""
@@ -216,9 +290,7 @@ class _Side:
     coverage: tuple[int, int] | None
 
 
-def _read_cap(path: str | Path | None, backend: str) -> Any | None:
-    if path is None:
-        return None
+def _read_cap(path: str | Path, backend: str) -> CaptureTable:
     from .io.capture import read_capture
 
     p = Path(path)
@@ -229,14 +301,14 @@ def _read_cap(path: str | Path | None, backend: str) -> Any | None:
     return read_capture(p, backend=backend)
 
 
-def _coverage(cap: Any | None) -> tuple[int, int] | None:
-    if cap is None or cap.n_records == 0:
+def _coverage(cap: CaptureTable) -> tuple[int, int] | None:
+    if cap.n_records == 0:
         return None
     ts = np.asarray(cap.ts_ns)
     return int(ts.min()), int(ts.max())
 
 
-def _flows_hint(cap: Any) -> str:
+def _flows_hint(cap: CaptureTable) -> str:
     try:
         flows = cap.udp_flows()
     except Exception:  # noqa: BLE001 - a hint only
@@ -249,8 +321,8 @@ def _flows_hint(cap: Any) -> str:
 
 
 def analyze(
-    plant: str | Path | Any | None,
-    controller: str | Path | Any | None,
+    plant: str | Path | CaptureTable | None,
+    controller: str | Path | CaptureTable | None,
     rig: str | Path | RigProfile,
     scope: str | Path | None = None,
     *,
@@ -294,8 +366,8 @@ def analyze(
 
 
 def _analyze(
-    plant: str | Path | Any | None,
-    controller: str | Path | Any | None,
+    plant: str | Path | CaptureTable | None,
+    controller: str | Path | CaptureTable | None,
     rig: str | Path | RigProfile,
     scope: str | Path | None,
     *,
@@ -304,7 +376,7 @@ def _analyze(
     scope_channel: str | None,
     backend: str,
     progress: Progress | None,
-    scope_pulses: dict[str, Any] | None = None,
+    scope_pulses: _PulseOptions | None = None,
 ) -> Analysis:
     profile = rig if isinstance(rig, RigProfile) else load_rig(rig)
     sources: dict[str, str] = {"rig": profile.source}
@@ -326,11 +398,11 @@ def _analyze(
             if source is None:
                 sides[role] = None
                 continue
-            cap: Any = source if hasattr(source, "ts_ns") else _read_cap(source, backend)
+            cap = source if not isinstance(source, (str, Path)) else _read_cap(source, backend)
             name = Path(str(cap.path)).name
             sources[role] = str(cap.path)
-            notes += [f"{name}: {n}" for n in getattr(cap, "notes", [])]
-            notes += [f"{name}: damage at byte {d.offset}: {d.message}" for d in getattr(cap, "damage", [])]
+            notes += [f"{name}: {n}" for n in cap.notes]
+            notes += [f"{name}: damage at byte {d.offset}: {d.message}" for d in cap.damage]
             out_, in_ = ("plant out", "plant in") if role == "plant" else ("controller in", "controller out")
             if profile.messages is not None:
                 fwd, rev = select_protocol(cap, role, profile, dedupe_window_ns=win)
@@ -448,7 +520,8 @@ def _field_desc(profile: RigProfile) -> str:
     return f"'round' at offset {spec.offset} as {spec.type} {spec.endian}-endian"
 
 
-def _fit_clock(po: Direction, pd_: Direction, bo: Direction, bd: Direction, ts: int, profile: RigProfile, notes: list[str]) -> Any | None:
+def _fit_clock(po: Direction, pd_: Direction, bo: Direction, bd: Direction, ts: int, profile: RigProfile,
+               notes: list[str]) -> ClockFit | None:
     from .clock import fit_clock
 
     # forward pairs by round
@@ -479,9 +552,8 @@ def _fit_clock(po: Direction, pd_: Direction, bo: Direction, bd: Direction, ts: 
     return fit
 
 
-def _join_by_occurrence(bo: Direction, bd: Direction) -> Any:
+def _join_by_occurrence(bo: Direction, bd: Direction) -> Replies:
     """First-pass reply matching without seq: the k-th reply carrying a round in each capture."""
-    from .timeline.rounds import Replies
 
     def occ(d: Direction) -> pd.DataFrame:
         df = pd.DataFrame({"r": d.round, "t": d.ts_ns})
@@ -501,7 +573,7 @@ def _join_by_occurrence(bo: Direction, bd: Direction) -> Any:
     )
 
 
-def _without_steps(local_ns: I64, fit: Any | None) -> I64:
+def _without_steps(local_ns: I64, fit: ClockFit | None) -> I64:
     """Controller-clock times with the clock's steps taken out: the oscillator's own timeline.
 
     A scope or logic analyzer times the GPIO on its own timebase, which follows the
@@ -516,16 +588,17 @@ def _without_steps(local_ns: I64, fit: Any | None) -> I64:
 
 
 def _scope(
-    scope: str | Path, fmt: str | None, semantics: str, channel: str | None, bo: Direction, fit: Any | None,
-    notes: list[str], pulse_opts: dict[str, Any] | None = None,
-) -> tuple[Any | None, I64 | None, tuple[I64, I64] | None]:
+    scope: str | Path, fmt: str | None, semantics: str, channel: str | None, bo: Direction, fit: ClockFit | None,
+    notes: list[str], pulse_opts: _PulseOptions | None = None,
+) -> tuple[Alignment | None, I64 | None, tuple[I64, I64] | None]:
     from .io.scope import align_pulses, extract_pulses, read_scope
 
     p = Path(scope)
     if not p.exists():
         raise InputFileError(f"{p}: no such file")
     trace = read_scope(p, format=fmt)
-    pulses = extract_pulses(trace, channel=channel, semantics=semantics, **(pulse_opts or {}))
+    opts = pulse_opts or _PulseOptions(threshold=None, hysteresis=None, min_glitch_ns=None)
+    pulses = extract_pulses(trace, channel=channel, semantics=semantics, **opts)
     if (how := pulses.describe()) is not None:
         notes.append(f"{p.name}: {how}")
     widths = (np.asarray(pulses.end_ns) - np.asarray(pulses.start_ns)).astype(np.int64)
@@ -538,43 +611,3 @@ def _scope(
     mr = np.asarray(al.matched_reply, dtype=np.int64)
     order = np.argsort(reply_ts[mr], kind="stable")
     return al, widths, (reply_ts[mr][order], widths[mp][order])
-
-
-def report_data(a: Analysis, title: str | None = None) -> Any:
-    """Turn an :class:`Analysis` into the report's input (:class:`hiltime.report.ReportData`)."""
-    from .report.data import ReportData
-
-    df = a.to_pandas()
-    clock: dict[str, Any] = {}
-    c = a.timeline.cols
-    if a.clock is not None:
-        ok = (c["t_PO"] >= 0) & (c["t_PD"] >= 0)
-        t_ref = c["t_PO"][ok]
-        apparent = c["t_PD"][ok] - t_ref
-        d_fwd = c["d_fwd"][ok]
-        dmin = int(d_fwd[d_fwd >= 0].min()) if (d_fwd >= 0).any() else 0
-        summary = a._clock_summary()
-        clock = {
-            "t_ref_ns": t_ref.astype(np.int64),
-            "offset_ns": (apparent - dmin).astype(np.int64),
-            "fit_offset_ns": np.asarray(a.clock.offset_at(t_ref), dtype=np.int64),
-            "drift_ppm": float(a.clock.drift_ppm),
-            "offset_s": summary["offset_s"],
-            "steps": [
-                {"round": a._round_at(int(s.ref_time_ns)), "ref_time_ns": int(s.ref_time_ns), "size_s": ns_to_s(int(s.size_ns))}
-                for s in a.clock.steps
-            ],
-        }
-    return ReportData(
-        title=title or f"Timing report: {a.rig.name}",
-        rig_name=a.rig.name,
-        sources=dict(a.sources),
-        summary=a.summary(),
-        rounds=df,
-        clock=clock,
-        exec_ns=a.exec_ns,
-        notes=[f"warning: {w}" for w in a.warnings] + list(a.notes) + list(a.timeline.notes),
-        # what the payload layout cannot determine, and why (the sections say so instead of a plot)
-        reasons={q: f"{q} is not measurable with payload layout '{a.timeline.layout.name}': {why}"
-                 for q, why in a.timeline.layout.unknown().items()},
-    )

@@ -31,8 +31,8 @@ from typing import Any
 import pandas as pd
 
 from .. import __version__
-from ..analysis import CAPTURE_NAMES
 from ..errors import OutputError, ParameterError
+from ..inputs import CAPTURE_NAMES
 from ..outdir import remove_stale_temps
 from ._files import check_target, write_atomic, write_text_atomic
 from .runs import COLUMNS, COUNTS, DIAGNOSE_COLUMNS, RunResult, empty_row, process_run

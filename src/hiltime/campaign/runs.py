@@ -161,7 +161,8 @@ def process_run(path: str | Path, name: str | None = None, diagnose: bool = Fals
     >>> process_run("captures/sim-fast").row["drift_ppm"]     # doctest: +SKIP
     250.0...
     """
-    from ..analysis import analyze, find_capture_dir
+    from ..analysis import analyze
+    from ..inputs import find_capture_dir
 
     p = Path(path)
     name = name or p.name
@@ -181,7 +182,7 @@ def process_run(path: str | Path, name: str | None = None, diagnose: bool = Fals
             f = find_capture_dir(p)
             assert f["rig"] is not None  # find_capture_dir requires it
             a = analyze(f["plant"], f["controller"], f["rig"], f["scope"])
-            summary = a.summary()
+            summary = a.summary
             quantiles = _fill_analysis(row, a, summary)
             missing = [r for r in ("plant", "controller") if f[r] is None]
             if diagnose and missing:  # the analysis stands; the diagnosis is unknown, and says why

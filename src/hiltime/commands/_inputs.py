@@ -10,36 +10,16 @@ from __future__ import annotations
 
 import argparse
 import os
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ..errors import InputFileError, OutputError, ParameterError
+from ..errors import OutputError
+from ..inputs import Inputs, resolve
 
+if TYPE_CHECKING:
+    from ..fitting.observe import Measurement
 
-@dataclass(frozen=True)
-class Inputs:
-    """What the command line named: the captures (None = missing), the rig, the scope CSV."""
-
-    plant: Path | None
-    controller: Path | None
-    rig: Path
-    scope: Path | None
-    #: The capture directory when one was given (its trajectory.parquet, its name).
-    directory: Path | None
-
-    @property
-    def source(self) -> str:
-        """A short name of the inputs for result files."""
-        if self.directory is not None:
-            return str(self.directory)
-        return " + ".join(str(p) if p is not None else "-" for p in (self.plant, self.controller))
-
-    def dirs(self) -> list[Path]:
-        """Every directory an input came from (default outputs must not go there)."""
-        out = [self.directory] if self.directory is not None else []
-        out += [p.parent for p in (self.plant, self.controller) if p is not None]
-        return out
+__all__ = ["Inputs", "add_input_args", "default_output", "measure", "resolve_inputs"]
 
 
 def add_input_args(p: Any, scope: bool = True) -> None:
@@ -55,44 +35,9 @@ def add_input_args(p: Any, scope: bool = True) -> None:
 
 
 def resolve_inputs(args: argparse.Namespace) -> Inputs:
-    """The files named by :func:`add_input_args`' options; a one-line error for what is wrong."""
-    from ..analysis import find_capture_dir
-
-    scope_arg = getattr(args, "scope", None)
-    scope = Path(scope_arg) if scope_arg else None
-    if scope is not None and not scope.exists():
-        raise InputFileError(f"{scope}: no such file (--scope)")
-    if args.rig is not None and not Path(args.rig).exists():
-        raise InputFileError(f"{args.rig}: no such file (--rig)")
-    if len(args.inputs) == 1:
-        d = Path(args.inputs[0])
-        if not d.exists():
-            raise InputFileError(f"{d}: no such file or directory")
-        if not d.is_dir():
-            raise ParameterError(f"{d}: give a capture directory, or both captures (PLANT CONTROLLER) with --rig; "
-                                 f"for one capture, write '-' for the missing one")
-        found = find_capture_dir(d, require_rig=args.rig is None)
-        if args.rig is not None:
-            found["rig"] = Path(args.rig)
-        if scope is None and not getattr(args, "no_scope", False):
-            scope = found["scope"]
-        rig = found["rig"]
-        assert rig is not None
-        return Inputs(found["plant"], found["controller"], rig, scope, d)
-    if len(args.inputs) != 2:
-        raise ParameterError("give a capture directory, or exactly two captures (PLANT CONTROLLER)")
-    if args.rig is None:
-        raise ParameterError("with two captures, give the rig profile with --rig RIG.toml")
-    plant = None if args.inputs[0] == "-" else Path(args.inputs[0])
-    ctrl = None if args.inputs[1] == "-" else Path(args.inputs[1])
-    if plant is None and ctrl is None:
-        raise ParameterError("both captures are '-': give at least one capture")
-    for f in (plant, ctrl):
-        if f is not None and not f.exists():
-            raise InputFileError(f"{f}: no such file")
-        if f is not None and f.is_dir():
-            raise ParameterError(f"{f}: a directory, not a capture: give a capture directory alone, or two capture files")
-    return Inputs(plant, ctrl, Path(args.rig), scope, None)
+    """The files named by :func:`add_input_args`' options (:func:`hiltime.inputs.resolve`)."""
+    return resolve(args.inputs, rig=args.rig, scope=getattr(args, "scope", None),
+                   no_scope=getattr(args, "no_scope", False))
 
 
 def default_output(inputs: Inputs, name: str, option: str = "--out") -> Path:
@@ -105,17 +50,8 @@ def default_output(inputs: Inputs, name: str, option: str = "--out") -> Path:
     return out
 
 
-def measure(inputs: Inputs, purpose: str, **scope: Any) -> Any:
-    """Analyse the inputs and prepare them for fitting (:class:`hiltime.fitting.observe.Measurement`).
+def measure(inputs: Inputs, purpose: str, **scope: Any) -> Measurement:
+    """Analyse the inputs and prepare them for fitting (:func:`hiltime.pipeline.measure`)."""
+    from ..pipeline import measure as measure_inputs
 
-    ``scope`` holds :func:`hiltime.analysis.analyze`'s ``scope_*`` options (see ``_scope_options``)."""
-    from ..analysis import analyze
-    from ..errors import AnalysisError
-    from ..fitting.observe import measurement_from_analysis
-
-    missing = [r for r, f in (("plant", inputs.plant), ("controller", inputs.controller)) if f is None]
-    if missing:
-        raise AnalysisError(f"{inputs.source}: {purpose} needs both captures (plant and controller); "
-                            f"the {' and '.join(missing)} capture is missing")
-    a = analyze(inputs.plant, inputs.controller, inputs.rig, inputs.scope, **scope)
-    return measurement_from_analysis(a, source=inputs.source)
+    return measure_inputs(inputs, purpose, **scope)

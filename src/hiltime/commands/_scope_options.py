@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import argparse
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..errors import ParameterError
 from ..units import parse_duration_ns
+
+if TYPE_CHECKING:  # the parser stays light: the analyzer imports pandas
+    from ..analysis import ScopeOptions
 
 #: The longest --min-glitch accepted (a glitch is a short stretch; a second is no glitch).
 MAX_GLITCH_NS = 1_000_000_000
@@ -51,7 +54,7 @@ def scope_settings(args: argparse.Namespace) -> dict[str, Any]:
     return {"threshold": args.threshold, "hysteresis": args.hysteresis, "min_glitch_ns": glitch}
 
 
-def analyze_scope_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+def analyze_scope_kwargs(args: argparse.Namespace) -> ScopeOptions:
     """Keyword arguments of :func:`hiltime.analysis.analyze` for the scope options in ``args``."""
     st = scope_settings(args)
     return {

@@ -8,13 +8,10 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
+from ..inputs import VALIDATE_AUTO_MAX_ROUNDS
 from ..outdir import Outputs
-from ..warnlog import collect_warnings
 from ._inputs import add_input_args, resolve_inputs
 from ._scope_options import add_scope_options, analyze_scope_kwargs
-
-#: Up to this many rounds, analyze also fits and validates the model unless told not to.
-VALIDATE_AUTO_MAX_ROUNDS = 100_000
 
 HELP = """\
 Analyse the captures taken at both ends of a HIL rig.
@@ -58,13 +55,12 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..analysis import analyze, report_data
+    from .. import pipeline
     from ..progress import Steps
+    from ..report.assemble import render
 
     inp = resolve_inputs(args)
-    plant, ctrl, rig, scope = inp.plant, inp.controller, inp.rig, inp.scope
-    if args.validate and (plant is None or ctrl is None):
-        raise ParameterError("--validate: fitting and validating the model needs both captures (plant and controller)")
+    pipeline.check_validate(inp, args.validate)
     scope_kw = analyze_scope_kwargs(args)
     if args.rounds_out and Path(args.rounds_out).suffix not in (".parquet", ".csv"):
         raise ParameterError(f"{args.rounds_out}: --rounds-out must end in .parquet or .csv")
@@ -77,50 +73,14 @@ def run(args: argparse.Namespace) -> int:
     outputs = [str(p) for p in outs.paths]
     steps = Steps(total=4 + bool(args.html) + bool(args.pdf), quiet=args.quiet)
     with outs, steps:
-        a = analyze(plant, ctrl, rig, scope, **scope_kw, backend=args.backend, progress=steps.step)
-        control = None
-        validation = None
-        with collect_warnings(a.warnings):  # doubts of the later stages go into the same summary
-            traj_dir = inp.directory
-            if traj_dir is not None and (traj_dir / "trajectory.parquet").exists():
-                from ..quad.predict import predict_control
-
-                steps.step("predicting control performance from the latency")
-                control = predict_control(traj_dir, a)
-                a.extra_summary["control"] = control.summary()
-            want_validation = args.validate if args.validate is not None else (
-                a.timeline.n_rounds <= VALIDATE_AUTO_MAX_ROUNDS and a.clock is not None
-                and plant is not None and ctrl is not None)
-            if want_validation:
-                from ..fitting import fit_model
-                from ..fitting.observe import measurement_from_analysis
-                from ..fitting.validate import validate
-
-                steps.step("fitting the latency model and validating it")
-                m = measurement_from_analysis(a, source=inp.source)
-                validation = validate(m, fit_model(m).config)
-                a.extra_summary["validation"] = validation.to_dict()
+        a = pipeline.run(inp, validate=args.validate, backend=args.backend, progress=steps.step, **scope_kw)
         if args.json:
             a.write_json(tmp["json"])
         if args.rounds_out:
             a.write_rounds(tmp["rounds_out"])
-        if args.html or args.pdf:
-            from ..report import build_figures, render_html, render_pdf
-
-            data = report_data(a, args.title)
-            if control is not None:
-                data.extras["control"] = control.to_pandas()
-            if validation is not None:
-                data.extras["validation"] = validation
-            figures = build_figures(data)  # drawn once, for both formats
-            if args.html:
-                steps.step("writing the HTML report")
-                render_html(data, tmp["html"], figures=figures)
-            if args.pdf:
-                steps.step("writing the PDF report")
-                render_pdf(data, tmp["pdf"], figures=figures)
+        render(a, html=tmp.get("html"), pdf=tmp.get("pdf"), title=args.title, progress=steps.step)
     if not args.quiet:
-        print(format_summary(a.summary()))
+        print(format_summary(a.summary))
         for o in outputs:
             print(f"wrote {o}")
     return 0

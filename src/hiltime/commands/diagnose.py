@@ -7,8 +7,7 @@ from typing import Any
 
 from ..argtypes import seed
 from ..outdir import check_output_file
-from ..warnlog import collect_warnings
-from ._inputs import add_input_args, measure, resolve_inputs
+from ._inputs import add_input_args, resolve_inputs
 from ._scope_options import add_scope_options, analyze_scope_kwargs
 
 HELP = """\
@@ -55,25 +54,14 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..fitting import diagnose, load_model
-    from ..fitting.fit import BASES
+    from .. import pipeline
 
     inp = resolve_inputs(args)
     if args.json:
         check_output_file(args.json, args.force)
     if args.figure:
         check_output_file(args.figure, args.force)
-    base: Any = args.base
-    if base not in BASES:
-        base = load_model(base)
-    caught: list[str] = []
-    with collect_warnings(caught):
-        led = diagnose(measure(inp, "diagnosis", **analyze_scope_kwargs(args)), base=base, seed=args.seed)
-    led.warnings = caught
-    if isinstance(base, str):
-        led.base = base
-    else:
-        led.base = str(args.base)
+    led = pipeline.diagnose(inp, base=args.base, seed=args.seed, **analyze_scope_kwargs(args))
     if args.json:
         led.write_json(args.json)
     if args.figure:

@@ -9,8 +9,7 @@ from typing import Any
 from ..argtypes import seed
 from ..outdir import check_output_file
 from ..units import format_duration
-from ..warnlog import collect_warnings
-from ._inputs import add_input_args, default_output, measure, resolve_inputs
+from ._inputs import add_input_args, default_output, resolve_inputs
 from ._scope_options import add_scope_options, analyze_scope_kwargs
 
 HELP = """\
@@ -79,16 +78,12 @@ def describe(fm: Any) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..fitting import fit_model
+    from .. import pipeline
 
     inp = resolve_inputs(args)
     out = Path(args.out) if args.out else default_output(inp, "model.json")
     check_output_file(out, args.force)
-    caught: list[str] = []
-    with collect_warnings(caught):
-        m = measure(inp, "fitting", **analyze_scope_kwargs(args))
-        fm = fit_model(m, seed=args.seed)
-    fm.warnings = caught
+    fm = pipeline.fit(inp, seed=args.seed, **analyze_scope_kwargs(args))
     fm.save(out)
     if not args.quiet:
         print(describe(fm))

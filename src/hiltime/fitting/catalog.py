@@ -98,7 +98,7 @@ class ClockDriftC(Candidate):
         return cfg.clock.drift_ppm != 0.0 or bool(cfg.clock.drift_changes)
 
     def propose(self, ctx: Context, cfg: ModelConfig) -> list[Proposal]:
-        d = float(ctx.m.analysis.clock.drift_ppm)
+        d = float(ctx.m.clock.drift_ppm)
         if d == 0.0:
             return []
         new = with_phase(cfg.replace(clock=ClockModel(
@@ -115,7 +115,7 @@ class ClockStepC(Candidate):
         return bool(cfg.clock.steps)
 
     def propose(self, ctx: Context, cfg: ModelConfig) -> list[Proposal]:
-        fit = ctx.m.analysis.clock
+        fit = ctx.m.clock
         if not fit.steps:
             return []
         steps = tuple((int(s.ref_time_ns) - ctx.m.t0_ns, int(s.size_ns)) for s in fit.steps)
@@ -137,7 +137,7 @@ class DriftChangeC(Candidate):
         return bool(cfg.clock.drift_changes)
 
     def propose(self, ctx: Context, cfg: ModelConfig) -> list[Proposal]:
-        segs = list(ctx.m.analysis.clock.segments)
+        segs = list(ctx.m.clock.segments)
         if len(segs) < 2:
             return []
         changes = []

@@ -90,7 +90,7 @@ def exec_body(te: F64) -> tuple[Distribution, dict[str, float]]:
 def step_free_local(m: Measurement, local_model_ns: npt.ArrayLike) -> npt.NDArray[np.int64]:
     """Controller-clock readings (model time) with the fitted clock's steps taken out."""
     x = np.asarray(local_model_ns, dtype=np.int64)
-    fit = m.analysis.clock
+    fit = m.clock
     if not fit.steps or x.size == 0:
         return x
     ref = np.asarray(fit.to_ref(x + m.t0_ns), dtype=np.int64)
@@ -162,7 +162,7 @@ class Basics:
 def estimate_basics(m: Measurement) -> Basics:
     """Periods, declared buffers, clock offset and mean drift, phase, delivery and execution bodies."""
     a = m.analysis
-    fit = a.clock
+    fit = m.clock
     c = m.cols
     unc: dict[str, Any] = {}
     offset = int(fit.offset_at(np.int64(m.t0_ns)))

@@ -26,7 +26,10 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from ..analysis import Analysis, analyze
+from ..clock import ClockFit
 from ..errors import AnalysisError
+from ..inputs import find_capture_dir
 
 I64 = npt.NDArray[np.int64]
 F64 = npt.NDArray[np.float64]
@@ -144,7 +147,7 @@ class Measurement:
         plant host (plant clock, model time; -1 lost / not seen).
     """
 
-    analysis: Any
+    analysis: Analysis
     t0_ns: int
     plant_period_ns: int
     controller_period_ns: int
@@ -165,8 +168,15 @@ class Measurement:
         return self.obs.n_rounds
 
     @property
+    def clock(self) -> ClockFit:
+        """The controller clock's fit (:func:`measurement_from_analysis` refuses an analysis without one)."""
+        fit = self.analysis.clock
+        assert fit is not None
+        return fit
+
+    @property
     def cols(self) -> dict[str, Any]:
-        return self.analysis.timeline.cols  # type: ignore[no-any-return]
+        return self.analysis.timeline.cols
 
 
 def _estimate_t0(cols: dict[str, Any], rep: Any, period: int, consumed: str | None = "seq") -> int:
@@ -276,7 +286,7 @@ def reply_ticks(timeline: Any) -> tuple[I64, I64]:
     return seq, rs
 
 
-def measurement_from_analysis(analysis: Any, source: str = "") -> Measurement:
+def measurement_from_analysis(analysis: Analysis, source: str = "") -> Measurement:
     """Prepare an :class:`~hiltime.analysis.Analysis` for fitting (see :class:`Measurement`)."""
     a = analysis
     if a.clock is None:
@@ -360,7 +370,6 @@ def load_measurement(directory: str | Path, progress: Any = None) -> Measurement
     --------
     >>> m = load_measurement("captures/sim-slow")   # doctest: +SKIP
     """
-    from ..analysis import analyze, find_capture_dir
 
     f = find_capture_dir(directory)
     if f["plant"] is None or f["controller"] is None:

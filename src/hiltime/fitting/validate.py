@@ -46,7 +46,7 @@ def replay_trace(m: Measurement) -> Trace:
     if m.replay_cache is not None:
         return m.replay_cache  # type: ignore[no-any-return]
     c = m.cols
-    fit = m.analysis.clock
+    fit = m.clock
     n = m.n_rounds
     tp = m.plant_period_ns
     from .fit import plant_lateness

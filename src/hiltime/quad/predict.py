@@ -123,7 +123,8 @@ def predict_control(
         if col not in traj.columns:
             raise AnalysisError(f"{tpath}: column {col!r} missing")
     if analysis is None:
-        from ..analysis import analyze, find_capture_dir
+        from ..analysis import analyze
+        from ..inputs import find_capture_dir
 
         if run_dir is None:
             raise AnalysisError(f"{tpath}: no analysis and no run directory to analyse")

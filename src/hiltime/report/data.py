@@ -8,7 +8,7 @@ JSON summary (seconds, ``None`` = unknown).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -16,6 +16,9 @@ import pandas as pd
 
 from .. import schema
 from ..errors import ParameterError
+
+if TYPE_CHECKING:
+    from ..fitting.validate import Validation
 
 #: Nanosecond columns of :attr:`ReportData.rounds` (nullable Int64, ``pd.NA`` = unknown).
 NS_COLUMNS: tuple[str, ...] = schema.NS_COLUMNS
@@ -80,10 +83,12 @@ class ReportData:
     exec_ns: npt.NDArray[np.int64] | None
     notes: list[str]
     reasons: dict[str, str] = field(default_factory=dict)
-    #: Optional results of later stages, by name (``"control"``: the per-pulse control
-    #: prediction table of :mod:`hiltime.quad.predict`); a section that needs one is left
-    #: out of the report when it is absent.
-    extras: dict[str, Any] = field(default_factory=dict)
+    #: The per-pulse control prediction table (:meth:`hiltime.quad.predict.ControlPrediction.to_pandas`);
+    #: None: not a quadcopter run, and the control section is left out.
+    control: pd.DataFrame | None = None
+    #: The fitted model's validation (:class:`hiltime.fitting.validate.Validation`); None: the
+    #: validation sections are left out.
+    validation: Validation | None = None
 
     def __post_init__(self) -> None:
         missing = [c for c in REQUIRED_COLUMNS if c not in self.rounds.columns]

@@ -61,6 +61,14 @@ def _table(t: Table, css_class: str = "") -> str:
     return f"<table{cls}><caption>{escape(t.caption)}</caption><tr>{head}</tr>{body}</table>"
 
 
+def findings_html(data: ReportData) -> str:
+    """The findings in sentences and the key-figures table, as an HTML fragment (the report's
+    top; also what a notebook shows of an analysis)."""
+    return "\n".join(['<ul class="findings">',
+                      *(f'<li data-topic="{escape(f.topic)}">{escape(f.text)}</li>' for f in findings(data)),
+                      "</ul>", _table(key_figures(data), "key")])
+
+
 def _png_data_uri(rf: ReportFigure) -> str:
     assert rf.figure is not None
     buf = io.BytesIO()
@@ -99,10 +107,8 @@ def html_document(data: ReportData, figures: list[ReportFigure], generated: date
         f"<title>{escape(data.title)}</title><style>{_CSS}{EXPLORER_CSS}</style></head><body>",
         f"<header><h1>{escape(data.title)}</h1><p>Timing report of a network-based "
         f"hardware-in-the-loop simulation</p></header>",
-        '<section id="summary"><h2 style="break-before: auto">Findings</h2><ul class="findings">',
-        *(f'<li data-topic="{escape(f.topic)}">{escape(f.text)}</li>' for f in findings(data)),
-        "</ul>",
-        _table(key_figures(data), "key"),
+        '<section id="summary"><h2 style="break-before: auto">Findings</h2>',
+        findings_html(data),
         explorer_html(data),
     ]
     if data.notes:

@@ -336,7 +336,8 @@ def draw_validation_cdfs(data: ReportData, fig: Figure) -> None:
     """The fitted model against the measurement: distributions (drawn by hiltime.fitting)."""
     from ..fitting.validate import draw_validation_cdfs as draw
 
-    draw(data.extras["validation"], fig)
+    assert data.validation is not None  # the section applies only then
+    draw(data.validation, fig)
     _fit_to_page(fig, hspace=0.55)
 
 
@@ -354,13 +355,14 @@ def draw_validation_series(data: ReportData, fig: Figure) -> None:
     """The fitted model against the measurement: the drift-driven sawtooth (Fig. 4.10)."""
     from ..fitting.validate import draw_validation_series as draw
 
-    draw(data.extras["validation"], fig)
+    assert data.validation is not None  # the section applies only then
+    draw(data.validation, fig)
     _fit_to_page(fig)
 
 
 def draw_control(data: ReportData, fig: Figure) -> None:
     """Predicted (from the SIL curve at the measured latency) against measured, per roll pulse."""
-    pulses = data.extras.get("control")
+    pulses = data.control
     if pulses is None or len(pulses) == 0:
         raise NotMeasurable("no trajectory: not a quadcopter run")
     ax_o, ax_r = _layout(fig, 1, 2)
@@ -410,14 +412,14 @@ SECTIONS: list[Section] = [
     Section("control", "Control performance predicted from the measured latency", "Fig. 4.12",
             "Per roll pulse: rise time and overshoot measured on the HIL run's trajectory, against "
             "the SIL curve (Fig. 4.2) read at the round-trip latency measured during that pulse.",
-            draw_control, applies=lambda d: "control" in d.extras),
+            draw_control, applies=lambda d: d.control is not None),
     Section("validation", "Model validation: distributions", "Fig. 4.10",
             "The latency model fitted to these captures (hiltime fit), simulated, against the "
             "measurement: cumulative distributions with their Kolmogorov-Smirnov statistic and "
             "Wasserstein distance; the title gives the gap and the round-by-round replay agreement.",
-            draw_validation_cdfs, applies=lambda d: "validation" in d.extras),
+            draw_validation_cdfs, applies=lambda d: d.validation is not None),
     Section("validation_series", "Model validation: the sawtooth", "Fig. 4.10",
             "Δt_P and T_r low-pass filtered (1 s moving average) as in thesis Fig. 4.10, measured "
             "and simulated with the fitted model.",
-            draw_validation_series, applies=lambda d: "validation" in d.extras),
+            draw_validation_series, applies=lambda d: d.validation is not None),
 ]

@@ -1,0 +1,190 @@
+"""The public Python API as a user calls it: its results equal the CLI's outputs (issue 11 §3).
+
+``hiltime.analyze(d).summary`` is the JSON ``hiltime analyze d --json`` writes, ``.rounds``
+the ``--rounds-out`` Parquet file, ``hiltime.diagnose(d).to_dict()`` the ``diagnose --json``
+ledger, ``hiltime.fit(d).to_dict()`` the ``fit`` model file; on a simulated pair whose
+truth (drift, round count) is known, and with bad input raising a one-line HiltimeError.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import hiltime
+from hiltime.cli import main
+from hiltime.errors import HiltimeError, HiltimeWarning, InputFileError, OutputError, ParameterError
+
+pytestmark = pytest.mark.xdist_group("api")
+
+ROOT = Path(__file__).resolve().parents[1]
+DRIFT_PPM = 30.0
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("pair")
+    assert main(["simulate", str(ROOT / "rigs/loopback.toml"), "--rounds", "1500", "--drift-ppm", str(DRIFT_PPM),
+                 "--seed", "2", "--out", str(d), "--force", "--quiet"]) == 0
+    return d
+
+
+@pytest.fixture(scope="module")
+def cli_out(pair: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``hiltime analyze DIR --json --rounds-out`` (the model is fitted and validated: 1500 rounds)."""
+    out = tmp_path_factory.mktemp("cli")
+    assert main(["analyze", str(pair), "--json", str(out / "s.json"), "--rounds-out", str(out / "r.parquet"),
+                 "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def analysis(pair: Path) -> hiltime.Analysis:
+    return hiltime.analyze(str(pair))
+
+
+def test_summary_is_the_json_the_cli_writes(analysis: hiltime.Analysis, cli_out: Path) -> None:
+    written = json.loads((cli_out / "s.json").read_text())
+    assert analysis.summary == written
+    # the later stages ran and are typed results, not keys of a bag
+    assert analysis.validation is not None and "validation" in written
+    assert written["validation"] == analysis.validation.to_dict()
+    assert analysis.control is None and "control" not in written  # no trajectory: not a quadcopter run
+    # the values can be wrong: the simulation's truth
+    assert written["rounds"] == 1500
+    assert abs(written["clock"]["drift_ppm"] - DRIFT_PPM) < 0.2
+    assert analysis.warnings == written["warnings"] == []  # correct input: no warnings
+
+
+def test_rounds_are_the_parquet_the_cli_writes(analysis: hiltime.Analysis, cli_out: Path) -> None:
+    written = pd.read_parquet(cli_out / "r.parquet")
+    pd.testing.assert_frame_equal(analysis.rounds, written)
+    assert len(analysis.rounds) == 1500 and str(analysis.rounds["T_r"].dtype) == "Int64"
+
+
+def test_two_files_and_rig_equal_the_cli(pair: Path, tmp_path: Path) -> None:
+    plant, ctrl, rig = str(pair / "plant.pcap"), str(pair / "controller.pcap"), str(pair / "rig.toml")
+    js = tmp_path / "s.json"
+    assert main(["analyze", plant, ctrl, "--rig", rig, "--no-validate", "--json", str(js), "--quiet"]) == 0
+    a = hiltime.analyze(plant, ctrl, rig=rig, validate=False)
+    assert a.summary == json.loads(js.read_text())
+    assert a.validation is None and "validation" not in a.summary
+    assert "scope" not in a.sources  # two files name no scope: none is taken from their directory
+
+
+@pytest.mark.slow  # draws the report twice
+def test_write_report_is_atomic_and_refuses_to_overwrite(analysis: hiltime.Analysis, tmp_path: Path) -> None:
+    html = tmp_path / "r.html"
+    assert analysis.write_report(html=html) == [html]
+    text = html.read_text()
+    drift = f"{analysis.summary['clock']['drift_ppm']:+.3f}"
+    assert "Findings" in text and drift in text
+    before = html.stat().st_mtime_ns
+    with pytest.raises(OutputError, match="already exists"):
+        analysis.write_report(html=html)
+    assert html.stat().st_mtime_ns == before and [p.name for p in tmp_path.iterdir()] == ["r.html"]  # no temporary left
+    assert analysis.write_report(html=html, force=True) == [html]
+    with pytest.raises(ParameterError):
+        analysis.write_report()
+
+
+def test_repr_html_shows_the_findings_and_key_figures(analysis: hiltime.Analysis) -> None:
+    from hiltime.report.assemble import report_data
+    from hiltime.report.findings import findings
+
+    shown = analysis._repr_html_()
+    for f in findings(report_data(analysis)):
+        assert f.text.replace("'", "&#x27;").replace("\"", "&quot;") in shown
+    assert "clock drift" in shown and '<table class="key">' in shown
+
+
+def test_warnings_on_the_result_and_through_the_warnings_module(pair: Path, tmp_path: Path) -> None:
+    cut = tmp_path / "plant.pcap"
+    cut.write_bytes((pair / "plant.pcap").read_bytes()[:-7])  # the last record loses 7 bytes
+    for name in ("controller.pcap", "rig.toml"):
+        shutil.copy(pair / name, tmp_path / name)
+    js = tmp_path / "s.json"
+    assert main(["analyze", str(tmp_path), "--no-validate", "--json", str(js), "--quiet"]) == 0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        a = hiltime.analyze(str(tmp_path), validate=False)
+    listed = json.loads(js.read_text())["warnings"]
+    assert a.warnings == a.summary["warnings"] == listed and len(listed) == 1
+    assert "truncated record" in listed[0]
+    assert [str(w.message) for w in caught if issubclass(w.category, HiltimeWarning)] == listed
+
+
+def test_bad_input_raises_one_line_errors(pair: Path, tmp_path: Path) -> None:
+    with pytest.raises(InputFileError, match="no such file or directory") as e:
+        hiltime.analyze(str(tmp_path / "nope"))
+    assert "\n" not in str(e.value)
+    with pytest.raises(ParameterError, match="--rig"):
+        hiltime.analyze(str(pair / "plant.pcap"), str(pair / "controller.pcap"))
+    with pytest.raises(ParameterError, match="both captures"):
+        hiltime.analyze(str(pair / "plant.pcap"), None, rig=str(pair / "rig.toml"), validate=True)
+    junk = tmp_path / "junk.pcap"
+    junk.write_bytes(b"not a capture at all" * 4)
+    with pytest.raises(HiltimeError) as e:
+        hiltime.analyze(str(junk), str(pair / "controller.pcap"), rig=str(pair / "rig.toml"))
+    assert str(junk) in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(ParameterError, match="seed"):
+        hiltime.fit(str(pair), seed=-1)
+
+
+def test_read_capture_is_one_row_per_record_as_tcpdump_reads_it(pair: Path) -> None:
+    tcpdump = shutil.which("tcpdump")
+    if tcpdump is None:
+        pytest.skip("tcpdump not installed")
+    cap = hiltime.read_capture(pair / "plant.pcap")
+    df = cap.to_pandas()
+    r = subprocess.run([tcpdump, "-nn", "-tt", "-r", str(pair / "plant.pcap")], capture_output=True, text=True, check=True)
+    lines = r.stdout.splitlines()
+    assert len(df) == cap.n_records == len(lines)
+    # tcpdump -tt prints each record's epoch time: the same instants, to the microsecond
+    first, last = (int(round(float(x.split()[0]) * 1e6)) for x in (lines[0], lines[-1]))
+    assert (int(cap.ts_ns[0]) // 1000, int(cap.ts_ns[-1]) // 1000) == (first, last)
+
+
+def test_read_scope_reads_every_sample(pair: Path) -> None:
+    trace = hiltime.read_scope(pair / "scope.csv")
+    rows = [x for x in (pair / "scope.csv").read_text().splitlines()[1:] if x.strip()]
+    (name,) = trace.channels
+    t_ns, level = trace.digital[name]
+    assert len(t_ns) == len(rows)  # a digital export: one row per transition
+    assert [int(v) for v in level[:4]] == [int(r.split(",")[1]) for r in rows[:4]]
+
+
+def test_fit_equals_the_model_file_hiltime_fit_writes(pair: Path, tmp_path: Path) -> None:
+    out = tmp_path / "model.json"
+    assert main(["fit", str(pair), "--out", str(out), "--quiet"]) == 0
+    fm = hiltime.fit(str(pair))
+    assert json.loads(json.dumps(fm.to_dict())) == json.loads(out.read_text())
+    assert abs(fm.config.clock.drift_ppm - DRIFT_PPM) < 0.5  # the simulation's truth
+
+
+@pytest.mark.slow  # two diagnoses (simulations of every candidate effect)
+def test_diagnose_ledger_equals_diagnose_json(pair: Path, tmp_path: Path) -> None:
+    js = tmp_path / "ledger.json"
+    assert main(["diagnose", str(pair), "--base", "no-drift", "--json", str(js), "--quiet"]) == 0
+    led = hiltime.diagnose(str(pair), base="no-drift")
+    assert json.loads(json.dumps(led.to_dict(), default=str)) == json.loads(js.read_text())
+    # the pair was simulated with a drifting controller clock: the no-drift base misses it first
+    assert [s.effect for s in led.steps][:1] == ["clock-drift"]
+
+
+def test_import_hiltime_stays_light() -> None:
+    heavy = ("pandas", "numba", "scipy", "matplotlib", "pyarrow")
+    code = ("import sys, hiltime; names = hiltime.__all__; "
+            f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == ""
+    assert {"analyze", "read_capture", "read_scope", "fit", "diagnose", "Analysis"} <= set(dir(hiltime))
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = hiltime.nope  # type: ignore[attr-defined]
