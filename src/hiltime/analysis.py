@@ -353,7 +353,7 @@ def analyze(
     Returns
     -------
     Analysis
-        With ``.to_pandas()`` (per round), ``.summary()`` (the JSON), the clock fit, and
+        With ``.to_pandas()`` (per round), ``.summary`` (the JSON), the clock fit, and
         ``.warnings``: every HiltimeWarning raised meanwhile (also issued as warnings).
     """
     caught: list[str] = []
