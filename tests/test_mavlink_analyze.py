@@ -73,7 +73,7 @@ def test_same_timeline_as_the_raw_encoding_of_the_same_run(analyses: dict[str, o
     assert (m["round"].to_numpy() - 1).tolist() == r["round"].tolist()
     for col in (*TIMES, "T_d", "D_q1"):  # (fates differ: no "consumed" in MAVLink, so "delivered", not "applied")
         assert m[col].astype(str).tolist() == r[col].astype(str).tolist(), col
-    sm, sr = analyses["mavlink"].summary(), analyses["raw"].summary()  # type: ignore[attr-defined]
+    sm, sr = analyses["mavlink"].summary, analyses["raw"].summary  # type: ignore[attr-defined]
     assert sm["clock"]["drift_ppm"] == pytest.approx(sr["clock"]["drift_ppm"], abs=1e-9)
 
 
@@ -91,7 +91,7 @@ def _check_against_truth(d: Path, a: object) -> None:
         assert np.array_equal(got[both], want[both]), name
     td = df["T_d"].astype("float64").to_numpy() - np.where(t["T_d"] >= 0, t["T_d"], np.nan)
     assert np.nanmax(np.abs(td)) < 2_000
-    s = a.summary()  # type: ignore[attr-defined]
+    s = a.summary  # type: ignore[attr-defined]
     assert abs(s["clock"]["drift_ppm"] - 45.0) < 0.05
     want_counts = Truth(d).counts()
     for q in ("plant_buffer_drops", "plant_empty_reads"):  # no 'consumed' in MAVLink HIL: unknown, with the reason
@@ -106,5 +106,5 @@ def test_lockstep_pair_against_the_truth(pairs: dict[str, Path], analyses: dict[
 
 def test_pair_without_lockstep_against_the_truth(pairs: dict[str, Path], analyses: dict[str, object]) -> None:
     _check_against_truth(pairs["no-lockstep"], analyses["no-lockstep"])
-    s = analyses["no-lockstep"].summary()  # type: ignore[attr-defined]
+    s = analyses["no-lockstep"].summary  # type: ignore[attr-defined]
     assert any("no lockstep" in n for n in s["notes"])

@@ -17,12 +17,13 @@ import pyarrow.parquet as pq
 import pytest
 
 from hiltime import schema
-from hiltime.analysis import Analysis, analyze, report_data
+from hiltime.analysis import Analysis, analyze
 from hiltime.cli import main
 from hiltime.errors import AnalysisError
 from hiltime.model import ClockModel, ModelConfig, run_oracle, simulate
 from hiltime.report import data as report_data_mod
 from hiltime.report import explorer, summary
+from hiltime.report.assemble import report_data
 from hiltime.timeline.write import write_rounds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,7 +65,7 @@ def test_unknown_is_one_value_per_layer(analysis: Analysis) -> None:
         assert np.array_equal(known, cols[name][~arr_unknown]), name
         some_unknown |= bool(arr_unknown.any())
     assert some_unknown  # the lost datagrams leave unknowns: the comparison above can fail
-    s = analysis.summary()
+    s = analysis.summary
     for path, (column, _) in schema.SUMMARY_STATS.items():
         node: Any = s
         for key in path:
