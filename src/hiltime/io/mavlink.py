@@ -328,7 +328,7 @@ def fields(table: FrameTable, message: str, names: list[str] | tuple[str, ...] |
     if compid is not None:
         sel &= table.compid == compid
     rows = np.flatnonzero(sel)
-    poff = table.payload_offset()[rows]
+    poff = table.offset[rows] + np.where(table.version[rows] == 1, _k.HEADER_V1, _k.HEADER_V2)
     plen = table.payload_len[rows].astype(np.int64)
     values: dict[str, np.ndarray] = {}
     for n in want:
