@@ -28,10 +28,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from mavlink_ref import build, hil_messages  # noqa: E402
 from pymavlink.dialects.v20 import common as mav2  # noqa: E402
 
 from hiltime.io import mavlink  # noqa: E402
+from mavlink_ref import build, hil_messages  # noqa: E402
 
 WANT = {"HIL_SENSOR": ["time_usec"], "HIL_ACTUATOR_CONTROLS": ["time_usec", "flags"],
         "TIMESYNC": ["tc1", "ts1"]}

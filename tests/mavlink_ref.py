@@ -65,7 +65,7 @@ def assert_same(table: mavlink.FrameTable, ref: Reading, check_fields: bool = Tr
     assert len(table) - len(good) == ref.refused
     assert table.garbage_bytes == ref.garbage
     names = table.names()
-    assert names[table.status == mavlink._k.UNKNOWN_MSGID].tolist() == ref.unknown
+    assert names[table.status == mavlink.UNKNOWN_MSGID].tolist() == ref.unknown
     for row, (region, m) in zip(good, ref.messages, strict=True):
         h = m.get_header()
         assert (names[row], int(table.sysid[row]), int(table.compid[row]), int(table.seq[row])) == \

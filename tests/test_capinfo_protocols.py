@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -110,9 +111,8 @@ def test_tcp_mavlink_with_a_capture_gap(tmp_path: Path, capsys: pytest.CaptureFi
     noise.time = 1_700_000_001
     wrpcap(str(tmp_path / "t.pcap"), [*pkts, noise])
     doc = capinfo_json(tmp_path / "t.pcap", capsys)
-    by = {f["transport"]: f for f in doc["protocols"]}
-    assert by["udp"]["protocol"] is None
-    t = by["tcp"]
+    (t,) = doc["protocols"]  # the UDP noise is in udp_flows only
+    assert len(doc["udp_flows"]) == 1
     assert t["protocol"] == "MAVLink v1+v2" and t["tcp"]["gaps"] == [{"stream_offset": 750, "size": 150}]
     lost_ref = reference([data[:750], data[900:]])
     assert t["frames"] == len(lost_ref.messages) < len(frames)
@@ -121,3 +121,14 @@ def test_tcp_mavlink_with_a_capture_gap(tmp_path: Path, capsys: pytest.CaptureFi
     assert sum(hs.values()) == t["frames"] and set(hs) <= {m.get_type() for m in hil_messages(0)}
     (s,) = t["senders"]
     assert s["seq_gaps"] == 1 and s["seq_lost"] == len(frames) - t["frames"]
+
+
+def test_capinfo_json_of_raw_payloads_loads_neither_numba_nor_pandas() -> None:
+    # protocol detection must not undo capinfo's light path (issue 11 §5): a flow is decoded
+    # as MAVLink only when its datagrams start with a MAVLink marker
+    cap = Path(__file__).resolve().parents[1] / "captures" / "sim-fast" / "plant.pcap"
+    code = ("import sys, io, contextlib; from hiltime.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()): rc = main(['capinfo', '--json', sys.argv[1]])\n"
+            "print(rc, [m for m in ('numba', 'pandas') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code, str(cap)], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "0 []"

@@ -103,7 +103,7 @@ def test_bad_crc_kept_and_counted_next_frame_read() -> None:
     bad[20] ^= 0x55
     parts = [bytes(bad) + b, b"junk" + a + a[:7]]
     table = decode_parts(parts)
-    assert table.status.tolist() == [mavlink._k.BAD_CRC, 0, 0]
+    assert table.status.tolist() == [mavlink.BAD_CRC, 0, 0]
     assert table.garbage_bytes == 4 + 7 and table.cut_frames == 1
     assert_same(table, reference(parts))
     assert len(mavlink.fields(table, "HIL_SENSOR")) == 1  # only the good one

@@ -49,8 +49,10 @@ def run(args: argparse.Namespace) -> int:
         # damage warnings reach stderr through the CLI's warning format; they are in the output too
         cap = read_capture(path, backend=args.backend)
         info, flows = summarize(cap), flow_protocols(cap)
-        docs.append({**info.to_dict(), "protocols": [f.to_dict() for f in flows]})
-        texts.append(info.to_text() + "\n" + protocols_text(flows))
+        if args.json:
+            docs.append({**info.to_dict(), "protocols": [f.to_dict() for f in flows]})
+        else:
+            texts.append(info.to_text() + "\n" + protocols_text(flows))
     if args.json:
         doc: Any = docs[0] if len(docs) == 1 else docs
         json.dump(doc, sys.stdout, indent=2)

@@ -13,18 +13,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-STX_V1 = 0xFE
-STX_V2 = 0xFD
-HEADER_V1 = 6  # STX len seq sysid compid msgid
-HEADER_V2 = 10  # STX len incompat compat seq sysid compid msgid[3]
-SIGNATURE_LEN = 13
-IFLAG_SIGNED = 0x01
-
-# frame status codes (FrameTable.status)
-OK = 0
-BAD_CRC = 1
-UNKNOWN_MSGID = 2  # no CRC_EXTRA known: the CRC cannot be checked
-BAD_FLAGS = 3  # v2 incompat flags other than "signed": pymavlink refuses the frame
+from ._mavlink_wire import (
+    BAD_CRC,
+    BAD_FLAGS,
+    HEADER_V1,
+    HEADER_V2,
+    IFLAG_SIGNED,
+    OK,
+    SIGNATURE_LEN,
+    STX_V1,
+    STX_V2,
+    UNKNOWN_MSGID,
+)
 
 
 @njit(cache=True)

@@ -45,21 +45,31 @@ import re
 import struct
 from dataclasses import dataclass, field
 from functools import cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 from pymavlink.dialects.v20 import common as _common
 
-from . import _mavlink_kernel as _k
+from . import _mavlink_wire as _k
+from ._mavlink_wire import BAD_CRC, BAD_FLAGS, OK, STX_V1, STX_V2, UNKNOWN_MSGID
 from .capture.table import CaptureTable
 from .tcp import TcpStream
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+__all__ = [
+    "BAD_CRC", "BAD_FLAGS", "OK", "STATUS", "STX_V1", "STX_V2", "UNKNOWN_MSGID", "FieldLayout",
+    "FrameTable", "MessageFields", "MessageType", "decode", "decode_bytes", "decode_capture",
+    "decode_tcp", "dialect", "fields", "frame_length", "message_id",
+]
 
 I64 = npt.NDArray[np.int64]
 
 #: Frame status codes and what they mean.
-STATUS = {_k.OK: "ok", _k.BAD_CRC: "bad CRC", _k.UNKNOWN_MSGID: "unknown message id",
-          _k.BAD_FLAGS: "unsupported incompat flags"}
+STATUS = {OK: "ok", BAD_CRC: "bad CRC", UNKNOWN_MSGID: "unknown message id",
+          BAD_FLAGS: "unsupported incompat flags"}
 
 #: struct codes of pymavlink's unpackers -> numpy little-endian dtypes
 _DTYPES = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<i4", "Q": "<u8",
@@ -167,7 +177,7 @@ class FrameTable:
     @property
     def crc_ok(self) -> npt.NDArray[np.bool_]:
         """The frame's CRC checked against its message's CRC_EXTRA."""
-        return self.status == _k.OK
+        return self.status == OK
 
     def names(self) -> npt.NDArray[np.object_]:
         """Message name per frame (``"UNKNOWN_<id>"`` outside the common dialect)."""
@@ -187,6 +197,8 @@ class FrameTable:
 
     def to_pandas(self) -> pd.DataFrame:
         """One row per frame; ``name`` and ``status`` as text (categorical)."""
+        import pandas as pd  # tables on request only: capinfo runs without pandas
+
         status_names = [STATUS[s] for s in sorted(STATUS)]
         return pd.DataFrame({
             "record": self.record, "offset": self.offset, "version": self.version,
@@ -226,6 +238,8 @@ def decode(buf: npt.NDArray[np.uint8], starts: npt.ArrayLike, lengths: npt.Array
         raise ValueError("starts and lengths differ in length")
     if s.size and (int(s.min()) < 0 or int((s + ln).max()) > b.shape[0] or int(ln.min()) < 0):
         raise ValueError("a region lies outside the buffer")
+    from . import _mavlink_kernel  # numba loads in ~0.5 s: only when frames are decoded
+
     crc, known, _ = _luts()
     counts = np.zeros(2, np.int64)
 
@@ -235,9 +249,9 @@ def decode(buf: npt.NDArray[np.uint8], starts: npt.ArrayLike, lengths: npt.Array
                 np.empty(n, np.uint8), np.empty(n, np.int32), np.empty(n, np.int8),
                 np.empty(n, np.bool_))
 
-    n = _k.walk(b, s, ln, False, crc, known, *cols(0), counts)  # type: ignore[call-arg]
+    n = _mavlink_kernel.walk(b, s, ln, False, crc, known, *cols(0), counts)  # type: ignore[call-arg]
     out = cols(int(n))
-    _k.walk(b, s, ln, True, crc, known, *out, counts)  # type: ignore[call-arg]
+    _mavlink_kernel.walk(b, s, ln, True, crc, known, *out, counts)  # type: ignore[call-arg]
     region, off, ver, plen, seq, sysid, compid, msgid, status, signed = out
     rec = region if records is None else np.asarray(records, dtype=np.int64).reshape(-1)[region]
     return FrameTable(rec, off, ver, plen, seq, sysid, compid, msgid, status, signed, b,
@@ -287,6 +301,8 @@ class MessageFields:
 
     def to_pandas(self) -> pd.DataFrame:
         """One row per frame; array fields as ``name_0``, ``name_1`` ...; strings decoded."""
+        import pandas as pd  # tables on request only
+
         cols: dict[str, object] = {"frame": self.frame, "record": self.record}
         for k, v in self.values.items():
             if v.ndim == 1:

@@ -20,18 +20,24 @@ Examples
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from . import mavlink, villas
 from .capture import FORMATS
-from .capture.table import CaptureTable, bytes16_to_ip
+from .capture.table import CaptureTable, _group_flows, bytes16_to_ip
 from .tcp import TcpStream, tcp_streams
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 I64 = npt.NDArray[np.int64]
+Row = dict[str, Any]
+#: a flow's datagrams must start with a MAVLink marker at least this often to be decoded at all
+#: (decoding loads numba; an ordinary capinfo of raw payloads stays without it)
+STX_SHARE = 0.25
 MAVLINK_SHARE = 0.5
 VILLAS_SHARE = 0.5
 
@@ -50,9 +56,9 @@ class FlowProtocol:
         ``"MAVLink v1"``, ``"MAVLink v2"``, ``"MAVLink v1+v2"``, ``"VILLAS"``; None: neither.
     frames, bad_frames, garbage_bytes : int
         MAVLink frames (or VILLAS samples), frames that failed their check, bytes outside frames.
-    messages : pandas.DataFrame
+    messages : list of dict
         MAVLink: message, msgid, sysid, compid, frames, first_ns, last_ns, rate_hz.
-    senders : pandas.DataFrame
+    senders : list of dict
         MAVLink: sysid, compid, frames, seq_gaps (places the header seq jumps), seq_lost
         (frames those jumps skip). VILLAS: source_index, samples, seq_gaps, seq_lost,
         delay_min_ns / delay_median_ns / delay_max_ns (capture time minus origin timestamp).
@@ -71,16 +77,21 @@ class FlowProtocol:
     frames: int = 0
     bad_frames: int = 0
     garbage_bytes: int = 0
-    messages: pd.DataFrame = field(default_factory=pd.DataFrame)
-    senders: pd.DataFrame = field(default_factory=pd.DataFrame)
+    messages: list[Row] = field(default_factory=list)
+    senders: list[Row] = field(default_factory=list)
     tcp: dict[str, Any] = field(default_factory=dict)
+
+    def to_pandas(self) -> pd.DataFrame:
+        """The message table (MAVLink) or the sender table (VILLAS)."""
+        import pandas as pd  # tables on request only: capinfo runs without pandas
+
+        return pd.DataFrame(self.messages if self.messages else self.senders)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (ns stay ints; a rate that cannot be computed is null)."""
-        def rows(df: pd.DataFrame) -> list[dict[str, Any]]:
-            return [{str(k): (None if isinstance(v, float) and not np.isfinite(v) else
-                         (v.item() if hasattr(v, "item") else v)) for k, v in r.items()}
-                    for r in df.to_dict(orient="records")]
+        def rows(table: list[Row]) -> list[Row]:
+            return [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+                    for r in table]
 
         out: dict[str, Any] = {
             "transport": self.transport, "src": self.src, "sport": self.sport, "dst": self.dst,
@@ -106,15 +117,12 @@ class FlowProtocol:
             extra.append(f"{self.tcp['retransmitted']} retransmitted, {self.tcp['out_of_order']} out of order, "
                          f"{len(self.tcp['gaps'])} gaps ({sum(g['size'] for g in self.tcp['gaps'])} bytes lost by the capture)")
         lines = [head + (f"  ({'; '.join(extra)})" if extra else "")]
-        for r in self.messages.itertuples(index=False):
-            rate = "-" if not np.isfinite(r.rate_hz) else f"{r.rate_hz:.3f} Hz"  # type: ignore[arg-type]
-            lines.append(f"    {r.message:<24} sys {r.sysid:>3} comp {r.compid:>3}  {r.frames:>8}  {rate}")
-        senders: list[dict[str, Any]] = [{str(k): v for k, v in d.items()}
-                                         for d in self.senders.to_dict(orient="records")]
-        for d in senders:
+        for r in self.messages:
+            rate = "-" if not np.isfinite(r["rate_hz"]) else f"{r['rate_hz']:.3f} Hz"
+            lines.append(f"    {r['message']:<24} sys {r['sysid']:>3} comp {r['compid']:>3}  {r['frames']:>8}  {rate}")
+        for d in self.senders:
             if self.protocol == "VILLAS":
-                delay = ("" if d["delay_median_ns"] is None or pd.isna(d["delay_median_ns"]) else
-                         f"  capture - origin: min {d['delay_min_ns'] / 1e3:.1f} / median "
+                delay = (f"  capture - origin: min {d['delay_min_ns'] / 1e3:.1f} / median "
                          f"{d['delay_median_ns'] / 1e3:.1f} / max {d['delay_max_ns'] / 1e3:.1f} us")
                 lines.append(f"    source {d['source_index']}: {d['samples']} samples, "
                              f"{d['seq_lost']} missing by sequence ({d['seq_gaps']} gaps){delay}")
@@ -124,10 +132,9 @@ class FlowProtocol:
         return lines
 
 
-def _rate(n: I64, first: I64, last: I64) -> npt.NDArray[np.float64]:
-    span = (last - first).astype(np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(span > 0, (n - 1) * 1e9 / span, np.nan)
+def _rate(n: int, first: int, last: int) -> float:
+    """Mean rate of a periodic stream, Hz; NaN (null in JSON) for one frame or no time span."""
+    return (n - 1) * 1e9 / (last - first) if last > first else float("nan")
 
 
 def _seq_gaps(seq: I64, modulo: int) -> tuple[int, int]:
@@ -140,27 +147,41 @@ def _seq_gaps(seq: I64, modulo: int) -> tuple[int, int]:
     return int(np.count_nonzero(jump)), int(lost.sum())
 
 
-def _mavlink_tables(frames: mavlink.FrameTable, ts: I64) -> tuple[pd.DataFrame, pd.DataFrame]:
+def _groups(key: I64) -> tuple[I64, list[I64]]:
+    """Distinct keys in order of first appearance, and the rows of each (in row order)."""
+    uniq, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rows = np.argsort(inverse.ravel(), kind="stable")
+    bounds = np.cumsum(np.bincount(inverse.ravel(), minlength=uniq.size))
+    parts = np.split(rows, bounds[:-1])
+    return uniq[order], [parts[i] for i in order]
+
+
+def _mavlink_tables(frames: mavlink.FrameTable, ts: I64) -> tuple[list[Row], list[Row]]:
     ok = np.flatnonzero(frames.crc_ok)
     names = frames.names()[ok]
-    key = pd.DataFrame({"message": names, "msgid": frames.msgid[ok].astype(np.int64),
-                        "sysid": frames.sysid[ok].astype(np.int64), "compid": frames.compid[ok].astype(np.int64),
-                        "ts": ts[ok]})
-    g = key.groupby(["message", "msgid", "sysid", "compid"], sort=False)["ts"]
-    msgs = g.agg(frames="size", first_ns="min", last_ns="max").reset_index()
-    msgs["rate_hz"] = _rate(msgs["frames"].to_numpy(), msgs["first_ns"].to_numpy(), msgs["last_ns"].to_numpy())
-    msgs = msgs.sort_values(["frames", "first_ns"], ascending=[False, True], ignore_index=True)
-    senders = []
+    msgid, sysid, compid = (frames.msgid[ok].astype(np.int64), frames.sysid[ok].astype(np.int64),
+                            frames.compid[ok].astype(np.int64))
+    t = ts[ok]
+    msgs: list[Row] = []
+    for _, rows in zip(*_groups((msgid << 16) | (sysid << 8) | compid), strict=True):
+        n, first, last = int(rows.size), int(t[rows].min()), int(t[rows].max())
+        r0 = int(rows[0])
+        msgs.append({"message": str(names[r0]), "msgid": int(msgid[r0]), "sysid": int(sysid[r0]),
+                     "compid": int(compid[r0]), "frames": n, "first_ns": first, "last_ns": last,
+                     "rate_hz": _rate(n, first, last)})
+    msgs.sort(key=lambda r: (-r["frames"], r["first_ns"]))
     seq = frames.seq[ok].astype(np.int64)
-    by_sender: dict[Any, Any] = key.groupby(["sysid", "compid"], sort=True).indices
-    for (s, c), idx in by_sender.items():
-        jumps, lost = _seq_gaps(seq[idx], 256)
-        senders.append({"sysid": int(s), "compid": int(c), "frames": int(idx.size), "seq_gaps": jumps, "seq_lost": lost})
-    return msgs, pd.DataFrame(senders, columns=["sysid", "compid", "frames", "seq_gaps", "seq_lost"])
+    senders: list[Row] = []
+    for key, rows in sorted(zip(*_groups((sysid << 8) | compid), strict=True), key=lambda kr: int(kr[0])):
+        jumps, lost = _seq_gaps(seq[rows], 256)
+        senders.append({"sysid": int(key) >> 8, "compid": int(key) & 0xFF, "frames": int(rows.size),
+                        "seq_gaps": jumps, "seq_lost": lost})
+    return msgs, senders
 
 
-def _villas_senders(samples: villas.SampleTable, ts: I64) -> pd.DataFrame:
-    out = []
+def _villas_senders(samples: villas.SampleTable, ts: I64) -> list[Row]:
+    out: list[Row] = []
     for src in np.unique(samples.source_index):
         m = samples.source_index == src
         jumps, lost = _seq_gaps(samples.sequence[m], 1 << 32)
@@ -168,15 +189,15 @@ def _villas_senders(samples: villas.SampleTable, ts: I64) -> pd.DataFrame:
         out.append({"source_index": int(src), "samples": int(m.sum()), "seq_gaps": jumps, "seq_lost": lost,
                     "delay_min_ns": int(delay.min()), "delay_median_ns": int(np.median(delay)),
                     "delay_max_ns": int(delay.max())})
-    return pd.DataFrame(out)
+    return out
 
 
 def _classify(transport: str, ends: tuple[str, int, str, int], packets: int, nbytes: int,
-              frames: mavlink.FrameTable, ts_frames: I64,
+              frames: mavlink.FrameTable | None, ts_frames: I64,
               samples: villas.SampleTable | None, ts_samples: I64) -> FlowProtocol:
-    ok = frames.crc_ok
-    good_bytes = int(mavlink.frame_length(frames)[ok].sum())
-    if nbytes and good_bytes >= MAVLINK_SHARE * nbytes:
+    ok = frames.crc_ok if frames is not None else np.zeros(0, np.bool_)
+    good_bytes = int(mavlink.frame_length(frames)[ok].sum()) if frames is not None else 0
+    if frames is not None and nbytes and good_bytes >= MAVLINK_SHARE * nbytes:
         versions = sorted(set(frames.version[ok].tolist()))
         proto = "MAVLink " + "+".join(f"v{v}" for v in versions)
         msgs, senders = _mavlink_tables(frames, ts_frames)
@@ -185,8 +206,22 @@ def _classify(transport: str, ends: tuple[str, int, str, int], packets: int, nby
     if samples is not None and packets and len(samples) and \
             (packets - samples.bad_datagrams) >= VILLAS_SHARE * packets:
         return FlowProtocol(transport, *ends, packets, nbytes, "VILLAS", len(samples), 0,
-                            samples.garbage_bytes, pd.DataFrame(), _villas_senders(samples, ts_samples))
+                            samples.garbage_bytes, [], _villas_senders(samples, ts_samples))
     return FlowProtocol(transport, *ends, packets, nbytes, None)
+
+
+def _looks_like(cap: CaptureTable, udp: I64) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """Per UDP row: the payload starts with a MAVLink marker; it starts with a VILLAS header."""
+    buf, off, ln = cap.buffer, cap.payload_off[udp], cap.payload_len[udp]
+    first = buf[np.minimum(off, buf.size - 1)] if buf.size else np.zeros(udp.size, np.uint8)
+    stx = ((first == mavlink.STX_V1) | (first == mavlink.STX_V2)) & (ln > 0)
+    vil = np.zeros(udp.size, np.bool_)
+    r = np.flatnonzero((villas.version_of(first) >= 0) & (ln >= villas.HEADER) & (ln % 4 == 0))
+    if r.size:
+        o = off[r]
+        n = (buf[o + 2].astype(np.int64) << 8) | buf[o + 3].astype(np.int64)
+        vil[r] = villas.HEADER + 4 * n <= ln[r]
+    return stx, vil
 
 
 def _native_buffer(cap: CaptureTable) -> bool:
@@ -207,7 +242,10 @@ def _tcp_flow(cap: CaptureTable, s: TcpStream) -> FlowProtocol:
 
 
 def flow_protocols(cap: CaptureTable) -> list[FlowProtocol]:
-    """The protocol of every UDP flow and TCP direction of ``cap``, busiest first per transport.
+    """The UDP flows that speak a HIL protocol, and every TCP direction, busiest first per transport.
+
+    A UDP flow is looked at only when its datagrams start with a MAVLink marker (a quarter of
+    them) or a VILLAS header (half): the others are in ``udp_flows`` and not repeated here.
 
     Examples
     --------
@@ -217,19 +255,27 @@ def flow_protocols(cap: CaptureTable) -> list[FlowProtocol]:
     """
     out: list[FlowProtocol] = []
     udp = np.flatnonzero(cap.sport >= 0)
-    if udp.size:
-        keys = pd.DataFrame({"src": cap.src_ip[udp], "sport": cap.sport[udp], "dst": cap.dst_ip[udp],
-                             "dport": cap.dport[udp]})
-        groups: dict[Any, Any] = keys.groupby(["src", "sport", "dst", "dport"], sort=False).indices
-        items = sorted(groups.items(), key=lambda kv: (-kv[1].size, kv[1][0]))
-        for key, idx in items:
-            src, sport, dst, dport = key
-            rows = udp[idx]
-            frames = mavlink.decode_capture(cap, rows)
-            samples = villas.decode_capture(cap, rows)
-            ends = (bytes16_to_ip(src), int(sport), bytes16_to_ip(dst), int(dport))
-            out.append(_classify("udp", ends, int(rows.size), int(cap.payload_len[rows].sum()),
-                                 frames, cap.ts_ns[frames.record], samples, cap.ts_ns[samples.record]))
+    stx, vil = _looks_like(cap, udp)
+    cand = udp[stx | vil]  # only flows with such datagrams are grouped and decoded: capinfo stays fast
+    if cand.size:
+        inverse, first_of = _group_flows(cap.src_ip[cand], cap.sport[cand], cap.dst_ip[cand], cap.dport[cand])
+        flows = []
+        for r0 in cand[first_of]:
+            m = np.flatnonzero((cap.sport[udp] == cap.sport[r0]) & (cap.dport[udp] == cap.dport[r0]))
+            m = m[(cap.src_ip[udp[m]] == cap.src_ip[r0]) & (cap.dst_ip[udp[m]] == cap.dst_ip[r0])]
+            flows.append((udp[m], stx[m], vil[m]))
+        flows.sort(key=lambda f: (-f[0].size, int(f[0][0])))
+        for rows, f_stx, f_vil in flows:
+            r0 = int(rows[0])
+            ends = (bytes16_to_ip(cap.src_ip[r0]), int(cap.sport[r0]), bytes16_to_ip(cap.dst_ip[r0]),
+                    int(cap.dport[r0]))
+            frames = mavlink.decode_capture(cap, rows) if f_stx.sum() >= STX_SHARE * rows.size else None
+            samples = villas.decode_capture(cap, rows) if f_vil.sum() >= VILLAS_SHARE * rows.size else None
+            fp = _classify("udp", ends, int(rows.size), int(cap.payload_len[rows].sum()), frames,
+                           cap.ts_ns[frames.record] if frames is not None else np.zeros(0, np.int64),
+                           samples, cap.ts_ns[samples.record] if samples is not None else np.zeros(0, np.int64))
+            if fp.protocol is not None:
+                out.append(fp)
     if np.any(cap.ip_proto == 6) and _native_buffer(cap):
         out.extend(_tcp_flow(cap, s) for s in tcp_streams(cap))
     return out

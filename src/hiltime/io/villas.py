@@ -31,13 +31,15 @@ Examples
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
-from numba import njit
 
 from .capture.table import CaptureTable
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 I64 = npt.NDArray[np.int64]
 HEADER = 16
@@ -56,42 +58,44 @@ def _version(b0: int) -> int:
 _VERSION_LUT = np.array([_version(b) for b in range(256)], dtype=np.int8)
 
 
-@njit(cache=True)
-def _walk(buf, starts, lengths, vlut, fill, region, off, counts):  # pragma: no cover - compiled
-    """Samples of every region that parses whole; counts[0] = bad regions, [1] their bytes."""
-    n = 0
-    bad = 0
-    bad_bytes = 0
-    for r in range(starts.shape[0]):
-        s = starts[r]
-        end = s + lengths[r]
-        ok = lengths[r] > 0 and lengths[r] % 4 == 0
-        k = 0
-        i = s
-        while ok and i < end:
-            if i + HEADER > end or vlut[buf[i]] < 0:
-                ok = False
-                break
-            i += HEADER + 4 * ((np.int64(buf[i + 2]) << 8) | np.int64(buf[i + 3]))
-            k += 1
-        if ok and i != end:
-            ok = False
-        if not ok:
-            bad += 1
-            bad_bytes += lengths[r]
-            continue
-        if fill:
-            i = s
-            while i < end:
-                region[n] = r
-                off[n] = i
-                n += 1
-                i += HEADER + 4 * ((np.int64(buf[i + 2]) << 8) | np.int64(buf[i + 3]))
-        else:
-            n += k
-    counts[0] = bad
-    counts[1] = bad_bytes
-    return n
+def version_of(first: npt.NDArray[np.uint8]) -> npt.NDArray[np.int8]:
+    """The message version a header's first byte gives (-1: not a VILLAS header)."""
+    return _VERSION_LUT[first]
+
+
+def _walk(buf: npt.NDArray[np.uint8], starts: I64, lengths: I64) -> tuple[I64, I64, int, int]:
+    """(region, offset) of every sample of the regions that parse whole, bad regions, their bytes.
+
+    Vectorized over regions: one step reads the next header of every region still going, so
+    the steps are as many as the most samples in one datagram.
+    """
+    ok = (lengths > 0) & (lengths % 4 == 0)
+    end = starts + lengths
+    pos = starts.copy()
+    active = np.flatnonzero(ok)
+    found_r: list[I64] = []
+    found_o: list[I64] = []
+    while active.size:
+        p = pos[active]
+        fits = p + HEADER <= end[active]
+        good = fits & (_VERSION_LUT[buf[np.where(fits, p, 0)]] >= 0)
+        ok[active[~good]] = False
+        active, p = active[good], p[good]
+        nxt = p + HEADER + 4 * ((buf[p + 2].astype(np.int64) << 8) | buf[p + 3].astype(np.int64))
+        over = nxt > end[active]
+        ok[active[over]] = False
+        active, p, nxt = active[~over], p[~over], nxt[~over]
+        found_r.append(active)
+        found_o.append(p)
+        pos[active] = nxt
+        active = active[nxt < end[active]]
+    region = np.concatenate(found_r) if found_r else np.zeros(0, np.int64)
+    off = np.concatenate(found_o) if found_o else np.zeros(0, np.int64)
+    keep = ok[region]
+    region, off = region[keep], off[keep]
+    order = np.argsort(off, kind="stable")
+    bad = ~ok
+    return region[order], off[order], int(np.count_nonzero(bad)), int(lengths[bad].sum())
 
 
 @dataclass(eq=False)
@@ -137,6 +141,8 @@ class SampleTable:
 
     def to_pandas(self) -> pd.DataFrame:
         """One row per sample."""
+        import pandas as pd  # tables on request only: capinfo runs without pandas
+
         return pd.DataFrame({
             "record": self.record, "offset": self.offset, "version": self.version, "type": self.type,
             "source_index": self.source_index, "n_values": self.n_values, "sequence": self.sequence,
@@ -169,17 +175,14 @@ def decode(buf: npt.NDArray[np.uint8], starts: npt.ArrayLike, lengths: npt.Array
         raise ValueError("starts and lengths differ in length")
     if s.size and (int(s.min()) < 0 or int(ln.min()) < 0 or int((s + ln).max()) > b.shape[0]):
         raise ValueError("a region lies outside the buffer")
-    counts = np.zeros(2, np.int64)
-    n = int(_walk(b, s, ln, _VERSION_LUT, False, np.empty(0, np.int64), np.empty(0, np.int64), counts))
-    region, off = np.empty(n, np.int64), np.empty(n, np.int64)
-    _walk(b, s, ln, _VERSION_LUT, True, region, off, counts)
+    region, off, bad, bad_bytes = _walk(b, s, ln)
     b0 = b[off].astype(np.int64)
     ver = _VERSION_LUT[b0]
     typ = np.where(b0 >> 4 == ver, (b0 >> 2) & 3, (b0 >> 4) & 3).astype(np.int8)
     rec = region if records is None else np.asarray(records, np.int64).reshape(-1)[region]
     origin = _be(b, off + 8, 4) * 1_000_000_000 + _be(b, off + 12, 4)
     return SampleTable(rec, off, ver, typ, b[off + 1].copy(), _be(b, off + 2, 2), _be(b, off + 4, 4),
-                       origin, b, int(counts[0]), int(counts[1]))
+                       origin, b, bad, bad_bytes)
 
 
 def decode_bytes(data: bytes | bytearray | memoryview) -> SampleTable:
