@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from . import checks
+from . import checks, intsets
 from .errors import AnalysisError, InputFileError, ParameterError
 from .inputs import (
     CAPTURE_NAMES as CAPTURE_NAMES,  # re-exported: where they were before hiltime.inputs
@@ -451,7 +451,7 @@ def _analyze(
     if cs is not None:
         check_counters(pd_, cs.path, rdesc)
     if not po.empty and not pd_.empty:
-        common = np.intersect1d(po.round[po.round >= 0], pd_.round[pd_.round >= 0])
+        common = intsets.intersect(po.round[po.round >= 0], pd_.round[pd_.round >= 0])
         if common.size == 0:
             raise AnalysisError(
                 f"{sources.get('plant')} and {sources.get('controller')} cannot belong together: no common rounds "

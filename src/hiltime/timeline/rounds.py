@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from .. import intsets
 from ..errors import AnalysisError
 from ..schema import COLUMNS, FATES, MEASURED_COLUMNS, UNKNOWN_INT
 from .layout import Layout
@@ -157,7 +158,7 @@ def join_replies(bo: Direction, bd: Direction, to_ref: ClockMap | None, ts_ns: i
     if has_seq:
         s_bo = bo.seq if bo.seq is not None else np.empty(0, np.int64)
         s_bd = bd.seq if bd.seq is not None else np.empty(0, np.int64)
-        keys = np.union1d(s_bo[s_bo >= 0], s_bd[s_bd >= 0]).astype(np.int64)
+        keys = intsets.union(s_bo[s_bo >= 0], s_bd[s_bd >= 0]).astype(np.int64)
         n = keys.size
         t_bo = np.full(n, UNK, np.int64)
         t_bd = np.full(n, UNK, np.int64)
@@ -349,7 +350,7 @@ def build_timeline(
         t_apply[has] = t_PO[k_idx]
         applied_mask = has & (t_apply >= 0)
         # plant buffer drops: replies that reached the plant and were never applied, before the last applied
-        applied_seqs = np.unique(cons[cons >= 0])
+        applied_seqs = intsets.unique(cons[cons >= 0])
         if applied_seqs.size:
             last_applied = int(applied_seqs.max())
             reached = (rep.t_BD >= 0) & (rep.seq >= 0) & (rep.seq < last_applied)

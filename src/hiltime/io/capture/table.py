@@ -200,12 +200,22 @@ class CaptureTable:
             raise ValueError("offset must be >= 0")
         poff = self.payload_off[idx]
         ok = (poff >= 0) & (self.payload_len[idx].astype(np.int64) >= offset + k)
-        raw = np.zeros((idx.shape[0], k), dtype=np.uint8)
+        if not k:
+            return np.zeros(idx.shape[0], dtype=dt), ok
         rows = np.flatnonzero(ok)
-        if rows.size:
-            starts = poff[rows] + offset
-            raw[rows] = self.buffer[starts[:, None] + np.arange(k, dtype=np.int64)]
-        values = raw.reshape(-1).view(dt) if k else np.zeros(idx.shape[0], dtype=dt)
+        starts = poff[rows] + offset
+        if k in (1, 2, 4, 8):
+            # one gather of k-byte words from a strided view (stride 1) of the buffer, the raw
+            # bytes then read as `dtype`: no (n, k) byte matrix
+            words = np.ndarray(shape=(self.buffer.shape[0] - k + 1,), dtype=f"u{k}", buffer=self.buffer,
+                               strides=(1,)) if rows.size else np.zeros(0, f"u{k}")
+            got = words[starts].view(dt)
+        else:
+            got = self.buffer[starts[:, None] + np.arange(k, dtype=np.int64)].reshape(-1).view(dt)
+        if rows.size == idx.shape[0]:
+            return got, ok
+        values = np.zeros(idx.shape[0], dtype=dt)
+        values[rows] = got
         return values, ok
 
     def to_pandas(self) -> pd.DataFrame:

@@ -12,12 +12,14 @@ first one that the previous record's caplen does not confirm.  A kept offset is
 therefore exactly where the sequential walk puts it: a wrong guess costs time,
 never a wrong record.  A record that is damage (caplen over the maximum, data or
 header past the end) ends the walk as the compiled loop ends it.  When guessing
-does not pay (sizes without a pattern), the rest of the file goes to the compiled
-loop (:data:`FALLBACK`).
+breaks, the next records are read one by one (more of them where it keeps breaking)
+before guessing again; when most records had to be read one by one (sizes without a
+pattern), the rest of the file goes to the compiled loop (the ``fallback``).
 """
 
 from __future__ import annotations
 
+import struct
 import sys
 from collections.abc import Callable
 
@@ -36,9 +38,9 @@ _K_MAX = 1 << 17
 _PERIOD_MAX = 32  # longest repeating pattern of record sizes looked for
 _PERIOD_WINDOW = 512  # over this many of the latest records
 _RESYNC = 4  # records read one by one where the pattern broke
-#: after this many guessing steps, keep guessing only while a step keeps this many records on average
-_GIVE_UP_STEPS = 64
-_GIVE_UP_MEAN = 256
+_ONE_BY_ONE_MAX = 4096  # records read one by one at most between two guesses
+#: the compiled walk takes over once more than this many records, and most, were read one by one
+_GIVE_UP_ONE_BY_ONE = 100_000
 
 
 class _U32:
@@ -91,7 +93,11 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
     kept: list[I64] = []  # record offsets, verified
     recent = np.empty(0, np.int64)  # latest record strides (header + caplen)
     k = _K_MIN
-    steps = n_kept = 0
+    period = 0  # of the record sizes; 0 = to be found from `recent`
+    fails = 0  # guessing steps in a row that kept fewer than _K_MIN records
+    n_kept = n_one = 0
+    view = memoryview(buf.data)
+    unpack = struct.Struct(">II" if big else "<II").unpack_from  # (caplen, origlen) as stored
     status, where, value = PCAP_OK, end, 0
     rest: WalkResult | None = None
     while True:
@@ -103,7 +109,8 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
         if recent.size == 0:
             pattern = np.array([hdrsize + _caplen(u32, pos, lengths_mode)], np.int64)
         else:
-            pattern = recent[-_period(recent):]
+            period = period or _period(recent)
+            pattern = recent[-period:]
         guess = np.tile(pattern, k // pattern.size + 1)[:k]
         offs = np.empty(k, np.int64)
         offs[0] = pos
@@ -121,34 +128,44 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
         if m:
             kept.append(offs[:m])
             n_kept += m
-            recent = np.concatenate((recent[-_PERIOD_WINDOW:], nxt[:m] - offs[:m]))
+            j = max(0, m - _PERIOD_WINDOW)
+            recent = np.concatenate((recent[-_PERIOD_WINDOW:], nxt[j:m] - offs[j:m]))
             pos = int(nxt[m - 1])
         if bad.size:  # the record at pos is damage: the walk stops there
             c = int(cl[m])
             status, where, value = (PCAP_TOO_BIG if c > maxsnap else PCAP_TRUNC_DATA), pos, c
             break
-        steps += 1
         if m == offs.size:
             k = min(2 * k, _K_MAX)
             continue
-        # the pattern broke (a reordered or odd-sized record): step over the next few records
-        # one by one, then guess again from the pattern around them
-        k = max(_K_MIN, min(k, 4 * m))
+        # the pattern broke (a reordered or odd-sized record): step over the next records one
+        # by one, then guess again with the same period (found anew where it kept failing);
+        # where guessing keeps failing (replies overtaking requests for a while), more of them
+        k = max(_K_MIN, min(k, 2 * m))  # the next run is likely as long as this one
+        if m < _K_MIN:
+            fails += 1
+            period = 0
+        else:
+            fails = 0
+        todo = max(_RESYNC, period) if fails < 2 else min(_K_MIN << fails, _ONE_BY_ONE_MAX)
         one: list[int] = []
-        for _ in range(_RESYNC):
+        for _ in range(todo):
             if end - pos < hdrsize:
                 break
-            c = _caplen(u32, pos, lengths_mode)
+            c, o = unpack(view, pos + 8)
+            if lengths_mode == 1 or (lengths_mode == 2 and c > o):
+                c = o
             if c > maxsnap or end - pos - hdrsize < c:
                 break  # damage: the next step finds it and stops
             one.append(pos)
             pos += hdrsize + c
         if one:
-            o = np.array(one, np.int64)
-            kept.append(o)
-            n_kept += o.size
-            recent = np.concatenate((recent, np.diff(o), [pos - one[-1]]))
-        if fallback is not None and steps >= _GIVE_UP_STEPS and n_kept < _GIVE_UP_MEAN * steps:
+            n_one += len(one)
+            kept.append(np.array(one, np.int64))
+            n_kept += len(one)
+            last = kept[-1]
+            recent = np.concatenate((recent[-_PERIOD_WINDOW:], np.diff(last), [pos - one[-1]]))
+        if fallback is not None and n_one > _GIVE_UP_ONE_BY_ONE and 2 * n_one > n_kept:
             rest = fallback(pos)
             break
     off = np.concatenate(kept) if kept else np.empty(0, np.int64)
