@@ -16,8 +16,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as c
 
+from hiltime.cli import main
 from hiltime.io import mavlink
 from hiltime.io.capture import read_capture
+from hiltime.io.tcp import tcp_streams
 from mavlink_ref import assert_same, build, hil_messages, reference
 
 REAL = next((p / "shared" / "corpus" / "real" for p in Path(__file__).resolve().parents[1:4]
@@ -144,3 +146,49 @@ _FRAMES = [build(m, version=v, seq=s, sysid=1 + s % 3, key=k)
                          max_size=6).map(b"".join), max_size=5))
 def test_random_mixtures_read_as_pymavlink_reads_them(parts: list[bytes]) -> None:
     assert_same(decode_parts(parts), reference(parts))
+
+
+# --- hiltime's own MAVLink captures: simulated pairs, and any shipped ones ------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def assert_capture_as_pymavlink(path: Path) -> int:
+    """Every frame of a capture (UDP datagrams; TCP directions reassembled) as pymavlink reads it."""
+    cap = read_capture(path)
+    n = 0
+    if (cap.payload_off >= 0).any():
+        rows = np.flatnonzero(cap.payload_off >= 0)
+        ref = reference([cap.payload(int(i)) for i in rows])
+        ref.messages = [(int(rows[r]), m) for r, m in ref.messages]
+        frames = mavlink.decode_capture(cap, rows)
+        assert_same(frames, ref)
+        n += len(frames)
+    for s in tcp_streams(cap):
+        frames = mavlink.decode_tcp(s)
+        starts = np.array([r[0] for r in s.regions], np.int64)
+        ref = reference([bytes(s.data[a : a + k]) for a, k in s.regions])
+        rec = frames.record.copy()
+        frames.record = np.searchsorted(starts, frames.offset, side="right") - 1  # region numbers
+        assert_same(frames, ref)
+        frames.record = rec
+        n += len(frames)
+    return n
+
+
+@pytest.mark.parametrize("lockstep", [True, False])
+def test_simulated_pairs_as_pymavlink_reads_them(tmp_path: Path, lockstep: bool) -> None:
+    out = tmp_path / "pair"
+    args = ["simulate", str(ROOT / "rigs" / "px4-hil.toml"), "--rounds", "400", "--out", str(out),
+            "--quiet", "--no-scope", "--no-background", "--force", "--seed", "3"]
+    assert main(args + ([] if lockstep else ["--no-lockstep"])) == 0
+    for side in ("plant.pcap", "controller.pcap"):
+        assert assert_capture_as_pymavlink(out / side) > 300
+
+
+SHIPPED = sorted(p for d in (ROOT / "captures").glob("*mavlink*") for p in d.glob("*.pcap*"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[f"{p.parent.name}/{p.name}" for p in SHIPPED])
+def test_shipped_mavlink_captures_as_pymavlink_reads_them(path: Path) -> None:
+    assert assert_capture_as_pymavlink(path) > 0

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from scapy.layers.inet import IP, TCP, UDP
 from scapy.layers.l2 import Ether
 from scapy.utils import wrpcap
@@ -184,3 +186,30 @@ def test_empty_stream_only_handshake(tmp_path: Path, n: int) -> None:
     write(tmp_path / "f.pcap", [])
     (s,) = tcp_streams(read_capture(tmp_path / "f.pcap"))
     assert len(s.data) == n and s.regions == [] and len(mavlink.decode_tcp(s)) == 0
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ticks=st.integers(1, 5), sizes=st.lists(st.integers(1, 300), min_size=1, max_size=4),
+       swaps=st.lists(st.integers(0, 60), max_size=4), dups=st.lists(st.integers(0, 60), max_size=3),
+       isn=st.integers(0, (1 << 32) - 1))
+def test_any_cutting_order_and_repeats_read_as_sent(tmp_path: Path, ticks: int, sizes: list[int],
+                                                    swaps: list[int], dups: list[int], isn: int) -> None:
+    """Whatever the segment sizes, reordering, retransmissions and ISN: the sender's bytes, and
+    each frame at the record that delivered its last byte."""
+    data = stream_bytes(ticks)
+    segments = cut(data, sizes)
+    order = list(segments)
+    for k in swaps:
+        i = k % len(order)
+        j = min(i + 1 + k % 3, len(order) - 1)
+        order[i], order[j] = order[j], order[i]
+    for k in dups:
+        order.insert((k * 7) % (len(order) + 1), segments[k % len(segments)])
+    path = tmp_path / f"h{abs(hash((ticks, tuple(sizes), tuple(swaps), tuple(dups), isn)))}.pcap"
+    rows = write(path, order, isn=isn)
+    (s,) = tcp_streams(read_capture(path))
+    assert bytes(s.data) == data and s.gaps == [] and s.regions == [(0, len(data))]
+    frames = mavlink.decode_tcp(s)
+    assert len(frames) == 6 * ticks and frames.crc_ok.all()
+    ends = frames.offset + mavlink.frame_length(frames) - 1
+    assert frames.record.tolist() == [delivered_by(order, rows, int(e)) for e in ends]
