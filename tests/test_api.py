@@ -179,12 +179,59 @@ def test_diagnose_ledger_equals_diagnose_json(pair: Path, tmp_path: Path) -> Non
     assert [s.effect for s in led.steps][:1] == ["clock-drift"]
 
 
+def test_simulate_writes_what_the_command_writes(tmp_path: Path) -> None:
+    rig = str(ROOT / "rigs/loopback.toml")
+    opts = ["--drift-ppm=-55", "--clock-step", "5:1ms", "--loss", "0.01", "--delivery", "gamma:min=80us,mean=120us,shape=2"]
+    assert main(["simulate", rig, "--rounds", "2000", "--seed", "4", "--out", str(tmp_path / "cli"), "--quiet", *opts]) == 0
+    sim = hiltime.simulate(rig, rounds=2000, seed=4, out=tmp_path / "api", drift_ppm=-55, clock_step=["5:1ms"],
+                           loss=0.01, delivery="gamma:min=80us,mean=120us,shape=2")
+    assert sim.out_dir == tmp_path / "api"
+    for name in ("plant.pcap", "controller.pcap", "scope.csv", "rig.toml", "truth.parquet", "truth_ticks.parquet"):
+        assert (tmp_path / "cli" / name).read_bytes() == (sim.out_dir / name).read_bytes(), name
+    truth_cli, truth_api = (json.loads((d / "truth.json").read_text()) for d in (tmp_path / "cli", sim.out_dir))
+    assert truth_cli.pop("command").startswith("hiltime simulate")
+    assert truth_api.pop("command").startswith("hiltime.simulate(")
+    assert truth_cli == truth_api
+    # and what was asked for is what the analyzer measures
+    s = hiltime.analyze(sim.out_dir, validate=False).summary
+    assert abs(s["clock"]["drift_ppm"] - (-55)) < 0.3
+    assert [(st["round"], st["size_s"]) for st in s["clock"]["steps"]] == [(1000, pytest.approx(1e-3, abs=5e-6))]
+    with pytest.raises(ParameterError, match="not a simulation option"):
+        hiltime.simulate(rig, rounds=10, drift=1.0)
+    with pytest.raises(ParameterError, match="--rounds"):
+        hiltime.simulate(rig, rounds=0)
+    with pytest.raises(OutputError):
+        hiltime.simulate(rig, rounds=10, out=sim.out_dir)  # files there: refused without force
+
+
 def test_import_hiltime_stays_light() -> None:
     heavy = ("pandas", "numba", "scipy", "matplotlib", "pyarrow")
     code = ("import sys, hiltime; names = hiltime.__all__; "
             f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert r.stdout.strip() == ""
-    assert {"analyze", "read_capture", "read_scope", "fit", "diagnose", "Analysis"} <= set(dir(hiltime))
+    assert {"analyze", "read_capture", "read_scope", "simulate", "fit", "diagnose", "Analysis"} <= set(dir(hiltime))
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = hiltime.nope  # type: ignore[attr-defined]
+
+
+@pytest.mark.slow  # simulates, analyses and validates a 2000-round pair
+def test_readme_python_api_session(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The README's "Python API" block, run as a doctest from the repository's root."""
+    import doctest
+
+    text = (ROOT / "README.md").read_text()
+    block = text.split("## Python API", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(ROOT)
+    globs: dict[str, object] = {}
+    test = doctest.DocTestParser().get_doctest(block, globs, "README.md", "README.md", 0)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a clean simulated pair: the block shows a.warnings == []
+            runner.run(test)
+    finally:
+        sim = globs.get("sim")
+        if isinstance(sim, hiltime.synth.SimulationOutput):
+            shutil.rmtree(sim.out_dir, ignore_errors=True)
+    assert runner.failures == 0

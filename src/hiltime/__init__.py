@@ -47,6 +47,7 @@ if TYPE_CHECKING:
     from .analysis import Analysis
     from .api import analyze, diagnose, fit, read_capture, read_scope
     from .fitting import Ledger
+    from .simulation import simulate
 
 #: Public name -> the module that defines it (imported on first use: pandas, numba ... load then).
 _LAZY = {
@@ -55,6 +56,7 @@ _LAZY = {
     "fit": ".api",
     "read_capture": ".api",
     "read_scope": ".api",
+    "simulate": ".simulation",
     "Analysis": ".analysis",
     "Ledger": ".fitting",
 }
@@ -84,6 +86,7 @@ __all__ = [
     "parse_rig",
     "read_capture",
     "read_scope",
+    "simulate",
 ]
 
 

@@ -10,28 +10,27 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import shlex
-from datetime import UTC, datetime
-from decimal import Decimal, InvalidOperation
 from typing import Any
 
 from ..argtypes import SEED_MAX
-from ..errors import ParameterError
-from ..rig import RigProfile, load_rig
-from ..units import NS_PER_S, parse_duration_ns
+from ..rig import load_rig
+from ..simoptions import (
+    DEFAULT_DELIVERY,
+    DEFAULT_EXEC,
+    DEFAULT_PHASE,
+    DEFAULT_PLANT_EXEC,
+    DEFAULT_SPIKES,
+    DEFAULT_START,
+    MAX_BUFFER,
+    MAX_ROUNDS,
+    ModelOptions,
+    OptionValue,
+    parse_start_ns,
+)
+from ..units import parse_duration_ns
 
-# per direction; both together give the thesis's delivery time T_d of about 0.2 ms (§4.2.2)
-DEFAULT_DELIVERY = "gamma:min=75us,mean=100us,shape=2"
-DEFAULT_SPIKES = "0.002:uniform:low=300us,high=2.8ms"
-DEFAULT_EXEC = "normal:mean=27us,std=1us"
-DEFAULT_PLANT_EXEC = "normal:mean=50us,std=5us"
-DEFAULT_START = "2025-06-02T10:00:00Z"
-DEFAULT_PHASE = 0.0025
-#: Most rounds one simulation may ask for: about 2.5 KB of memory each (10^7: ~14 h at 5 ms, ~25 GB).
-MAX_ROUNDS = 10_000_000
-#: Largest receive-buffer capacity (packets) an option may give.
-MAX_BUFFER = 1_000_000
+__all__ = ["model_options", "parse_start_ns", "register", "run"]
 
 DESCRIPTION = """\
 Simulate a HIL rig with the latency model and write a synthetic capture pair
@@ -132,216 +131,6 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-#: The first second a pcap/pcapng timestamp of 32-bit seconds cannot hold (year 2106).
-START_MAX_S = 2**32
-
-
-def parse_start_ns(text: str) -> int:
-    """``--start``: ISO 8601 (fraction up to 9 digits) or epoch seconds -> epoch ns, exactly.
-
-    Examples
-    --------
-    >>> parse_start_ns("2025-06-02T10:00:00Z"), parse_start_ns("1.5")
-    (1748858400000000000, 1500000000)
-    >>> parse_start_ns("1970-01-01T00:00:01.000000001+00:00")
-    1000000001
-    """
-    t = text.strip()
-    try:
-        sec = Decimal(t)
-    except InvalidOperation:
-        pass
-    else:
-        if not sec.is_finite() or not 0 <= sec < START_MAX_S:
-            raise ParameterError(f"--start: must be a time within 1970..2106 (a pcap's 32-bit seconds), got {text!r}")
-        return int(sec * NS_PER_S)
-    m = re.fullmatch(r"([^.]*?)(?:\.(\d{1,9}))?(Z|[+-]\d\d:?\d\d)?", t)
-    if not m:
-        raise ParameterError(f"--start: not an ISO time or epoch seconds: {text!r}")
-    base, frac, tz = m.group(1), m.group(2) or "", m.group(3) or "+00:00"
-    try:
-        dt = datetime.fromisoformat(base + ("+00:00" if tz == "Z" else tz))
-    except ValueError:
-        raise ParameterError(f"--start: not an ISO time or epoch seconds: {text!r}") from None
-    if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=UTC)
-    whole = int((dt - datetime(1970, 1, 1, tzinfo=UTC)).total_seconds())
-    ns = whole * NS_PER_S + int(frac.ljust(9, "0")) if frac else whole * NS_PER_S
-    if not 0 <= ns < START_MAX_S * NS_PER_S:
-        raise ParameterError(f"--start: must be a time within 1970..2106 (a pcap's 32-bit seconds), got {text!r}")
-    return ns
-
-
-def _duration(text: str, option: str) -> int:
-    try:
-        return parse_duration_ns(text)
-    except ValueError as exc:
-        raise ParameterError(f"{option}: {exc}") from None
-
-
-def _pairs(items: list[str], option: str, second: str) -> list[tuple[int, Any]]:
-    out: list[tuple[int, Any]] = []
-    for item in items:
-        t, sep, v = item.partition(":")
-        if not sep:
-            raise ParameterError(f"{option}: expected T:{second}, got {item!r}")
-        t_ns = _duration(t, option)
-        if t_ns < 0:
-            raise ParameterError(f"{option}: time must be >= 0, got {item!r}")
-        if second == "PPM":
-            try:
-                out.append((t_ns, float(v)))
-            except ValueError:
-                raise ParameterError(f"{option}: not a ppm value: {v!r}") from None
-        else:
-            out.append((t_ns, _duration(v, option)))
-    return out
-
-
-#: The model options' defaults (the parser leaves them unset, so that what was given is known).
-MODEL_DEFAULTS: dict[str, Any] = {
-    "drift_ppm": 0.0, "offset": "0", "clock_step": [], "drift_change": [], "phase": str(DEFAULT_PHASE),
-    "delivery": DEFAULT_DELIVERY, "delivery_fwd": None, "delivery_rev": None, "spikes": DEFAULT_SPIKES,
-    "loss": 0.0, "loss_fwd": None, "loss_rev": None, "sample_time": None, "exec": DEFAULT_EXEC,
-    "plant_exec": DEFAULT_PLANT_EXEC, "controller_buffer": None, "plant_buffer": None,
-}
-
-
-def given_options(args: argparse.Namespace) -> list[str]:
-    """The model options given on the command line; the others are set to their defaults."""
-    given = [k for k in MODEL_DEFAULTS if hasattr(args, k)]
-    for k, v in MODEL_DEFAULTS.items():
-        if not hasattr(args, k):
-            setattr(args, k, list(v) if isinstance(v, list) else v)
-    return given
-
-
-def apply_to_model(cfg: Any, args: argparse.Namespace, given: list[str], model: str) -> Any:
-    """``--model FILE`` with model options: apply each given option to the model, or refuse it."""
-    import dataclasses
-
-    from ..model import Distribution
-
-    refused = [k for k in given if k in ("sample_time", "spikes")]
-    if refused:
-        opt = "--" + refused[0].replace("_", "-")
-        raise ParameterError(f"{opt}: cannot be applied to the model file {model} (its sample times and effects are the "
-                             f"fitted ones): edit the model file, or drop --model")
-
-    def dist(text: str, option: str) -> Distribution:
-        try:
-            return Distribution.parse(text)
-        except ParameterError as exc:
-            raise ParameterError(f"{option}: {exc}") from None
-
-    clock: dict[str, Any] = {}
-    if "drift_ppm" in given:
-        clock["drift_ppm"] = args.drift_ppm
-        if "drift_change" not in given and cfg.clock.drift_changes:
-            raise ParameterError(f"--drift-ppm: the model file {model} has drift changes; give them with --drift-change "
-                                 f"too, or edit the model file")
-    if "offset" in given:
-        clock["offset_ns"] = _duration(args.offset, "--offset")
-    if "clock_step" in given:
-        clock["steps"] = tuple(_pairs(args.clock_step, "--clock-step", "SIZE"))
-    if "drift_change" in given:
-        clock["drift_changes"] = tuple(_pairs(args.drift_change, "--drift-change", "PPM"))
-    change: dict[str, Any] = {}
-    if clock:
-        change["clock"] = dataclasses.replace(cfg.clock, **clock)
-    if "phase" in given:
-        change["controller_phase_ns"] = _duration(args.phase, "--phase")
-    if "delivery" in given:
-        change["delivery_fwd"] = change["delivery_rev"] = dist(args.delivery, "--delivery")
-    for k in ("delivery_fwd", "delivery_rev"):
-        if k in given:
-            change[k] = dist(getattr(args, k), "--" + k.replace("_", "-"))
-    if "loss" in given:
-        change["loss_fwd"] = change["loss_rev"] = args.loss
-    for k in ("loss_fwd", "loss_rev"):
-        if k in given:
-            change[k] = getattr(args, k)
-    if "exec" in given:
-        change["exec_controller"] = dist(args.exec, "--exec")
-    if "plant_exec" in given:
-        change["exec_plant"] = dist(args.plant_exec, "--plant-exec")
-    for k in ("plant_buffer", "controller_buffer"):
-        if k in given:
-            if not 1 <= getattr(args, k) <= MAX_BUFFER:
-                raise ParameterError(f"--{k.replace('_', '-')}: buffer capacity must be within 1..{MAX_BUFFER:,}, "
-                                     f"got {getattr(args, k)}")
-            change[k] = getattr(args, k)
-    return dataclasses.replace(cfg, **change) if change else cfg
-
-
-def build_config(args: argparse.Namespace, rig: RigProfile) -> tuple[RigProfile, Any]:
-    """The :class:`~hiltime.model.ModelConfig` the options describe (raises ParameterError)."""
-    import dataclasses
-
-    given_options(args)
-
-    from ..model import ClockModel, Distribution
-    from ..model.config import ModelConfig
-    from ..model.effects import DeliveryTail
-
-    def dist(text: str, option: str) -> Distribution:
-        try:
-            return Distribution.parse(text)
-        except ParameterError as exc:
-            raise ParameterError(f"{option}: {exc}") from None
-
-    if args.sample_time is not None:
-        ts = _duration(args.sample_time, "--sample-time")
-        if ts <= 0:
-            raise ParameterError(f"--sample-time: sample time must be > 0, got {args.sample_time!r}")
-        rig = dataclasses.replace(
-            rig,
-            sample_time_ns=ts,
-            plant=dataclasses.replace(rig.plant, sample_time_ns=ts),
-            controller=dataclasses.replace(rig.controller, sample_time_ns=ts),
-        )
-    for option, value in (("--plant-buffer", args.plant_buffer), ("--controller-buffer", args.controller_buffer)):
-        if value is not None and not 1 <= value <= MAX_BUFFER:
-            raise ParameterError(f"{option}: buffer capacity must be within 1..{MAX_BUFFER:,}, got {value}")
-    if args.plant_buffer is not None or args.controller_buffer is not None:
-        rig = dataclasses.replace(
-            rig,
-            plant=dataclasses.replace(rig.plant, receive_buffer=args.plant_buffer or rig.plant.receive_buffer),
-            controller=dataclasses.replace(rig.controller, receive_buffer=args.controller_buffer or rig.controller.receive_buffer),
-        )
-    clock = ClockModel(
-        offset_ns=_duration(args.offset, "--offset"),
-        drift_ppm=args.drift_ppm,
-        steps=tuple(_pairs(args.clock_step, "--clock-step", "SIZE")),
-        drift_changes=tuple(_pairs(args.drift_change, "--drift-change", "PPM")),
-    )
-    effects: list[Any] = []
-    if args.spikes.strip().lower() not in ("none", "off", "0"):
-        rate, sep, size = args.spikes.partition(":")
-        try:
-            prob = float(rate)
-        except ValueError:
-            raise ParameterError(f"--spikes: expected RATE:DIST, got {args.spikes!r}") from None
-        if not sep or not 0.0 <= prob < 1.0:
-            raise ParameterError(f"--spikes: expected RATE:DIST with RATE in [0, 1), got {args.spikes!r}")
-        effects.append(DeliveryTail(prob=prob, extra=dist(size, "--spikes")))
-    loss_fwd = args.loss if args.loss_fwd is None else args.loss_fwd
-    loss_rev = args.loss if args.loss_rev is None else args.loss_rev
-    cfg = ModelConfig.from_rig(
-        rig,
-        clock=clock,
-        controller_phase_ns=_duration(args.phase, "--phase"),
-        delivery_fwd=dist(args.delivery_fwd or args.delivery, "--delivery-fwd" if args.delivery_fwd else "--delivery"),
-        delivery_rev=dist(args.delivery_rev or args.delivery, "--delivery-rev" if args.delivery_rev else "--delivery"),
-        loss_fwd=loss_fwd,
-        loss_rev=loss_rev,
-        exec_plant=dist(args.plant_exec, "--plant-exec"),
-        exec_controller=dist(args.exec, "--exec"),
-        effects=tuple(effects),
-    )
-    return rig, cfg
-
-
 def _command_line(args: argparse.Namespace) -> str:
     """A command line equivalent to ``args`` (for truth.json), with every option spelled out."""
     parts = ["hiltime", "simulate", shlex.quote(args.rig)]
@@ -358,32 +147,19 @@ def _command_line(args: argparse.Namespace) -> str:
     return " ".join(parts)
 
 
+def model_options(args: argparse.Namespace) -> ModelOptions:
+    """The model options given on the command line (the parser leaves the others unset)."""
+    return ModelOptions.of(**{k: getattr(args, k) for k in ModelOptions.names() if hasattr(args, k)})
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..synth import SynthOptions, simulate_to_dir
+    from ..simulation import simulate
 
     rig = load_rig(args.rig)
-    if rig.protocol == "villas":
-        rig.require_raw("hiltime simulate (MAVLink or raw; VILLAS pairs are not simulated)")
-    if not 1 <= args.rounds <= MAX_ROUNDS:
-        raise ParameterError(f"--rounds: must be within 1..{MAX_ROUNDS:,}, got {args.rounds}")
-    if not 0 <= args.seed <= SEED_MAX:
-        raise ParameterError(f"--seed: must be within 0..{SEED_MAX}, got {args.seed}")
-    given = given_options(args)
-    rig, cfg = build_config(args, rig)
-    if getattr(args, "model", None):
-        from ..fitting.fit import load_model
-
-        # the options given beside the model change it (or are refused): never silently ignored
-        cfg = apply_to_model(load_model(args.model), args, given, args.model)
-    options = SynthOptions(
-        start_ns=parse_start_ns(args.start),
-        background=not args.no_background,
-        scope=not args.no_scope,
-        precision=args.precision,
-        fmt=args.format,
-        lockstep=not args.no_lockstep,
-    )
-    out = simulate_to_dir(rig, cfg, args.rounds, args.seed, args.out, options, force=args.force, command=_command_line(args))
+    o = model_options(args)
+    out = simulate(rig, args.rounds, args.seed, out=args.out, model=args.model, force=args.force, format=args.format,
+                   precision=args.precision, start=args.start, background=not args.no_background,
+                   scope=not args.no_scope, command=_command_line(args), **_given(o))
     if not args.quiet:
         s = out.summary
         c = out.pair.counts
@@ -391,9 +167,14 @@ def run(args: argparse.Namespace) -> int:
         def ms(ns: int) -> str:
             return "n/a" if ns < 0 else f"{ns / 1e6:.3f} ms"
 
-        print(f"simulated {s['rounds']} rounds ({s['rounds'] * rig.sample_time_ns / 1e9:g} s) of {rig.name}, seed {args.seed}, drift {s['drift_ppm']:g} ppm")
+        ts = parse_duration_ns(o.sample_time) if o.sample_time is not None else rig.sample_time_ns
+        print(f"simulated {s['rounds']} rounds ({s['rounds'] * ts / 1e9:g} s) of {rig.name}, seed {args.seed}, drift {s['drift_ppm']:g} ppm")
         print(f"  forward: {s['fwd_lost']} lost on the wire, {s['ctrl_dropped']} dropped at the controller buffer; controller empty reads: {s['ctrl_empty']}")
         print(f"  reverse: {s['rev_lost']} lost on the wire, {s['plant_dropped']} dropped at the plant buffer; plant empty reads: {s['plant_empty']}")
         print(f"  round trip T_r: median {ms(s['T_r_median_ns'])}, p99 {ms(s['T_r_p99_ns'])} over {s['applied']} applied rounds")
-        print(f"  wrote {out.out_dir}: plant {c['plant_frames']} frames, controller {c['controller_frames']} frames" + (f", scope {c['scope_rows']} rows" if options.scope else ""))
+        print(f"  wrote {out.out_dir}: plant {c['plant_frames']} frames, controller {c['controller_frames']} frames" + (f", scope {c['scope_rows']} rows" if not args.no_scope else ""))
     return 0
+
+
+def _given(o: ModelOptions) -> dict[str, OptionValue]:
+    return {k: getattr(o, k) for k in ModelOptions.names() if k in o.given}

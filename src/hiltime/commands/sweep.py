@@ -59,11 +59,10 @@ def base_config(rig: str | None, model: str | None) -> Any:
 
         return load_model(model)
     assert rig is not None
-    from ..cli import build_parser
-    from .simulate import build_config
+    from ..simoptions import ModelOptions
+    from ..simulation import build_config
 
-    defaults = build_parser().parse_args(["simulate", rig, "--out", "unused"])  # simulate's defaults, nothing written
-    return build_config(defaults, load_rig(rig))[1]
+    return build_config(ModelOptions(), load_rig(rig))[1]  # simulate's defaults
 
 
 def run(args: argparse.Namespace) -> int:
