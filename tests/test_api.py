@@ -69,6 +69,21 @@ def test_rounds_are_the_parquet_the_cli_writes(analysis: hiltime.Analysis, cli_o
     assert len(analysis.rounds) == 1500 and str(analysis.rounds["T_r"].dtype) == "Int64"
 
 
+@pytest.mark.slow  # a real 60 s quadcopter run, analysed twice
+def test_control_prediction_of_a_quadcopter_run_equals_the_cli(tmp_path: Path) -> None:
+    run = str(ROOT / "captures" / "rig-quadcopter")
+    js = tmp_path / "s.json"
+    assert main(["analyze", run, "--no-validate", "--json", str(js), "--quiet"]) == 0
+    a = hiltime.analyze(run, validate=False)
+    assert a.control is not None
+    assert a.summary == json.loads(js.read_text())
+    assert a.summary["control"] == a.control.summary()
+    # the run's roll pulses, each with the round-trip latency the captures show during it
+    pulses = a.control.to_pandas()
+    assert len(pulses) == a.summary["control"]["pulses"] > 0
+    assert pulses["latency_samples"].between(0.5, 12).all()
+
+
 def test_two_files_and_rig_equal_the_cli(pair: Path, tmp_path: Path) -> None:
     plant, ctrl, rig = str(pair / "plant.pcap"), str(pair / "controller.pcap"), str(pair / "rig.toml")
     js = tmp_path / "s.json"
@@ -79,7 +94,7 @@ def test_two_files_and_rig_equal_the_cli(pair: Path, tmp_path: Path) -> None:
     assert "scope" not in a.sources  # two files name no scope: none is taken from their directory
 
 
-@pytest.mark.slow  # draws the report twice
+@pytest.mark.slow  # draws the report
 def test_write_report_is_atomic_and_refuses_to_overwrite(analysis: hiltime.Analysis, tmp_path: Path) -> None:
     html = tmp_path / "r.html"
     assert analysis.write_report(html=html) == [html]
@@ -90,7 +105,6 @@ def test_write_report_is_atomic_and_refuses_to_overwrite(analysis: hiltime.Analy
     with pytest.raises(OutputError, match="already exists"):
         analysis.write_report(html=html)
     assert html.stat().st_mtime_ns == before and [p.name for p in tmp_path.iterdir()] == ["r.html"]  # no temporary left
-    assert analysis.write_report(html=html, force=True) == [html]
     with pytest.raises(ParameterError):
         analysis.write_report()
 

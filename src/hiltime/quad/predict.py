@@ -23,7 +23,9 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from ..analysis import Analysis, analyze
 from ..errors import AnalysisError, InputFileError
+from ..inputs import find_capture_dir
 from .metrics import pulse_metrics, pulse_segments
 from .params import QuadParams
 from .reference import PulseReference
@@ -90,7 +92,7 @@ def pulse_latencies(traj_t_ns: npt.NDArray[np.int64], reference: npt.NDArray[np.
 
 def predict_control(
     run_dir: str | Path | None,
-    analysis: Any | None = None,
+    analysis: Analysis | None = None,
     *,
     trajectory: str | Path | None = None,
     params: QuadParams | None = None,
@@ -123,9 +125,6 @@ def predict_control(
         if col not in traj.columns:
             raise AnalysisError(f"{tpath}: column {col!r} missing")
     if analysis is None:
-        from ..analysis import analyze
-        from ..inputs import find_capture_dir
-
         if run_dir is None:
             raise AnalysisError(f"{tpath}: no analysis and no run directory to analyse")
         f = find_capture_dir(run_dir)
