@@ -2,9 +2,9 @@
 
 Every command's outputs go through :mod:`hiltime.outdir`.  These tests plant
 dangling and live symbolic links at each output of analyze, simulate, fit and
-diagnose, fill a small real tmpfs, interrupt a real ``hiltime analyze``
-subprocess with SIGINT at several moments, and check the rig runner's private
-capture directory with a real tcpdump.
+diagnose, fill a small real tmpfs, and check the rig runner's private capture
+directory with a real tcpdump (SIGINT at many moments of a real ``hiltime analyze``:
+tests/test_interrupts.py).
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import socket
 import stat
 import subprocess
@@ -282,75 +281,6 @@ def test_a_full_disk_keeps_the_old_files(pair: Path, small_tmpfs: object, capsys
     _one_error(capsys, "No space left on device")
     assert (disk / "s.json").read_text() == "old summary" and not (disk / "r.csv").exists()
     assert _temps(disk) == []
-
-
-# -- SIGINT during a large analyze -------------------------------------------------------------
-
-def _analyze_cmd(src: Path, out: Path) -> list[str]:
-    return [sys.executable, "-m", "hiltime.cli", "analyze", str(src), "--json", str(out / "s.json"),
-            "--rounds-out", str(out / "r.parquet"), "--pdf", str(out / "r.pdf"), "--no-validate", "-q"]
-
-
-def _wait_for(pred: object, proc: subprocess.Popen[bytes], timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and proc.poll() is None:
-        if pred():  # type: ignore[operator]
-            return True
-        time.sleep(0.005)
-    return False
-
-
-@pytest.mark.slow
-def test_sigint_at_any_moment_of_analyze_leaves_all_or_nothing(tmp_path: Path) -> None:
-    src = tmp_path / "big"
-    assert main(["simulate", LOOPBACK, "--rounds", "12000", "--seed", "5", "--out", str(src), "--quiet", "--no-scope"]) == 0
-    ref = tmp_path / "ref"
-    ref.mkdir()
-    t0 = time.monotonic()
-    subprocess.run(_analyze_cmd(src, ref), check=True, timeout=600)
-    full_s = time.monotonic() - t0
-    ref_pages = (ref / "r.pdf").read_bytes().count(b"/Type /Page\n") or (ref / "r.pdf").read_bytes().count(b"/Type /Page")
-
-    # moments: as soon as the run staged its outputs, fractions of the way through, and while
-    # the PDF is being written (a temporary PDF beside the staged one has bytes in it)
-    moments: list[tuple[str, float | None]] = [("staged", 0.0), ("early", 0.3), ("late", 0.75)]
-    moments.append(("writing-pdf", None))
-    outcomes = []
-    for name, frac in moments:
-        out = tmp_path / name
-        out.mkdir()
-        proc = subprocess.Popen(_analyze_cmd(src, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        staged = _wait_for(lambda out=out: any(out.glob(".hiltime-*")), proc, 120)
-        assert staged, "analyze ended before it staged its outputs"
-        if frac is None:
-            _wait_for(lambda out=out: any(p.stat().st_size > 0 for p in out.glob(".hiltime-*-r.pdf*")
-                                          if p.name.count(".hiltime-") == 2), proc, 120)
-        else:
-            time.sleep(frac * full_s)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-        text = err.decode()
-        assert "Traceback" not in text, (name, text)
-        left = sorted(p.name for p in out.iterdir())
-        outcomes.append((name, proc.returncode, left))
-        if proc.returncode == 130:
-            assert "hiltime: interrupted" in text
-            assert left == [], (name, left)  # no partial, no complete leftover, no temporary file
-        else:
-            # 0: the signal came after the outputs were in place; -SIGINT: it came while the
-            # interpreter was shutting down after main() returned (its handler already gone)
-            assert proc.returncode in (0, -signal.SIGINT), (name, proc.returncode, text)
-            assert left == ["r.parquet", "r.pdf", "s.json"], (name, left)
-            assert json.loads((out / "s.json").read_text()) == json.loads((ref / "s.json").read_text())
-            assert len(pd.read_parquet(out / "r.parquet")) == len(pd.read_parquet(ref / "r.parquet"))
-            pdf = (out / "r.pdf").read_bytes()
-            assert (pdf.count(b"/Type /Page\n") or pdf.count(b"/Type /Page")) == ref_pages
-    # the interrupts must have landed inside the work at least for the early moments
-    assert [o[1] for o in outcomes[:2]] == [130, 130], outcomes
-    # and a rerun is not blocked by leftovers of an interrupted one (as it was when a JSON stayed)
-    rerun = subprocess.run(_analyze_cmd(src, tmp_path / "staged"), capture_output=True, timeout=600)
-    assert rerun.returncode == 0, rerun.stderr.decode()
-    print(outcomes)
 
 
 # -- the rig runner's outputs (no rig is run here) ----------------------------------------------

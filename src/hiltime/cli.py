@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 import warnings
 from collections.abc import Sequence
@@ -68,6 +69,31 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
     print(_format_warning(message, category, filename, lineno, line), end="", file=sys.stderr)
 
 
+#: True once :func:`take_over_sigint` found the console script's early handler (see ``_hiltime_entry``).
+_console: list[bool] = [False]
+
+
+def take_over_sigint() -> None:
+    """From here on, SIGINT is Python's ``KeyboardInterrupt`` again (caught by :func:`main`).
+
+    The console script (``_hiltime_entry``) ends the process at once on a SIGINT while
+    hiltime is imported; once the command runs, Ctrl-C must unwind (temporary files removed).
+    Another handler (a test's, an embedding program's) is left alone.
+    """
+    if getattr(signal.getsignal(signal.SIGINT), "hiltime_early", False):
+        _console[0] = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def _too_late_to_interrupt() -> None:
+    """In the console script, once the command has returned or unwound: a SIGINT no longer
+    changes the outcome (the outputs are in place, or none are left), so it is ignored until
+    the script takes over with the exit code known (a KeyboardInterrupt here, or Python's
+    default handler during shutdown, made the exit code 0 or -SIGINT whatever had happened)."""
+    if _console[0]:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
     try:
@@ -85,6 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     old_format = warnings.formatwarning
     warnings.formatwarning = _format_warning  # type: ignore[assignment]
     try:
+        take_over_sigint()  # inside the try: a SIGINT from this instant on is caught below
         with warnings.catch_warnings():
             warnings.simplefilter("always", HiltimeWarning)
             # print them ourselves: the one-line form on stderr, whoever called main()
@@ -106,11 +133,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     finally:
+        _too_late_to_interrupt()
         warnings.formatwarning = old_format
         abort_pending()  # a run that did not commit its outputs leaves none (not even temporary files)
 
 
 def console_main() -> None:
+    """``python -m hiltime.cli``: as the ``hiltime`` script once hiltime is imported (a SIGINT
+    after the command has returned is ignored, see :func:`_too_late_to_interrupt`)."""
+    _console[0] = True
     sys.exit(main())
 
 

@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from ..analysis import Analysis, analyze
 from ..clock import ClockFit
@@ -434,7 +433,3 @@ def observe_result(result: Any, has_scope: bool = True) -> Observables:
     }
     return Observables(values, samples, counts)
 
-
-def observables_frame(obs: Observables) -> pd.DataFrame:
-    """The per-round values as a DataFrame (ns floats, NaN unknown)."""
-    return pd.DataFrame(obs.values)

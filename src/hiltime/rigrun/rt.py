@@ -67,12 +67,6 @@ def sleep_until(deadline_ns: int) -> None:
         time.sleep(remaining / 1e9)
 
 
-def spin_until(deadline_ns: int) -> None:
-    """Busy-wait until the deadline (use only for the last tens of microseconds)."""
-    while time.monotonic_ns() < deadline_ns:
-        pass
-
-
 PR_SET_PDEATHSIG = 1
 
 

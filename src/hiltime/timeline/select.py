@@ -119,15 +119,6 @@ def wrap_bits(spec: FieldSpec) -> int | None:
     return spec.size * 8 if spec.type.startswith("u") else spec.size * 8
 
 
-def unwrap_near(values: I64, bits: int | None, expected: I64) -> I64:
-    """Unwrap each value to the representative closest to ``expected`` (same length)."""
-    if bits is None:
-        return values
-    mod = np.int64(1) << np.int64(bits)
-    k = np.rint((expected - values) / float(mod)).astype(np.int64)
-    return values + k * mod
-
-
 def rig_records(cap: Any, name: str, src: Host, dst: Host) -> tuple[I64, I64, list[str]]:
     """The records of the rig's datagrams ``src -> dst`` in ``cap``, in time order: (index, ts_ns, notes).
 
