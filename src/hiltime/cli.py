@@ -9,6 +9,7 @@ on stderr and exit code 2; nothing reaches the user as a traceback.
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import importlib
 import signal
@@ -94,6 +95,23 @@ def _too_late_to_interrupt() -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _redeliver_lost_interrupt(hook: object) -> object:
+    """A ``sys.unraisablehook`` that delivers again a Ctrl-C Python could not raise where it landed.
+
+    A KeyboardInterrupt raised inside a ctypes callback (numba's compiler calls back into
+    Python through llvmlite), a ``__del__`` or a weakref callback is printed as "Exception
+    ignored ..." with a traceback, and the run went on as if Ctrl-C had not been pressed.
+    It is raised again at the next point where it can unwind.
+    """
+    def _hook(args: sys.UnraisableHookArgs) -> None:
+        if args.exc_type is not None and issubclass(args.exc_type, KeyboardInterrupt):
+            _thread.interrupt_main()
+            return
+        hook(args)  # type: ignore[operator]
+
+    return _hook
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
     try:
@@ -110,6 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     old_format = warnings.formatwarning
     warnings.formatwarning = _format_warning  # type: ignore[assignment]
+    old_unraisable = sys.unraisablehook
+    sys.unraisablehook = _redeliver_lost_interrupt(old_unraisable)  # type: ignore[assignment]
     try:
         take_over_sigint()  # inside the try: a SIGINT from this instant on is caught below
         with warnings.catch_warnings():
@@ -134,6 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     finally:
         _too_late_to_interrupt()
+        sys.unraisablehook = old_unraisable
         warnings.formatwarning = old_format
         abort_pending()  # a run that did not commit its outputs leaves none (not even temporary files)
 
