@@ -12,7 +12,8 @@ pops the oldest packet (``fifo``) or takes the newest and discards the rest
 (``newest``); a tick that finds the buffer empty reuses the last value.  A
 host's run ends at its last tick: a packet arriving later is neither popped nor
 dropped (it is "pending").  Everything runs in a few compiled passes
-(:func:`_core`, then :func:`hiltime.model.eq34.eq34_terms`).
+(:func:`_core`, then :func:`hiltime.model.eq34.eq34_terms`), each over :data:`CHUNK`
+ticks at a time, so that Ctrl-C stops a run of millions of rounds within milliseconds.
 
 Examples
 --------
@@ -38,26 +39,34 @@ from .trace import Trace
 I64 = npt.NDArray[np.int64]
 
 
+#: Ticks (or rounds) per call of a compiled loop: a few ms each, so that Ctrl-C (handled between
+#: calls, in Python) stops a model run of any length at once, as in :mod:`hiltime.model.eq34`.
+CHUNK = 1 << 18
+
+
+def _chunks(n: int, chunk: int | None) -> list[tuple[int, int]]:
+    step = max(int(CHUNK if chunk is None else chunk), 1)
+    return [(lo, min(n, lo + step)) for lo in range(0, n, step)]
+
+
 @njit(cache=True, nogil=True)
-def _host_queue(natural, order, arr_time, lost, tick_time, cap, newest,
+def _host_queue(lo, hi, st, natural, order, arr_time, lost, tick_time, cap, newest,
                 popped, popped_by, dropped, acc):  # type: ignore[no-untyped-def]
-    """Merge arrivals with ticks at one host.
+    """Merge arrivals with ticks ``lo <= j < hi`` at one host.
 
     Items arrive in index order skipping lost ones (``natural``, an in-order wire)
     or in the given ``order`` (sorted by (time, seq)).  Fills ``popped[tick]``
     (item or -1), ``popped_by[item]`` (tick or -1) and ``dropped[item]`` (full
-    buffer, or discarded by the newest-packet policy); ``acc`` is scratch space.
+    buffer, or discarded by the newest-packet policy), which the caller set to
+    -1 / -1 / False; ``acc`` is the buffer and ``st`` = (head, tail, next arrival)
+    carries its state from one call to the next.
     """
     n_items = arr_time.shape[0]
-    n_ticks = tick_time.shape[0]
-    popped[:] = -1
-    popped_by[:] = -1
-    dropped[:] = False
-    head = 0
-    tail = 0
-    i = 0
+    head = st[0]
+    tail = st[1]
+    i = st[2]
     n_order = n_items if natural else order.shape[0]
-    for j in range(n_ticks):
+    for j in range(lo, hi):
         t = tick_time[j]
         while i < n_order:
             item = i if natural else order[i]
@@ -82,77 +91,76 @@ def _host_queue(natural, order, arr_time, lost, tick_time, cap, newest,
                 head += 1
             popped[j] = item
             popped_by[item] = j
-    return popped, popped_by, dropped
+    st[0] = head
+    st[1] = tail
+    st[2] = i
 
 
 @njit(cache=True, nogil=True)
-def _to_local(t, offset, b, d, acc, st, sc):  # type: ignore[no-untyped-def]
-    """Numba twin of :meth:`ClockModel.to_local` (same float expression, same result)."""
-    n = t.shape[0]
-    out = np.empty(n, np.int64)
+def _to_local(lo, hi, st, t, out, offset, b, d, acc, st_, sc):  # type: ignore[no-untyped-def]
+    """Numba twin of :meth:`ClockModel.to_local` (same float expression, same result) for
+    ``lo <= i < hi``; ``st`` = (segment, steps passed) carried between calls."""
     nb = b.shape[0]
-    ns = st.shape[0]
-    seg = 0
-    cnt = 0
-    for i in range(n):
+    ns = st_.shape[0]
+    seg = st[0]
+    cnt = st[1]
+    for i in range(lo, hi):
         x = t[i]
         while seg + 1 < nb and b[seg + 1] <= x:
             seg += 1
         while seg > 0 and b[seg] > x:
             seg -= 1
-        while cnt < ns and st[cnt] <= x:
+        while cnt < ns and st_[cnt] <= x:
             cnt += 1
-        while cnt > 0 and st[cnt - 1] > x:
+        while cnt > 0 and st_[cnt - 1] > x:
             cnt -= 1
         term = np.floor(acc[seg] + (x - b[seg]) * d[seg] / 1e6)
         out[i] = x + offset + np.int64(term) + sc[cnt]
+    st[0] = seg
+    st[1] = cnt
+
+
+def to_local_fast(clock: ClockModel, true_ns: I64, chunk: int | None = None) -> I64:
+    """:meth:`ClockModel.to_local` in compiled passes (``chunk`` values each)."""
+    if clock.is_identity:
+        return true_ns
+    t = np.ascontiguousarray(true_ns, dtype=np.int64)
+    out = np.empty(t.shape[0], np.int64)
+    st = np.zeros(2, np.int64)
+    params = clock.kernel_params()
+    for lo, hi in _chunks(t.shape[0], chunk):  # Python between chunks: a pending SIGINT is raised here
+        _to_local(lo, hi, st, t, out, *params)
     return out
 
 
-def to_local_fast(clock: ClockModel, true_ns: I64) -> I64:
-    """:meth:`ClockModel.to_local` in one compiled pass."""
-    if clock.is_identity:
-        return true_ns
-    return _to_local(np.ascontiguousarray(true_ns, dtype=np.int64), *clock.kernel_params())  # type: ignore[no-any-return]
-
-
 @njit(cache=True, nogil=True)
-def _core(plant_tick, plant_exec, fwd_arr, fwd_lost, ctrl_tick, ctrl_exec, rev_delay, rev_lost,
-          fwd_local, ctick_local, csend_local, fwd_natural, fwd_order, rev_natural, rev_order,
-          cap_c, newest_c, cap_p, newest_p, ri, rb, ci, cb, scratch_p, scratch_c):  # type: ignore[no-untyped-def]
-    """Both hosts and the tables.  Outputs are rows of the preallocated ``ri`` / ``rb``
-    (rounds, int64 / bool) and ``ci`` / ``cb`` (controller ticks); see ``_RI`` etc."""
-    n = plant_tick.shape[0]
-    nc = ctrl_tick.shape[0]
-    (t_po, t_pd, t_bi, t_bo, t_bd, t_apply, f_popped_by, apply_tick, reply_seq, t_r, d_q1, d_q2, t_e,
-     t_d, d_fwd, d_rev, consumed, p_popped, rnd) = (ri[0], ri[1], ri[2], ri[3], ri[4], ri[5], ri[6], ri[7],
-                                                   ri[8], ri[9], ri[10], ri[11], ri[12], ri[13], ri[14], ri[15],
-                                                   ri[16], ri[17], ri[18])
-    f_dropped, rl, pd, applied, plant_empty = rb[0], rb[1], rb[2], rb[3], rb[4]
-    csend, rev_arr, round_used, c_popped, r_popped_by, arrival_true, seq = (ci[0], ci[1], ci[2], ci[3], ci[4],
-                                                                           ci[5], ci[6])
-    c_empty, r_dropped = cb[0], cb[1]
-    for j in range(nc):
+def _ctrl_sends(lo, hi, ctrl_tick, ctrl_exec, rev_delay, csend, rev_arr, seq):  # type: ignore[no-untyped-def]
+    for j in range(lo, hi):
         csend[j] = ctrl_tick[j] + ctrl_exec[j]
         rev_arr[j] = csend[j] + rev_delay[j]
         seq[j] = j
-    # controller host: plant packets + controller ticks
-    _host_queue(fwd_natural, fwd_order, fwd_arr, fwd_lost, ctrl_tick, cap_c, newest_c,
-                c_popped, f_popped_by, f_dropped, scratch_p)
-    last = -1
-    for j in range(nc):
+
+
+@njit(cache=True, nogil=True)
+def _ctrl_used(lo, hi, st, c_popped, rev_lost, rev_arr, round_used, c_empty, arrival_true):  # type: ignore[no-untyped-def]
+    """The round each controller tick used (the last popped; ``st[0]`` carries it)."""
+    last = st[0]
+    for j in range(lo, hi):
         if c_popped[j] >= 0:
             last = c_popped[j]
         round_used[j] = last
         c_empty[j] = c_popped[j] < 0
         arrival_true[j] = -1 if rev_lost[j] else rev_arr[j]
-    # plant host: replies + plant ticks
-    _host_queue(rev_natural, rev_order, rev_arr, rev_lost, plant_tick, cap_p, newest_p,
-                p_popped, r_popped_by, r_dropped, scratch_c)
-    apply_tick[:] = -1
-    reply_seq[:] = -1
-    last = -1
-    for k in range(n):
+    st[0] = last
+
+
+@njit(cache=True, nogil=True)
+def _plant_applies(lo, hi, st, p_popped, round_used, apply_tick, reply_seq, plant_empty,
+                   consumed):  # type: ignore[no-untyped-def]
+    """What each plant tick applied (``apply_tick`` / ``reply_seq`` set to -1 by the caller;
+    ``st[0]`` carries the last reply popped)."""
+    last = st[0]
+    for k in range(lo, hi):
         j = p_popped[k]
         plant_empty[k] = j < 0
         if j >= 0:
@@ -162,8 +170,18 @@ def _core(plant_tick, plant_exec, fwd_arr, fwd_lost, ctrl_tick, ctrl_exec, rev_d
                 apply_tick[r] = k
                 reply_seq[r] = j
         consumed[k] = last
-    # rounds table
-    for k in range(n):
+    st[0] = last
+
+
+@njit(cache=True, nogil=True)
+def _rounds_table(lo, hi, plant_tick, plant_exec, fwd_arr, fwd_lost, ctrl_tick, ctrl_exec, rev_delay, rev_lost,
+                  fwd_local, ctick_local, csend_local, rev_arr, r_dropped, ri, rb):  # type: ignore[no-untyped-def]
+    """Rows ``lo <= k < hi`` of the rounds table (``_RI`` / ``_RB``)."""
+    (t_po, t_pd, t_bi, t_bo, t_bd, t_apply, f_popped_by, apply_tick, reply_seq, t_r, d_q1, d_q2, t_e,
+     t_d, d_fwd, d_rev, rnd) = (ri[0], ri[1], ri[2], ri[3], ri[4], ri[5], ri[6], ri[7], ri[8], ri[9], ri[10],
+                                ri[11], ri[12], ri[13], ri[14], ri[15], ri[18])
+    rl, pd, applied = rb[1], rb[2], rb[3]
+    for k in range(lo, hi):
         rnd[k] = k
         j = f_popped_by[k]
         a = apply_tick[k]
@@ -206,6 +224,52 @@ def _core(plant_tick, plant_exec, fwd_arr, fwd_lost, ctrl_tick, ctrl_exec, rev_d
             d_q2[k] = -1
             t_d[k] = -1
             applied[k] = False
+
+
+def _core(tr: Trace, fwd_local: I64, ctick_local: I64, csend_local: I64, fwd: tuple[bool, I64],
+          rev: tuple[bool, I64], p: CoreParams, ri: np.ndarray, rb: np.ndarray, ci: np.ndarray, cb: np.ndarray,
+          chunk: int | None = None) -> None:
+    """Both hosts and the tables, in compiled passes of ``chunk`` ticks (default :data:`CHUNK`).
+
+    Outputs are rows of the preallocated ``ri`` / ``rb`` (rounds, int64 / bool) and ``ci`` /
+    ``cb`` (controller ticks); see ``_RI`` etc.  The result does not depend on ``chunk``.
+    """
+    n, nc = tr.n_rounds, tr.n_ctrl
+    f_popped_by, apply_tick, reply_seq, consumed, p_popped = ri[6], ri[7], ri[8], ri[16], ri[17]
+    f_dropped, plant_empty = rb[0], rb[4]
+    csend, rev_arr, round_used, c_popped, r_popped_by, arrival_true, seq = ci
+    c_empty, r_dropped = cb
+    for lo, hi in _chunks(nc, chunk):  # Python between chunks: a pending SIGINT is raised here
+        _ctrl_sends(lo, hi, tr.ctrl_tick_ns, tr.ctrl_exec_ns, tr.rev_delay_ns, csend, rev_arr, seq)
+    # controller host: plant packets + controller ticks
+    for a in (c_popped, f_popped_by):
+        a.fill(-1)
+    f_dropped.fill(False)
+    st = np.zeros(3, np.int64)
+    buf = np.empty(max(n, 1), np.int64)
+    for lo, hi in _chunks(nc, chunk):
+        _host_queue(lo, hi, st, fwd[0], fwd[1], tr.fwd_arrival_ns, tr.fwd_lost, tr.ctrl_tick_ns,
+                    p.controller_buffer, p.controller_policy == "newest", c_popped, f_popped_by, f_dropped, buf)
+    st = np.full(1, -1, np.int64)
+    for lo, hi in _chunks(nc, chunk):
+        _ctrl_used(lo, hi, st, c_popped, tr.rev_lost, rev_arr, round_used, c_empty, arrival_true)
+    # plant host: replies + plant ticks
+    for a in (p_popped, r_popped_by, apply_tick, reply_seq):
+        a.fill(-1)
+    r_dropped.fill(False)
+    st = np.zeros(3, np.int64)
+    buf = np.empty(max(nc, 1), np.int64)
+    for lo, hi in _chunks(n, chunk):
+        _host_queue(lo, hi, st, rev[0], rev[1], rev_arr, tr.rev_lost, tr.plant_tick_ns,
+                    p.plant_buffer, p.plant_policy == "newest", p_popped, r_popped_by, r_dropped, buf)
+    st = np.full(1, -1, np.int64)
+    for lo, hi in _chunks(n, chunk):
+        _plant_applies(lo, hi, st, p_popped, round_used, apply_tick, reply_seq, plant_empty, consumed)
+    # rounds table
+    for lo, hi in _chunks(n, chunk):
+        _rounds_table(lo, hi, tr.plant_tick_ns, tr.plant_exec_ns, tr.fwd_arrival_ns, tr.fwd_lost, tr.ctrl_tick_ns,
+                      tr.ctrl_exec_ns, tr.rev_delay_ns, tr.rev_lost, fwd_local, ctick_local, csend_local, rev_arr,
+                      r_dropped, ri, rb)
 
 
 # Row layout of the output blocks of _core.
@@ -290,10 +354,7 @@ def run_engine(trace: Trace, config: ModelConfig | CoreParams) -> ModelResult:
     nc = tr.n_ctrl
     ri, rb = _block(len(_RI), np_, np.int64), _block(len(_RB), np_, np.bool_)
     ci, cb = _block(len(_CI), nc, np.int64), _block(len(_CB), nc, np.bool_)
-    _core(tr.plant_tick_ns, tr.plant_exec_ns, tr.fwd_arrival_ns, tr.fwd_lost, tr.ctrl_tick_ns, tr.ctrl_exec_ns,
-          tr.rev_delay_ns, tr.rev_lost, fwd_local, ctick_local, csend_local, fwd_nat, fwd_order, rev_nat, rev_order,
-          p.controller_buffer, p.controller_policy == "newest", p.plant_buffer, p.plant_policy == "newest",
-          ri, rb, ci, cb, np.empty(max(np_, 1), np.int64), np.empty(max(nc, 1), np.int64))
+    _core(tr, fwd_local, ctick_local, csend_local, (fwd_nat, fwd_order), (rev_nat, rev_order), p, ri, rb, ci, cb)
     R = dict(zip(_RI, ri, strict=True)) | dict(zip(_RB, rb, strict=True))
     C = dict(zip(_CI, ci, strict=True)) | dict(zip(_CB, cb, strict=True))
     # columns taken from the trace are read-only views (they share its memory)
