@@ -23,9 +23,8 @@ from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
-from . import checks, intsets
+from . import checks, intsets, memtrim
 from .errors import AnalysisError, InputFileError, ParameterError
 from .inputs import (
     CAPTURE_NAMES as CAPTURE_NAMES,  # re-exported: where they were before hiltime.inputs
@@ -51,6 +50,8 @@ from .units import ns_to_s
 from .warnlog import collect_warnings
 
 if TYPE_CHECKING:  # types only: these modules need the analyzer, not the other way round
+    import pandas as pd  # loads in ~0.3 s and ~100 MB: only for the tables, not for --json
+
     from .clock import ClockFit
     from .fitting.validate import Validation
     from .io.capture import CaptureTable
@@ -425,6 +426,7 @@ def _analyze(
                 )
             sides[role] = _Side(path=str(cap.path), fwd=fwd, rev=rev, coverage=_coverage(cap))
             del cap
+            memtrim.trim()  # the table's pages back to the OS before the next capture is read
     ps, cs = sides["plant"], sides["controller"]
     single = "plant" if cs is None else "controller" if ps is None else None
     for one in (ps, cs):
@@ -473,6 +475,7 @@ def _analyze(
             alignment, exec_ns, exec_at_bo = _scope(scope, scope_format, scope_semantics, scope_channel, bo, fit, notes, scope_pulses)
             sources["scope"] = str(scope)
 
+    memtrim.trim()  # the clock fit's and the scope's temporaries: not under the timeline's peak
     with _step(progress, "building the per-round timeline"):
         cov_p = ps.coverage if ps is not None else None
         cov_c = cs.coverage if cs is not None else None
@@ -528,10 +531,7 @@ def _fit_clock(po: Direction, pd_: Direction, bo: Direction, bd: Direction, ts: 
     fwd_send = fwd_recv = np.empty(0, np.int64)
     fwd_round = np.empty(0, np.int64)
     if not po.empty and not pd_.empty:
-        a = pd.DataFrame({"r": po.round, "t": po.ts_ns}).drop_duplicates("r")
-        b = pd.DataFrame({"r": pd_.round, "u": pd_.ts_ns}).drop_duplicates("r")
-        m = a[a.r >= 0].merge(b[b.r >= 0], on="r").sort_values("t")
-        fwd_send, fwd_recv, fwd_round = (m[k].to_numpy(np.int64) for k in ("t", "u", "r"))
+        fwd_round, fwd_send, fwd_recv = _pairs_by_round(po, pd_)
     rev_send = rev_recv = np.empty(0, np.int64)
     if not bo.empty and not bd.empty:
         if bo.seq is not None and bd.seq is not None:
@@ -552,8 +552,33 @@ def _fit_clock(po: Direction, pd_: Direction, bo: Direction, bd: Direction, ts: 
     return fit
 
 
+def _first_per_round(d: Direction) -> tuple[I64, I64]:
+    """(round, time) of the first datagram carrying each round (>= 0), in capture order."""
+    _, first = np.unique(d.round, return_index=True)  # first occurrence of each value
+    first.sort()
+    first = first[d.round[first] >= 0]
+    return d.round[first], d.ts_ns[first]
+
+
+def _pairs_by_round(po: Direction, pd_: Direction) -> tuple[I64, I64, I64]:
+    """Rounds seen on both sides with the plant's send and the controller's receive time, by send time.
+
+    The first datagram of each round on each side (as pandas' ``drop_duplicates`` then an
+    inner ``merge`` on the round, sorted by send time with the same quicksort).
+    """
+    ra, ta = _first_per_round(po)
+    rb, tb = _first_per_round(pd_)
+    order_b = np.argsort(rb, kind="stable")
+    pos = np.clip(np.searchsorted(rb[order_b], ra), 0, max(rb.size - 1, 0))
+    hit = rb[order_b][pos] == ra if rb.size else np.zeros(ra.size, bool)
+    r, t, u = ra[hit], ta[hit], tb[order_b][pos[hit]]
+    order = np.argsort(t, kind="quicksort")
+    return r[order].astype(np.int64), t[order].astype(np.int64), u[order].astype(np.int64)
+
+
 def _join_by_occurrence(bo: Direction, bd: Direction) -> Replies:
     """First-pass reply matching without seq: the k-th reply carrying a round in each capture."""
+    import pandas as pd  # only for replies without seq (groupby cumcount, merge)
 
     def occ(d: Direction) -> pd.DataFrame:
         df = pd.DataFrame({"r": d.round, "t": d.ts_ns})

@@ -21,19 +21,22 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Unpack
+from typing import TYPE_CHECKING, Unpack
 
 from .analysis import Analysis, ScopeOptions, analyze
 from .errors import AnalysisError, ParameterError
-from .fitting import FittedModel, Ledger, fit_model, load_model
-from .fitting import diagnose as diagnose_measurement
-from .fitting.fit import BASES
-from .fitting.observe import Measurement, measurement_from_analysis
-from .fitting.validate import Validation, validate
 from .inputs import VALIDATE_AUTO_MAX_ROUNDS, Inputs
-from .model import ModelConfig
-from .quad.predict import ControlPrediction, predict_control
 from .warnlog import collect_warnings
+
+if TYPE_CHECKING:
+    # the later stages (model fit, validation, control prediction) load scipy, SimPy and the
+    # quadcopter model (~2 s): each stage imports its modules when it runs, so that
+    # `analyze --json` of a long capture (no validation) does without them
+    from .fitting import FittedModel, Ledger
+    from .fitting.observe import Measurement
+    from .fitting.validate import Validation
+    from .model import ModelConfig
+    from .quad.predict import ControlPrediction
 
 __all__ = ["VALIDATE_AUTO_MAX_ROUNDS", "check_validate", "diagnose", "fit", "measure", "predict", "run", "validation",
            "wants_validation"]
@@ -60,6 +63,8 @@ def measure(inputs: Inputs, purpose: str, backend: str = "native", **scope: Unpa
     if missing:
         raise AnalysisError(f"{inputs.source}: {purpose} needs both captures (plant and controller); "
                             f"the {' and '.join(missing)} capture is missing")
+    from .fitting.observe import measurement_from_analysis
+
     a = analyze(inputs.plant, inputs.controller, inputs.rig, inputs.scope, backend=backend, **scope)
     return measurement_from_analysis(a, source=inputs.source)
 
@@ -69,6 +74,8 @@ def predict(a: Analysis, inputs: Inputs) -> ControlPrediction | None:
     d = inputs.directory
     if d is None or not (d / "trajectory.parquet").exists():
         return None
+    from .quad.predict import predict_control
+
     return predict_control(d, a)
 
 
@@ -83,6 +90,10 @@ def wants_validation(a: Analysis, inputs: Inputs, validate: bool | None) -> bool
 
 def validation(a: Analysis, source: str = "") -> Validation:
     """Fit the latency model to the analysed captures and validate it against them."""
+    from .fitting import fit_model
+    from .fitting.observe import measurement_from_analysis
+    from .fitting.validate import validate
+
     m = measurement_from_analysis(a, source=source)
     return validate(m, fit_model(m).config)
 
@@ -133,6 +144,8 @@ def fit(inputs: Inputs, *, seed: int = 1, backend: str = "native", **scope: Unpa
     """Fit the latency model to both captures: ``hiltime fit``'s computation.
 
     The fitted model's ``warnings`` holds every HiltimeWarning of the analysis and the fit."""
+    from .fitting import fit_model
+
     caught: list[str] = []
     with collect_warnings(caught):
         fm = fit_model(measure(inputs, "fitting", backend, **scope), seed=seed)
@@ -152,6 +165,11 @@ def diagnose(inputs: Inputs, *, base: str | Path | ModelConfig = "thesis", seed:
     seed : int
         Seed of the model simulations.
     """
+    from .fitting import diagnose as diagnose_measurement
+    from .fitting import load_model
+    from .fitting.fit import BASES
+    from .model import ModelConfig
+
     cfg: str | ModelConfig
     if isinstance(base, ModelConfig):
         cfg, name = base, "(a ModelConfig)"

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, overload
+from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from ..units import ns_to_s
+
+if TYPE_CHECKING:  # pandas loads in ~0.3 s and ~100 MB: only for the tables
+    import pandas as pd
 
 I64 = npt.NDArray[np.int64]
 
@@ -233,6 +235,8 @@ class ClockFit:
     # -- edges ------------------------------------------------------------------------
     def to_pandas(self) -> pd.DataFrame:
         """One row per packet: ``direction`` ("fwd"/"rev"), ``delay_ns``, ``residual_ns``."""
+        import pandas as pd
+
         parts = []
         for name, delay in (("fwd", self.fwd_delay_ns), ("rev", self.rev_delay_ns)):
             parts.append(pd.DataFrame({
@@ -244,6 +248,8 @@ class ClockFit:
 
     def segments_frame(self) -> pd.DataFrame:
         """The segments as a table (int64 ns, drift in ppm)."""
+        import pandas as pd
+
         return pd.DataFrame(
             [(s.ref_start_ns, s.ref_end_ns, s.offset_start_ns, s.drift_ppm) for s in self.segments],
             columns=["ref_start_ns", "ref_end_ns", "offset_start_ns", "drift_ppm"],

@@ -57,7 +57,6 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from .. import pipeline
     from ..progress import Steps
-    from ..report.assemble import render
 
     inp = resolve_inputs(args)
     pipeline.check_validate(inp, args.validate)
@@ -78,7 +77,10 @@ def run(args: argparse.Namespace) -> int:
             a.write_json(tmp["json"])
         if args.rounds_out:
             a.write_rounds(tmp["rounds_out"])
-        render(a, html=tmp.get("html"), pdf=tmp.get("pdf"), title=args.title, progress=steps.step)
+        if args.html or args.pdf:  # matplotlib loads in ~0.5 s: not for --json alone
+            from ..report.assemble import render
+
+            render(a, html=tmp.get("html"), pdf=tmp.get("pdf"), title=args.title, progress=steps.step)
     if not args.quiet:
         print(format_summary(a.summary))
         for o in outputs:

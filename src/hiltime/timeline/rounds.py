@@ -21,11 +21,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from .. import intsets
 from ..errors import AnalysisError
@@ -33,6 +32,9 @@ from ..schema import COLUMNS, FATES, MEASURED_COLUMNS, UNKNOWN_INT
 from .layout import Layout
 from .match import match_by_round
 from .select import Direction, wrap_bits
+
+if TYPE_CHECKING:  # pandas loads in ~0.3 s and ~100 MB: only for .to_pandas(), not for --json
+    import pandas as pd
 
 I64 = npt.NDArray[np.int64]
 B = npt.NDArray[np.bool_]
@@ -58,6 +60,8 @@ class Replies:
 
     def to_pandas(self) -> pd.DataFrame:
         """One row per reply (ns, nullable Int64; ``<NA>`` = not in that capture / no seq)."""
+        import pandas as pd
+
         data: dict[str, Any] = {}
         for name in ("seq", "round", "t_BO", "t_BD"):
             arr = getattr(self, name)
@@ -85,6 +89,8 @@ class Timeline:
     def to_pandas(self) -> pd.DataFrame:
         """One row per plant round, the columns of :data:`hiltime.schema.MEASURED_COLUMNS` in order
         (ns as nullable Int64 with ``<NA>`` = unknown; ``fate`` categorical over ``FATES``)."""
+        import pandas as pd
+
         data: dict[str, Any] = {}
         for name in MEASURED_COLUMNS:
             arr = self.cols[name]

@@ -196,13 +196,18 @@ def select_direction(
     # sends the same round again, a moment later, in a datagram of its own.
     keep = np.ones(ts.size, dtype=bool)
     if ts.size > 1:
-        digest = payload_digest(cap, index, layout.size)
-        same = (rounds[1:] == rounds[:-1]) & (digest[1:] == digest[:-1])
+        same = rounds[1:] == rounds[:-1]
         for arr in extra.values():
             if arr is not None:
                 same &= arr[1:] == arr[:-1]
-        close = (ts[1:] - ts[:-1]) <= dedupe_window_ns
-        dup = same & close
+        same &= (ts[1:] - ts[:-1]) <= dedupe_window_ns
+        # the payloads are compared only where the counters and the time say "maybe the same"
+        # (a few datagrams): digesting every payload costs more than the rest of the selection
+        cand = np.flatnonzero(same)
+        if cand.size:
+            digest = payload_digest(cap, index[np.concatenate((cand, cand + 1))], layout.size)
+            same[cand] = digest[: cand.size] == digest[cand.size :]
+        dup = same
         keep[1:] = ~dup
     dups = int((~keep).sum())
     if dups:

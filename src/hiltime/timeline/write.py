@@ -8,14 +8,15 @@ alone knows what every column means; unknown values are Parquet nulls.
 from __future__ import annotations
 
 from pathlib import Path
-
-import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
+from typing import TYPE_CHECKING
 
 from ..errors import AnalysisError
 from ..outdir import atomic_path
 from ..schema import COLUMNS
+
+if TYPE_CHECKING:  # pandas and pyarrow load in ~0.5 s and ~150 MB: only when a table is written
+    import pandas as pd
+    import pyarrow as pa
 
 
 def rounds_arrow(df: pd.DataFrame) -> pa.Table:
@@ -26,6 +27,8 @@ def rounds_arrow(df: pd.DataFrame) -> pa.Table:
     AnalysisError
         When a column is not in :data:`hiltime.schema.COLUMNS` (a writer may emit only those).
     """
+    import pyarrow as pa
+
     unknown = [c for c in df.columns if c not in COLUMNS]
     if unknown:
         raise AnalysisError(f"per-round table: column(s) {', '.join(map(str, unknown))} not in hiltime.schema")
@@ -51,6 +54,8 @@ def write_rounds(df: pd.DataFrame, path: str | Path) -> Path:
         raise AnalysisError(f"{p}: --rounds-out must end in .parquet or .csv")
     with atomic_path(p) as tmp:  # the temporary file keeps the suffix
         if p.suffix == ".parquet":
+            import pyarrow.parquet as pq
+
             pq.write_table(rounds_arrow(df), tmp)
         else:
             df.to_csv(tmp, index=False)
