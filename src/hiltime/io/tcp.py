@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .capture import FORMATS
-from .capture.table import CaptureTable, bytes16_to_ip
+from .capture.table import CaptureTable, _group_flows, bytes16_to_ip
 
 I64 = npt.NDArray[np.int64]
 SYN, FIN, RST = 0x02, 0x01, 0x04
@@ -172,12 +172,12 @@ def _segments(cap: CaptureTable) -> tuple[_Segments, list[tuple[bytes, int, byte
     flags = buf[th + 13].astype(np.int64)
     data_off = l4 + doff
     data_len = np.clip(np.minimum(l3 + total, end) - data_off, 0, None)
-    keys: dict[tuple[bytes, int, bytes, int], int] = {}
-    key = np.empty(rows.size, np.int64)
     src, dst = cap.src_ip[rows], cap.dst_ip[rows]
-    for i in range(rows.size):  # one dict lookup per TCP record; flows are few
-        k = (bytes(src[i]), int(sport[i]), bytes(dst[i]), int(dport[i]))
-        key[i] = keys.setdefault(k, len(keys))
+    if rows.size:
+        key, first_of = _group_flows(src, sport, dst, dport)
+    else:
+        key, first_of = np.zeros(0, np.int64), np.zeros(0, np.int64)
+    keys = [(bytes(src[i]), int(sport[i]), bytes(dst[i]), int(dport[i])) for i in first_of]
     nfrag = np.bincount(key[frag], minlength=len(keys)) if rows.size else np.zeros(0, np.int64)
     sel = good
     segs = _Segments(rows[sel], key[sel], seq[sel], flags[sel], data_off[sel], data_len[sel],
@@ -193,6 +193,62 @@ def _unwrap(seq: I64, isn: int) -> I64:
     half, full = 1 << 31, 1 << 32
     step = (np.diff(seq, prepend=isn) + half) % full - half
     return np.cumsum(step).astype(np.int64)
+
+
+def _gather(buf: npt.NDArray[np.uint8], boff: I64, lengths: I64) -> npt.NDArray[np.uint8]:
+    """The pieces' bytes, concatenated: one copy of views, no per-byte index array (which would
+    be eight times the stream's size)."""
+    if int(lengths.sum()) == 0:
+        return np.zeros(0, np.uint8)
+    return np.concatenate([buf[o : o + n] for o, n in zip(boff.tolist(), lengths.tolist(), strict=True)])
+
+
+def _receive(rel: I64, dlen: I64, doff: I64, row: I64, gap_start: dict[int, int],
+             start: int) -> tuple[I64, I64, I64, I64, int, int]:
+    """The receiver: pieces (stream position, buffer offset, length, delivering record) in
+    stream order, and the retransmitted and out-of-order segment counts.
+
+    Segments that never overlap or go back (the usual capture) are pieces as they are,
+    vectorized; otherwise a loop with a heap of the segments that came too early.
+    """
+    end = rel + dlen
+    if rel.size == 0 or (rel[0] >= start and bool(np.all(rel[1:] >= np.maximum.accumulate(end)[:-1]))):
+        return rel, doff, dlen, row, 0, 0
+    nxt = start
+    while nxt in gap_start:
+        nxt = gap_start[nxt]
+    pieces: list[tuple[int, int, int, int]] = []
+    pending: list[tuple[int, int, int, int]] = []  # heap of (rel, end, index, record)
+    retrans = ooo = 0
+    for i in range(rel.size):
+        a, b = int(rel[i]), int(end[i])
+        if b <= nxt:
+            retrans += 1
+            continue
+        if a > nxt:
+            ooo += 1
+            heapq.heappush(pending, (a, b, i, int(row[i])))
+            continue
+        pieces.append((nxt, int(doff[i]) + (nxt - a), b - nxt, int(row[i])))
+        nxt = b
+        while True:
+            while nxt in gap_start:
+                nxt = gap_start[nxt]
+            if not pending or pending[0][0] > nxt:
+                break
+            pa, pb, pi, _ = heapq.heappop(pending)
+            if pb > nxt:
+                pieces.append((nxt, int(doff[pi]) + (nxt - pa), pb - nxt, int(row[i])))
+                nxt = pb
+    # what a hole that never filled still holds: delivered as it came (after the gap)
+    while pending:
+        pa, pb, pi, prow = heapq.heappop(pending)
+        if pb > nxt:
+            nxt = max(nxt, pa)
+            pieces.append((nxt, int(doff[pi]) + (nxt - pa), pb - nxt, prow))
+            nxt = pb
+    arr = np.array(pieces, np.int64).reshape(-1, 4)
+    return arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy(), arr[:, 3].copy(), retrans, ooo
 
 
 def _reassemble(cap: CaptureTable, s: _Segments, k: int, names: tuple[bytes, int, bytes, int]) -> TcpStream:
@@ -216,61 +272,20 @@ def _reassemble(cap: CaptureTable, s: _Segments, k: int, names: tuple[bytes, int
     gap_start = {a: b for a, b in gaps_sp}
     # pass 2: the receiver, in capture order
     start = 0 if syn_seen else (int(rel[order][0]) if rel.size else 0)
-    nxt = start
-    while nxt in gap_start:
-        nxt = gap_start[nxt]
-    pieces: list[tuple[int, int, int, int]] = []  # (stream pos, buffer offset, length, record)
-    pending: list[tuple[int, int, int, int]] = []  # heap of (rel, end, index) not yet deliverable
-    retrans = ooo = 0
-    for i in range(rel.size):
-        a, b = int(rel[i]), int(rel[i] + dlen[i])
-        if b <= nxt:
-            retrans += 1
-            continue
-        if a > nxt:
-            ooo += 1
-            heapq.heappush(pending, (a, b, i, int(row[i])))
-            continue
-        pieces.append((nxt, int(doff[i]) + (nxt - a), b - nxt, int(row[i])))
-        nxt = b
-        while True:
-            while nxt in gap_start:
-                nxt = gap_start[nxt]
-            if not pending or pending[0][0] > nxt:
-                break
-            pa, pb, pi, _ = heapq.heappop(pending)
-            if pb > nxt:
-                pieces.append((nxt, int(doff[pi]) + (nxt - pa), pb - nxt, int(row[i])))
-                nxt = pb
-    # segments that a hole that never filled still holds: delivered as they came (after a gap)
-    while pending:
-        pa, pb, pi, prow = heapq.heappop(pending)
-        if pb > nxt:
-            nxt = max(nxt, pa)
-            pieces.append((nxt, int(doff[pi]) + (nxt - pa), pb - nxt, prow))
-            nxt = pb
-    buf = cap.buffer
-    lengths = np.array([p[2] for p in pieces], np.int64)
+    pos, boff, lengths, prow, retrans, ooo = _receive(rel, dlen, doff, row, gap_start, start)
     piece_data = (np.cumsum(lengths) - lengths).astype(np.int64)
-    if pieces:
-        idx = np.repeat(np.array([p[1] for p in pieces], np.int64) - piece_data, lengths) + np.arange(
-            int(lengths.sum()), dtype=np.int64)
-        data = buf[idx]
-    else:
-        data = np.zeros(0, np.uint8)
+    data = _gather(cap.buffer, boff, lengths)
     # regions: split where the stream position jumps (a gap)
-    pos = np.array([p[0] for p in pieces], np.int64)
-    jump = np.flatnonzero(pos[1:] != pos[:-1] + lengths[:-1]) + 1 if pos.size > 1 else np.zeros(0, np.int64)
-    cuts = np.concatenate(([0], piece_data[jump], [data.size])).astype(np.int64) if pieces else np.zeros(0, np.int64)
+    jump = np.flatnonzero(pos[1:] != pos[:-1] + lengths[:-1]) + 1
+    cuts = np.concatenate(([0], piece_data[jump], [data.size])).astype(np.int64) if pos.size else np.zeros(0, np.int64)
     regions = [(int(a), int(b - a)) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
     gaps = []
     for a, b in gaps_sp:
-        after = np.flatnonzero(pos >= b)
-        gaps.append(Gap(a - start, b - a,
-                        int(pieces[int(after[0])][3]) if after.size else -1))
+        after = int(np.searchsorted(pos, b, side="left"))
+        gaps.append(Gap(a - start, b - a, int(prow[after]) if after < pos.size else -1))
     src, sport, dst, dport = names
     return TcpStream(bytes16_to_ip(src), sport, bytes16_to_ip(dst), dport, data, piece_data,
-                     np.array([p[3] for p in pieces], np.int64), regions, gaps,
+                     prow, regions, gaps,
                      int(carry.size), retrans, ooo, int(s.fragments[k]), bool(syn_seen))
 
 
