@@ -108,3 +108,39 @@ def test_pair_without_lockstep_against_the_truth(pairs: dict[str, Path], analyse
     _check_against_truth(pairs["no-lockstep"], analyses["no-lockstep"])
     s = analyses["no-lockstep"].summary  # type: ignore[attr-defined]
     assert any("no lockstep" in n for n in s["notes"])
+
+
+def test_board_clock_is_a_third_clock_estimate(analyses: dict[str, object]) -> None:
+    """Without lockstep the replies' time_usec is the board's clock: its drift against the
+    plant's capture, from the packets, agrees with the truth (us-quantized stamps: 0.1 ppm)."""
+    s = analyses["no-lockstep"].summary()  # type: ignore[attr-defined]
+    assert s["protocol"]["lockstep"] is False
+    board = s["protocol"]["board_clock"]
+    assert board["pairs"] > 3500 and abs(board["drift_ppm"] - 45.0) < 0.1
+    locked = analyses["mavlink"].summary()["protocol"]  # type: ignore[attr-defined]
+    assert locked["lockstep"] is True
+    assert locked["board_clock"]["drift_ppm"] is None and "lockstep" in locked["board_clock"]["unknown"]
+
+
+def test_shipped_rig_capture_against_its_manifest() -> None:
+    """captures/rig-mavlink-udp (``hiltime rig run rigs/px4-hil.toml --mode mavlink --lockstep``,
+    see its manifest): the counts equal the endpoints' own counters, the drift and offset
+    are the emulated clock's, and the flight stack's TIMESYNC/HEARTBEAT frames on the same
+    flow are counted, not taken for replies."""
+    from hiltime.rigrun.mavbehave import TIMESYNC_EVERY
+
+    d = ROOT / "captures" / "rig-mavlink-udp"
+    m = json.loads((d / "manifest.json").read_text())
+    a = analyze(d / "plant.pcap", d / "controller.pcap", d / "rig.toml")
+    s = a.summary()
+    ep = m["endpoints"]
+    assert s["warnings"] == []
+    assert s["counts"]["controller_buffer_drops"] == ep["controller"]["app_drops"]
+    assert s["counts"]["controller_empty_reads"] == ep["controller"]["empty_reads"]
+    assert s["counts"]["wire_loss_fwd"] == 0 and s["counts"]["wire_loss_rev"] == 0
+    assert abs(s["clock"]["drift_ppm"] - m["controller_clock"]["drift_ppm"]) < 0.05
+    assert abs(s["clock"]["offset_s"] - m["controller_clock"]["offset_ns"] / 1e9) < 5e-6
+    assert s["protocol"]["lockstep"] is True
+    requests = -(-ep["controller"]["ticks"] // TIMESYNC_EVERY)  # ticks 0, 250, ... that had a reply
+    other = [n for n in s["notes"] if n.startswith("controller out:") and "other MAVLink" in n]
+    assert other and f"TIMESYNC 1/1 x{requests}" in other[0] and f"HEARTBEAT 1/1 x{requests}" in other[0]

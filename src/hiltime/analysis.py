@@ -35,7 +35,12 @@ from .rig import RigProfile, load_rig
 from .schema import FATES, SUMMARY_STATS
 from .timeline.layout import layout_of
 from .timeline.outliers import round_range, set_aside_outliers
-from .timeline.protocol import replies_without_lockstep, select_protocol
+from .timeline.protocol import (
+    board_clock,
+    renumber_header_seq,
+    replies_without_lockstep,
+    select_protocol,
+)
 from .timeline.rounds import (
     Replies,
     Timeline,
@@ -438,9 +443,14 @@ def _analyze(
         notes += d.notes
     if profile.messages is not None:
         fwd_bits = rev_bits = None  # a time key does not wrap; the header seq is unwrapped at selection
+        renumber_header_seq(bo, bd)
         if bo.lockstep is False or bd.lockstep is False:
             replies_without_lockstep(pd_, bo, bd, c.receive_buffer, notes)
+        lockstep = bo.lockstep if bo.lockstep is not None else bd.lockstep
+        protocol_summary = {"protocol": {"name": profile.protocol, "lockstep": lockstep,
+                                         "board_clock": board_clock(bd)}}
     else:
+        protocol_summary = {}
         fwd_bits = wrap_bits(profile.plant_to_controller["round"])
         rev_bits = wrap_bits(profile.controller_to_plant["round"])
     ref = po if not po.empty else pd_
@@ -502,7 +512,8 @@ def _analyze(
         checks.matched_rounds(int((tl.cols[col] >= 0).sum()), f"with {col} (a packet and the reply to it) in the capture",
                               str(sources.get(single)))
         notes.append(_single_note(single))
-    return Analysis(rig=profile, timeline=tl, clock=fit, alignment=alignment, exec_ns=exec_ns, sources=sources, notes=notes)
+    return Analysis(rig=profile, timeline=tl, clock=fit, alignment=alignment, exec_ns=exec_ns, sources=sources, notes=notes,
+                    extra_summary=protocol_summary)
 
 
 def _single_note(side: str) -> str:

@@ -52,6 +52,8 @@ DIRECTION_FIELDS = {
 }
 #: ``[payload] protocol``: fields at offsets (``raw``, the default) or named in a protocol's messages.
 PROTOCOLS = ("raw", "mavlink", "villas")
+#: How a protocol profile's messages travel (MAVLink: UDP datagrams or a TCP stream each way).
+TRANSPORTS = ("udp", "tcp")
 #: Units of a named round field: a time (round = value x unit / sample time) or a counter (the round itself).
 ROUND_UNITS: dict[str, int | None] = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000, "count": None}
 #: The messages a MAVLink profile may name, with the integer fields that can key a round (common dialect).
@@ -185,6 +187,8 @@ class ProtocolPayload:
     protocol: str
     plant_to_controller: MessageSpec
     controller_to_plant: MessageSpec
+    #: ``udp`` (one or more frames per datagram) or ``tcp`` (PX4 SITL: a byte stream each way)
+    transport: str = "udp"
 
 
 @dataclass(frozen=True)
@@ -241,7 +245,8 @@ class RigProfile:
                 lines.append(f"sample_time = {host.sample_time_ns / 1e9!r}")
             lines.append("")
         if self.messages is not None:
-            lines += ["[payload]", f"protocol = {toml_string(self.messages.protocol)}", ""]
+            lines += ["[payload]", f"protocol = {toml_string(self.messages.protocol)}",
+                      f"transport = {toml_string(self.messages.transport)}", ""]
             for direction in DIRECTION_FIELDS:
                 message: MessageSpec = getattr(self.messages, direction)
                 lines += [f"[payload.{direction}]", *message.to_toml_lines(), ""]
@@ -430,11 +435,15 @@ def _protocol(doc: dict[str, Any], source: str) -> ProtocolPayload | None:
         raise _fail(source, "payload.protocol", f"must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
     if protocol == "raw":
         return None
-    unknown = set(payload) - {"protocol", *DIRECTION_FIELDS}
+    unknown = set(payload) - {"protocol", "transport", *DIRECTION_FIELDS}
     if unknown:
         raise _fail(source, f"payload.{sorted(unknown)[0]}", "unknown key")
+    transport = payload.get("transport", "udp")
+    if transport not in TRANSPORTS or (protocol == "villas" and transport != "udp"):
+        allowed = "udp" if protocol == "villas" else " or ".join(TRANSPORTS)
+        raise _fail(source, "payload.transport", f"must be {allowed} for protocol {protocol!r}, got {transport!r}")
     specs = {d: _message_spec(payload.get(d), protocol, d, source) for d in DIRECTION_FIELDS}
-    return ProtocolPayload(protocol=protocol, **specs)
+    return ProtocolPayload(protocol=protocol, transport=transport, **specs)
 
 
 #: The raw layouts of a protocol profile: nothing at fixed offsets.

@@ -57,9 +57,14 @@ def register(subparsers: Any) -> None:
     p.add_argument("--duration", type=_duration, default=60 * 10**9, metavar="T",
                    help="length of the run (seconds, or with a unit: 5s, 500ms; default 60)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory, e.g. captures/NAME")
-    p.add_argument("--mode", choices=("echo", "quadcopter"), default="echo",
+    p.add_argument("--mode", choices=("echo", "quadcopter", "mavlink"), default="echo",
                    help="echo: the controller sends back what it popped (thesis Fig. 3.3); "
-                        "quadcopter: the real control loop (default echo)")
+                        "quadcopter: the real control loop; mavlink: PX4's simulator interface "
+                        "(HIL_SENSOR / HIL_ACTUATOR_CONTROLS, a protocol = \"mavlink\" profile such as "
+                        "rigs/px4-hil.toml) (default echo)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="--mode mavlink: the controller's replies carry the triggering HIL_SENSOR's time_usec and "
+                        "the lockstep flag (PX4 SITL); without it they carry its board clock (HITL)")
     p.add_argument("--network", choices=("auto", "netns", "loopback"), default="auto",
                    help="auto: namespaces if allowed, else loopback (default auto)")
     p.add_argument("--impair", default="", metavar="SPEC",
@@ -113,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
         out=args.out,
         duration_ns=args.duration,
         mode=args.mode,
+        lockstep=args.lockstep,
         network=args.network,
         impairment=parse_impairment(args.impair),
         impair_engine=args.impair_engine,

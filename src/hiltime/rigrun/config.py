@@ -5,14 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import ParameterError
+from ..errors import ParameterError, RigProfileError
 from ..rig import MAX_RT_PRIORITY, MAX_RUN_TICKS, RigProfile
 from ..units import MAX_DURATION_NS
 from .behave import check_quad_layouts
 from .impair import Impairment
 from .stall import StallSpec
 
-MODES = ("echo", "quadcopter")
+MODES = ("echo", "quadcopter", "mavlink")
 NETWORKS = ("auto", "netns", "loopback")
 ENGINES = ("auto", "netem", "bridge")
 
@@ -26,7 +26,8 @@ class RigRunConfig:
     rig_path : the rig profile (TOML).
     out : output directory (``captures/NAME``).
     duration_ns : length of the plant's run.
-    mode : ``"echo"`` (thesis Fig. 3.3) or ``"quadcopter"``.
+    mode : ``"echo"`` (thesis Fig. 3.3), ``"quadcopter"`` or ``"mavlink"`` (:mod:`hiltime.rigrun.mavbehave`).
+    lockstep : ``mavlink`` mode: replies carry the HIL_SENSOR's time_usec (PX4 SITL), else the board clock.
     network : ``"auto"`` (namespaces if allowed, else loopback), ``"netns"`` or ``"loopback"``.
     impairment : per-direction delay / jitter / loss / spikes (namespaces only).
     impair_engine : ``"auto"`` (netem if the kernel has it and it can express
@@ -46,6 +47,7 @@ class RigRunConfig:
     out: str | Path
     duration_ns: int
     mode: str = "echo"
+    lockstep: bool = False
     network: str = "auto"
     impairment: Impairment = field(default_factory=Impairment)
     impair_engine: str = "auto"
@@ -63,10 +65,31 @@ class RigRunConfig:
 
 
 
+def check_mavlink_profile(rig: RigProfile) -> None:
+    """``--mode mavlink`` speaks HIL_SENSOR / HIL_ACTUATOR_CONTROLS keyed by time_usec in us."""
+    want = {"plant_to_controller": "HIL_SENSOR", "controller_to_plant": "HIL_ACTUATOR_CONTROLS"}
+    if rig.messages is None or rig.messages.protocol != "mavlink":
+        raise RigProfileError(f"{rig.source}: payload.protocol: --mode mavlink needs protocol = \"mavlink\" "
+                              f"(e.g. rigs/px4-hil.toml), this profile's is {rig.protocol!r}")
+    for direction, message in want.items():
+        spec = getattr(rig.messages, direction)
+        if spec.message != message or (spec.round.field, spec.round.unit) != ("time_usec", "us"):
+            raise RigProfileError(f"{rig.source}: payload.{direction}: --mode mavlink sends {message} keyed by "
+                                  f"time_usec in us, the profile names {spec.message} {spec.round.field} in {spec.round.unit}")
+    if rig.sample_time_ns % 1000:
+        raise RigProfileError(f"{rig.source}: sample_time: --mode mavlink needs a whole number of microseconds "
+                              f"(time_usec), got {rig.sample_time_ns} ns")
+
+
 def validate_config(cfg: RigRunConfig, rig: RigProfile) -> None:
     if cfg.mode not in MODES:
         raise ParameterError(f"--mode {cfg.mode}: must be one of {', '.join(MODES)}")
-    rig.require_raw(f"--mode {cfg.mode}")
+    if cfg.mode == "mavlink":
+        check_mavlink_profile(rig)
+    else:
+        rig.require_raw(f"--mode {cfg.mode}")
+    if cfg.lockstep and cfg.mode != "mavlink":
+        raise ParameterError(f"--lockstep: only with --mode mavlink (not --mode {cfg.mode})")
     if cfg.network not in NETWORKS:
         raise ParameterError(f"--network {cfg.network}: must be one of {', '.join(NETWORKS)}")
     if cfg.impair_engine not in ENGINES:

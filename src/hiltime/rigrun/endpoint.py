@@ -44,6 +44,7 @@ import numpy as np
 
 from ..rig import load_rig
 from .behave import Behaviour, EchoController, EchoPlant, QuadControllerSide, QuadPlantSide
+from .mavbehave import MavlinkController, MavlinkPlant
 from .rt import set_realtime, sleep_until, tick_stats
 
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux value; Python does not export it
@@ -208,7 +209,12 @@ def main(argv: list[str] | None = None) -> int:
     rig = load_rig(cfg["rig"])
     n_ticks = int(cfg["n_ticks"])
     behaviour: Behaviour
-    if cfg["role"] == "plant":
+    if cfg["mode"] == "mavlink":
+        assert rig.messages is not None  # the runner checked the profile
+        p2c, c2p = rig.messages.plant_to_controller, rig.messages.controller_to_plant
+        behaviour = (MavlinkPlant(p2c, c2p, rig.sample_time_ns, int(cfg["seed"])) if cfg["role"] == "plant"
+                     else MavlinkController(c2p, p2c, bool(cfg["lockstep"]), float(cfg["drift_ppm"])))
+    elif cfg["role"] == "plant":
         tx, rx = rig.plant_to_controller, rig.controller_to_plant
         if cfg["mode"] == "quadcopter":
             behaviour = QuadPlantSide(tx, rx, rig.sample_time_ns, int(cfg["seed"]), n_ticks)

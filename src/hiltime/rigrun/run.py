@@ -39,11 +39,13 @@ from .. import __version__
 from ..errors import ParameterError, RigError
 from ..outdir import Outputs, prepare_output_dir
 from ..rig import RigProfile, load_rig
+from ..synth.mavlink import BOARD_BOOT_US
 from .capwait import expected_records, wait_quiet, wait_written
 from .children import Processes, restore_signals, signals_unwind, start_child, terminate, wait_ready
 from .clockemu import EmulatedClock
 from .config import RigRunConfig, validate_config
 from .machine import cpu_jiffies, machine_load, realtime_minus_monotonic
+from .mavbehave import TIMESYNC_EVERY
 from .netns import (
     Network,
     namespace_addresses,
@@ -127,6 +129,8 @@ def _endpoint_config(role: str, cfg: RigRunConfig, eff: RigProfile, work: Path, 
     doc = {
         "role": role,
         "mode": cfg.mode,
+        "lockstep": cfg.lockstep,
+        "drift_ppm": cfg.drift_ppm,
         "rig": str(work / "rig.toml"),
         "bind": [me.address, me.port],
         "peer": [peer.address, peer.port],
@@ -254,6 +258,9 @@ def _run(
     manifest: dict[str, Any] = {
         "hiltime_rig_run": 1,
         "mode": cfg.mode,
+        **({"mavlink": {"lockstep": cfg.lockstep, "transport": "udp", "timesync_every_ticks": TIMESYNC_EVERY,
+                        "board_clock": "the controller's emulated clock rate (drift_ppm), zero at its first tick "
+                                       f"+ {BOARD_BOOT_US} us"}} if cfg.mode == "mavlink" else {}),
         "rig": {"source": str(cfg.rig_path), "name": eff.name, "sample_time_ns": ts},
         "duration_ns": int(cfg.duration_ns),
         "network": net.describe(),

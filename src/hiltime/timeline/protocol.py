@@ -23,8 +23,10 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from ..clock import fit_clock
 from ..errors import AnalysisError
-from ..io.mavlink import FrameTable, decode_capture, fields
+from ..io.mavlink import FrameTable, decode_bytes, decode_capture, decode_tcp, fields
+from ..io.tcp import tcp_streams
 from ..rig import ROUND_UNITS, Host, MessageSpec, RigProfile
 from .select import NONE, Direction, _unwrap, payload_digest, rig_records
 
@@ -92,22 +94,30 @@ def _mavlink_notes(name: str, frames: FrameTable, chosen: npt.NDArray[np.bool_],
 
 def select_mavlink(
     cap: Any, name: str, src: Host, dst: Host, spec: MessageSpec, sample_time_ns: int, *,
-    dedupe_window_ns: int, replies: bool,
+    dedupe_window_ns: int, replies: bool, transport: str = "udp",
 ) -> Direction:
     """The ``spec.message`` frames ``src -> dst`` in ``cap`` as a :class:`Direction`.
+
+    Over TCP, the direction's byte stream is reassembled (:mod:`hiltime.io.tcp`) and each
+    frame takes the capture time of the segment that delivered its last byte; gaps in the
+    stream (bytes the capture lost) are reported, and no frame is read across one.
 
     ``Direction.stamp_ns`` holds the key field in ns (the simulator's time, or without
     lockstep the board's), ``Direction.lockstep`` whether replies carry the lockstep
     flag (HIL_ACTUATOR_CONTROLS.flags bit 0; None for other messages).
     """
     assert spec.message is not None
-    index, ts, notes = rig_records(cap, name, src, dst)
-    keep = _dedupe(cap, index, ts, dedupe_window_ns)
-    dups = int((~keep).sum())
-    if dups:
-        notes.append(f"{name}: {dups} duplicate datagram(s) removed")
-    index, ts = index[keep], ts[keep]
-    frames = decode_capture(cap, index)
+    dups = 0
+    if transport == "tcp":
+        frames, index, ts, notes = _tcp_frames(cap, name, src, dst)
+    else:
+        index, ts, notes = rig_records(cap, name, src, dst)
+        keep = _dedupe(cap, index, ts, dedupe_window_ns)
+        dups = int((~keep).sum())
+        if dups:
+            notes.append(f"{name}: {dups} duplicate datagram(s) removed")
+        index, ts = index[keep], ts[keep]
+        frames = decode_capture(cap, index)
     want = [spec.round.field] + (["flags"] if spec.message == "HIL_ACTUATOR_CONTROLS" else [])
     mf = fields(frames, spec.message, want, sysid=spec.sysid, compid=spec.compid)
     chosen = np.zeros(len(frames), dtype=bool)
@@ -133,6 +143,45 @@ def select_mavlink(
                      notes=notes, stamp_ns=key_to_ns(key, spec), lockstep=lockstep)
 
 
+def _tcp_frames(cap: Any, name: str, src: Host, dst: Host) -> tuple[FrameTable, I64, I64, list[str]]:
+    """The frames of the TCP direction ``src -> dst`` (ports; addresses too when they match),
+    with the records that delivered them: (frames, record index, ts, notes)."""
+    streams = [s for s in tcp_streams(cap) if (s.sport, s.dport) == (src.port, dst.port)]
+    exact = [s for s in streams if (s.src, s.dst) == (src.address, dst.address)]
+    notes: list[str] = []
+    if streams and not exact:
+        notes.append(f"{name}: no TCP stream has the profile's addresses {src.address} -> {dst.address}; "
+                     f"matched on ports {src.port} -> {dst.port} alone")
+    chosen = exact or streams
+    if not chosen:
+        empty = np.empty(0, np.int64)
+        return decode_bytes(b""), empty, empty, notes
+    if len(chosen) > 1:
+        notes.append(f"{name}: {len(chosen)} TCP connections on these ports (reconnections); each read on its own")
+    tables = [decode_tcp(s) for s in chosen]
+    for s in chosen:
+        lost = sum(g.size for g in s.gaps)
+        if lost:
+            notes.append(f"{name}: the TCP stream has {len(s.gaps)} gap(s), {lost} byte(s) the capture did not "
+                         "record; frames in them are missing from the timeline (none is read across a gap)")
+    frames = tables[0] if len(tables) == 1 else _concat(tables)
+    rec = np.unique(frames.record)
+    ts = np.asarray(cap.ts_ns, np.int64)[rec]
+    order = np.argsort(ts, kind="stable")
+    return frames, rec[order], ts[order], notes
+
+
+def _concat(tables: list[FrameTable]) -> FrameTable:
+    """Frames of several streams as one table (each stream's own buffer offsets made global)."""
+    shift = np.cumsum([0] + [t.buffer.size for t in tables[:-1]])
+    cols = {k: np.concatenate([getattr(t, k) for t in tables]) for k in
+            ("record", "version", "payload_len", "seq", "sysid", "compid", "msgid", "status", "signed")}
+    offset = np.concatenate([t.offset + s for t, s in zip(tables, shift, strict=True)])
+    return FrameTable(offset=offset, buffer=np.concatenate([t.buffer for t in tables]),
+                      garbage_bytes=sum(t.garbage_bytes for t in tables), cut_frames=sum(t.cut_frames for t in tables),
+                      **cols)
+
+
 def _positions(index: I64, records: I64) -> I64:
     order = np.argsort(index, kind="stable")
     return order[np.searchsorted(index[order], records)]
@@ -149,10 +198,11 @@ def select_protocol(cap: Any, role: str, profile: RigProfile, *, dedupe_window_n
     p, c = profile.plant, profile.controller
     out_, in_ = ("plant out", "plant in") if role == "plant" else ("controller in", "controller out")
     ts = profile.sample_time_ns
+    tr = profile.messages.transport
     fwd = select_mavlink(cap, out_, p, c, profile.messages.plant_to_controller, ts,
-                         dedupe_window_ns=dedupe_window_ns, replies=False)
+                         dedupe_window_ns=dedupe_window_ns, replies=False, transport=tr)
     rev = select_mavlink(cap, in_, c, p, profile.messages.controller_to_plant, ts,
-                         dedupe_window_ns=dedupe_window_ns, replies=True)
+                         dedupe_window_ns=dedupe_window_ns, replies=True, transport=tr)
     return fwd, rev
 
 
@@ -211,4 +261,46 @@ def replies_without_lockstep(pd_: Direction, bo: Direction, bd: Direction, capac
         bd.round = np.where(bo.seq[jj] == bd.seq, bo.round[jj], NONE)
 
 
-__all__ = ["LOCKSTEP_FLAG", "key_to_ns", "key_to_round", "replies_without_lockstep", "select_mavlink", "select_protocol"]
+
+def renumber_header_seq(bo: Direction, bd: Direction) -> None:
+    """Make the header seq count replies only, in place (the controller's capture has them all).
+
+    A flight stack's header seq counts every frame it sends on the link (TIMESYNC,
+    HEARTBEAT ... between the replies), so consecutive replies need not have consecutive
+    seqs.  The controller's own capture holds every frame it sent: each reply there gets
+    its rank, and the plant host's copy of a reply (the same header seq) gets that rank too.
+    Without the controller's capture the seqs stay as sent.
+    """
+    if bo.seq is None or bo.empty:
+        return
+    sent = bo.seq
+    others = sent - sent[0] - np.arange(sent.size, dtype=np.int64)  # other frames before each reply
+    if bd.seq is not None and not bd.empty:
+        i = np.clip(np.searchsorted(sent, bd.seq, side="right") - 1, 0, sent.size - 1)
+        bd.seq = bd.seq - sent[0] - others[i]
+    bo.seq = sent - sent[0] - others
+
+
+def board_clock(bd: Direction) -> dict[str, object]:
+    """The board's own clock against the plant's: a third clock estimate, beside the captures'.
+
+    Without lockstep each reply carries the board's time at its send (``time_usec``); the
+    plant's capture has its arrival on the plant's clock (the simulator's host).  Their
+    lower envelope (the one-way delay) over time gives the board clock's drift against
+    the plant's, from the packets and one capture, independent of the controller's
+    capture and its timestamps.  With lockstep the board's clock is in no packet (None,
+    with why).
+    """
+    if bd.lockstep is not False or bd.stamp_ns is None:
+        why = ("lockstep replies carry the simulator's time, not the board's: the board clock is in no packet"
+               if bd.lockstep else "no reply without lockstep in the plant's capture")
+        return {"drift_ppm": None, "pairs": 0, "unknown": why}
+    ok = bd.stamp_ns > 0
+    if int(ok.sum()) < 3:
+        return {"drift_ppm": None, "pairs": int(ok.sum()), "unknown": "fewer than 3 replies with a board time"}
+    empty = np.empty(0, np.int64)
+    fit = fit_clock(empty, empty, bd.stamp_ns[ok], bd.ts_ns[ok], steps="none", segments="none")
+    return {"drift_ppm": float(fit.drift_ppm), "pairs": int(ok.sum()),
+            "method": "lower envelope of the replies' time_usec (board clock) against their arrival in the plant's capture"}
+
+__all__ = ["LOCKSTEP_FLAG", "board_clock", "renumber_header_seq", "key_to_ns", "key_to_round", "replies_without_lockstep", "select_mavlink", "select_protocol"]
