@@ -113,11 +113,11 @@ def test_pair_without_lockstep_against_the_truth(pairs: dict[str, Path], analyse
 def test_board_clock_is_a_third_clock_estimate(analyses: dict[str, object]) -> None:
     """Without lockstep the replies' time_usec is the board's clock: its drift against the
     plant's capture, from the packets, agrees with the truth (us-quantized stamps: 0.1 ppm)."""
-    s = analyses["no-lockstep"].summary()  # type: ignore[attr-defined]
+    s = analyses["no-lockstep"].summary  # type: ignore[attr-defined]
     assert s["protocol"]["lockstep"] is False
     board = s["protocol"]["board_clock"]
     assert board["pairs"] > 3500 and abs(board["drift_ppm"] - 45.0) < 0.1
-    locked = analyses["mavlink"].summary()["protocol"]  # type: ignore[attr-defined]
+    locked = analyses["mavlink"].summary["protocol"]  # type: ignore[attr-defined]
     assert locked["lockstep"] is True
     assert locked["board_clock"]["drift_ppm"] is None and "lockstep" in locked["board_clock"]["unknown"]
 
@@ -132,7 +132,7 @@ def test_shipped_rig_capture_against_its_manifest() -> None:
     d = ROOT / "captures" / "rig-mavlink-udp"
     m = json.loads((d / "manifest.json").read_text())
     a = analyze(d / "plant.pcap", d / "controller.pcap", d / "rig.toml")
-    s = a.summary()
+    s = a.summary
     ep = m["endpoints"]
     assert s["warnings"] == []
     assert s["counts"]["controller_buffer_drops"] == ep["controller"]["app_drops"]

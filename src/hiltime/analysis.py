@@ -36,6 +36,7 @@ from .schema import FATES, SUMMARY_STATS
 from .timeline.layout import layout_of
 from .timeline.outliers import round_range, set_aside_outliers
 from .timeline.protocol import (
+    ProtocolFindings,
     board_clock,
     renumber_header_seq,
     replies_without_lockstep,
@@ -125,6 +126,8 @@ class Analysis:
     warnings: list[str] = field(default_factory=list)
     control: ControlPrediction | None = None
     validation: Validation | None = None
+    #: Protocol rigs (MAVLink): lockstep, the board clock's own estimate (the summary's ``protocol``).
+    protocol: ProtocolFindings | None = None
 
     def to_pandas(self) -> pd.DataFrame:
         """One row per plant round (ns, nullable Int64; ``<NA>`` = not measurable)."""
@@ -144,6 +147,8 @@ class Analysis:
             later["control"] = self.control.summary()
         if self.validation is not None:
             later["validation"] = self.validation.to_dict()
+        if self.protocol is not None:
+            later["protocol"] = self.protocol.to_dict()
         return {
             "rounds": self.timeline.n_rounds,
             "layout": self.timeline.layout.to_dict(),
@@ -447,10 +452,9 @@ def _analyze(
         if bo.lockstep is False or bd.lockstep is False:
             replies_without_lockstep(pd_, bo, bd, c.receive_buffer, notes)
         lockstep = bo.lockstep if bo.lockstep is not None else bd.lockstep
-        protocol_summary = {"protocol": {"name": profile.protocol, "lockstep": lockstep,
-                                         "board_clock": board_clock(bd)}}
+        protocol_summary: ProtocolFindings | None = ProtocolFindings(profile.protocol, lockstep, board_clock(bd))
     else:
-        protocol_summary = {}
+        protocol_summary = None
         fwd_bits = wrap_bits(profile.plant_to_controller["round"])
         rev_bits = wrap_bits(profile.controller_to_plant["round"])
     ref = po if not po.empty else pd_
@@ -513,7 +517,7 @@ def _analyze(
                               str(sources.get(single)))
         notes.append(_single_note(single))
     return Analysis(rig=profile, timeline=tl, clock=fit, alignment=alignment, exec_ns=exec_ns, sources=sources, notes=notes,
-                    extra_summary=protocol_summary)
+                    protocol=protocol_summary)
 
 
 def _single_note(side: str) -> str:

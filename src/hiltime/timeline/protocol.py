@@ -17,6 +17,7 @@ that replies anyway has no simulator time to give).  The MAVLink header ``seq``
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,26 @@ LOCKSTEP_FLAG = 1
 #: Bytes of each datagram compared to tell a datagram seen twice from a new one.
 DIGEST_BYTES = 512
 
+
+
+@dataclass(frozen=True)
+class ProtocolFindings:
+    """What a protocol rig's packets tell beyond the timeline (the summary's ``protocol``).
+
+    Attributes
+    ----------
+    name : the profile's protocol (``mavlink``).
+    lockstep : the replies carry the lockstep flag (None: no reply seen).
+    board_clock : the board clock's drift from the replies' own time stamps
+        (:func:`board_clock`): ``drift_ppm`` (None with ``unknown``: why), ``pairs``, ``method``.
+    """
+
+    name: str
+    lockstep: bool | None
+    board_clock: dict[str, object]
+
+    def to_dict(self) -> dict[str, object]:
+        return {"name": self.name, "lockstep": self.lockstep, "board_clock": dict(self.board_clock)}
 
 def key_to_round(values: I64, spec: MessageSpec, sample_time_ns: int) -> I64:
     """Round per key value: nearest whole sample time for a time field, the value for a counter.
@@ -303,4 +324,4 @@ def board_clock(bd: Direction) -> dict[str, object]:
     return {"drift_ppm": float(fit.drift_ppm), "pairs": int(ok.sum()),
             "method": "lower envelope of the replies' time_usec (board clock) against their arrival in the plant's capture"}
 
-__all__ = ["LOCKSTEP_FLAG", "board_clock", "renumber_header_seq", "key_to_ns", "key_to_round", "replies_without_lockstep", "select_mavlink", "select_protocol"]
+__all__ = ["LOCKSTEP_FLAG", "ProtocolFindings", "board_clock", "renumber_header_seq", "key_to_ns", "key_to_round", "replies_without_lockstep", "select_mavlink", "select_protocol"]
