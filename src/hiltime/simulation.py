@@ -212,6 +212,7 @@ def simulate(
     start: str = DEFAULT_START,
     background: bool = True,
     scope: bool = True,
+    lockstep: bool = True,
     command: str | None = None,
     **effects: OptionValue,
 ) -> SimulationOutput:
@@ -230,6 +231,9 @@ def simulate(
         Overwrite existing files in ``out``.
     format, precision, start, background, scope
         As ``--format``, ``--precision``, ``--start``, ``--no-background``, ``--no-scope``.
+    lockstep : bool
+        MAVLink profiles: replies carry the triggering HIL_SENSOR's time_usec (PX4 SITL);
+        False (``--no-lockstep``): the board's own clock.
     **effects
         The model options, named as the command's (``drift_ppm=-40``, ``offset="2ms"``,
         ``clock_step=["30:1ms"]``, ``delivery="gamma:min=75us,mean=100us,shape=2"``,
@@ -250,7 +254,7 @@ def simulate(
         base = model if isinstance(model, ModelConfig) else load_model(Path(model))
         cfg = apply_to_model(base, o, str(model) if not isinstance(model, ModelConfig) else "(a ModelConfig)")
     options = SynthOptions(start_ns=parse_start_ns(start), background=background, scope=scope,
-                           precision=precision, fmt=format)
+                           precision=precision, fmt=format, lockstep=lockstep)
     out_dir = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="hiltime-sim-"))
     if command is None:
         given = ", ".join(f"{k}={v!r}" for k, v in effects.items())

@@ -159,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     o = model_options(args)
     out = simulate(rig, args.rounds, args.seed, out=args.out, model=args.model, force=args.force, format=args.format,
                    precision=args.precision, start=args.start, background=not args.no_background,
-                   scope=not args.no_scope, command=_command_line(args), **_given(o))
+                   scope=not args.no_scope, lockstep=not args.no_lockstep, command=_command_line(args), **_given(o))
     if not args.quiet:
         s = out.summary
         c = out.pair.counts
