@@ -19,6 +19,7 @@ Run: ``.venv/bin/python bench/bench_diagnose.py [--rounds 12000] [--keep DIR]``.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 import tempfile
@@ -26,8 +27,7 @@ import time
 from pathlib import Path
 
 from hiltime.cli import main as cli
-from hiltime.fitting import diagnose, fit_model, load_measurement
-from hiltime.fitting import fit as fitmod
+from hiltime.fitting import diagnose, fit_model, load_measurement, pieces
 from hiltime.fitting.observe import observe_result
 from hiltime.fitting.validate import validate
 from hiltime.model import ClockModel, ModelConfig, generate_trace, run_engine, run_oracle
@@ -68,13 +68,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simulate (capture pair, {args.rounds} rounds): {time.perf_counter() - t:7.2f} s (not counted)")
 
         n_sims = [0]
-        real = fitmod.simulate_observables
+        real = pieces.simulate_observables
+        # every module that runs the model for a comparison (they import the name)
+        users = [importlib.import_module(f"hiltime.fitting.{name}") for name in ("basics", "diagnose", "validate")]
 
         def counting(*a, **k):  # type: ignore[no-untyped-def]
             n_sims[0] += 1
             return real(*a, **k)
 
-        fitmod.simulate_observables = counting  # type: ignore[assignment]
+        for mod in users:
+            mod.simulate_observables = counting  # type: ignore[attr-defined]
         stages: dict[str, float] = {}
         cpu: dict[str, float] = {}
 
@@ -90,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
         led = timed("diagnose", lambda: diagnose(m))
         diag_sims = n_sims[0] - n_before
         v = timed("validate", lambda: validate(m, fm.config))
-        fitmod.simulate_observables = real  # type: ignore[assignment]
+        for mod in users:
+            mod.simulate_observables = real  # type: ignore[attr-defined]
         for k, s in stages.items():
             print(f"{k:9s}: {s:7.2f} s wall, {cpu[k]:7.2f} s cpu")
         total = stages["analyze"] + stages["fit"] + stages["diagnose"]

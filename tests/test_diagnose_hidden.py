@@ -231,7 +231,7 @@ def test_without_scope(tmp_path: Path, effect: str, expect: set[str]) -> None:
 
 
 def test_cli_prints_and_writes_the_ledger(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from hiltime.fitting.diagnose import ledger_figure
+    from hiltime.report.fitfigures import ledger_figure
 
     cap = make_capture(tmp_path, CASES["wire-loss"][1]["cfg"](), seed=61)
     out = tmp_path / "ledger.json"

@@ -85,7 +85,7 @@ def test_quadcopter_rig_names_the_plant_stall_and_whatif(tmp_path: Path, capsys:
     import json
 
     from hiltime.cli import main
-    from hiltime.fitting.fit import simulate_observables
+    from hiltime.fitting.pieces import simulate_observables
 
     m = load_measurement(REPO / "captures" / "rig-quadcopter")
     st, _, _ = plant_stalls(m)

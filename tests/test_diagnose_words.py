@@ -74,7 +74,7 @@ def test_unknown_effect_says_where_and_what_shape(tmp_path: Path) -> None:
     assert "an unknown effect remains" in led.where["sentence"] and "shaped like a step" in led.where["sentence"]
     assert led.rejected or led.steps  # what was tried last, with its gap
     assert "an unknown effect remains (gap" in led.text()
-    from hiltime.fitting.diagnose import ledger_figure
+    from hiltime.report.fitfigures import ledger_figure
 
     fig = ledger_figure(led)  # the gap per step, and the quantity where the unknown effect shows
     assert len(fig.axes) == 2 and "offset" in fig.axes[1].get_ylabel()

@@ -8,8 +8,9 @@ import pytest
 
 from hiltime.fitting import base_model, fit_model, load_measurement
 from hiltime.fitting.observe import Measurement
-from hiltime.fitting.validate import replay, validate, validation_figures
+from hiltime.fitting.validate import replay, validate
 from hiltime.model.effects import BufferDepth, DeliveryTail
+from hiltime.report.fitfigures import validation_figures
 from test_diagnose_hidden import MISMATCH, make_capture, true_model
 
 

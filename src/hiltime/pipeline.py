@@ -161,13 +161,13 @@ def diagnose(inputs: Inputs, *, base: str | Path | ModelConfig = "thesis", seed:
     ----------
     inputs : Inputs
     base : {"thesis", "no-drift"}, path or ModelConfig
-        The base model: a name of :data:`hiltime.fitting.fit.BASES`, a model file, or a config.
+        The base model: a name of :data:`hiltime.fitting.basics.BASES`, a model file, or a config.
     seed : int
         Seed of the model simulations.
     """
     from .fitting import diagnose as diagnose_measurement
     from .fitting import load_model
-    from .fitting.fit import BASES
+    from .fitting.basics import BASES
     from .model import ModelConfig
 
     cfg: str | ModelConfig

@@ -202,7 +202,7 @@ def simulate_point(cfg: ModelConfig, n_rounds: int, seed: int) -> dict[str, Any]
     >>> m["status"], m["T_r_median_s"] > 0
     ('ok', True)
     """
-    from ..fitting.fit import simulate_observables
+    from ..fitting.pieces import simulate_observables
     from ..fitting.whatif import latency_stats
 
     out: dict[str, Any] = dict.fromkeys(METRICS)

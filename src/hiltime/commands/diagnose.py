@@ -67,8 +67,8 @@ def run(args: argparse.Namespace) -> int:
     if args.figure:
         import matplotlib.pyplot as plt
 
-        from ..fitting.diagnose import ledger_figure
         from ..outdir import save_figure
+        from ..report.fitfigures import ledger_figure
 
         fig = ledger_figure(led)
         save_figure(fig, args.figure, dpi=100)

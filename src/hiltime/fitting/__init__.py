@@ -11,8 +11,9 @@
 
 from __future__ import annotations
 
+from .basics import base_model, estimate_basics, evaluate
 from .diagnose import Ledger, LedgerStep, diagnose
-from .fit import FittedModel, base_model, estimate_basics, evaluate, fit_model, load_model
+from .fit import FittedModel, fit_model, load_model
 from .gap import Gap, compute_gap
 from .observe import (
     Measurement,

@@ -33,9 +33,10 @@ from ..model.effects import (
     Stall,
     TickJitter,
 )
-from .fit import Basics, bunched, plant_lateness, tick_residuals, with_phase
+from .basics import Basics
 from .gap import tail_threshold
 from .observe import Measurement
+from .pieces import bunched, plant_lateness, tick_residuals, with_phase
 from .stalls import controller_stalls, plant_stalls
 from .uncertainty import binomial_se, median_se, quantile_se
 

@@ -29,15 +29,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
 from ..model import ModelConfig
 from ..outdir import atomic_write_text
 from ..units import format_params
+from .basics import Basics, base_model, estimate_basics, evaluate
 from .catalog import CATALOG, Candidate, Context, Proposal
-from .fit import Basics, base_model, estimate_basics, evaluate, with_phase
-from .gap import Gap, where_series_differ
-from .observe import Measurement
+from .explain import describe_unknown, explain_step, unknown_sentence
+from .gap import Gap, lowpass, where_series_differ
+from .observe import Measurement, Observables
+from .pieces import simulate_observables, with_phase
 
 PENALTY_ABS = 0.004
 PENALTY_REL = 0.15
@@ -136,12 +139,25 @@ class Ledger:
     #: the proposals of the last round, none of which was accepted, with the gap each would give
     rejected: list[dict[str, Any]] = field(default_factory=list)
     #: the measured and the final model's observables (for the figure; not in the JSON)
-    observed: Any = field(default=None, repr=False)
-    simulated: Any = field(default=None, repr=False)
+    observed: Observables | None = field(default=None, repr=False)
+    simulated: Observables | None = field(default=None, repr=False)
+
+    @property
+    def threshold(self) -> float:
+        """The gap above which an effect is called unexplained (:data:`UNEXPLAINED_GAP`)."""
+        return UNEXPLAINED_GAP
 
     @property
     def named(self) -> list[str]:
         return [s.effect for s in self.steps]
+
+    def filtered(self, name: str, window: int = 200) -> dict[str, npt.NDArray[np.float64]]:
+        """``{"measured": ..., "final model": ...}``: ``name`` per round, ``window``-round moving
+        mean (ns); empty without the observables (a ledger read back from JSON)."""
+        if self.observed is None or self.simulated is None:
+            return {}
+        return {"measured": lowpass(self.observed.values[name], "mean", window),
+                "final model": lowpass(self.simulated.values[name], "mean", window)}
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -321,8 +337,6 @@ def diagnose(
     where: dict[str, Any] = {}
     sim = None
     if unexplained:
-        from .explain import describe_unknown, unknown_sentence
-        from .fit import simulate_observables
 
         sim = simulate_observables(cfg, m.n_rounds, seed + 1000, m.has_scope)
         sim2 = simulate_observables(cfg, m.n_rounds, seed + 2000, m.has_scope)
@@ -342,55 +356,9 @@ def diagnose(
 
 def _explain(steps: list[LedgerStep], m: Measurement, b: Basics) -> None:
     """Fill each step's ``explanation`` and ``remedy`` (after the refits: final params)."""
-    from .explain import explain_step
 
     for st in steps:
         st.explanation, st.remedy = explain_step(
             st.effect, st.params, st.detail_before, st.detail_after, source=m.source, n_rounds=m.n_rounds,
             period_ns=m.plant_period_ns, terms_before=st.terms_before, terms_after=st.terms_after,
             declared={"plant": b.plant_buffer, "controller": b.controller_buffer})
-
-
-def ledger_figure(ledger: Ledger) -> Any:
-    """A matplotlib figure of the ledger for the report: the gap after each step (log scale),
-    labelled with the effect named; when an unknown effect remains, a second panel with the
-    quantity where it shows (measured against the final model, 1 s moving averages), the
-    rounds where they differ shaded."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .gap import lowpass
-
-    labels = [f"base ({ledger.base})"] + [s.effect for s in ledger.steps]
-    gaps = [ledger.gap_initial] + [s.gap_after for s in ledger.steps]
-    series = [d for d in ledger.where.get("description", []) if "rounds" in d]
-    show = bool(series) and ledger.observed is not None and ledger.simulated is not None
-    fig, axes = plt.subplots(2 if show else 1, 1, figsize=(7, 6.5 if show else 3.5), squeeze=False)
-    ax = axes[0][0]
-    ax.bar(range(len(gaps)), [max(g, 1e-4) for g in gaps], color=["0.6"] + ["C0"] * len(ledger.steps))
-    ax.set_yscale("log")
-    ax.set_ylim(1e-4, 1.0)
-    ax.axhline(UNEXPLAINED_GAP, color="C3", lw=1, ls="--", label=f"unexplained above {UNEXPLAINED_GAP}")
-    ax.set_xticks(range(len(gaps)), labels, rotation=20, fontsize=8)
-    ax.set_ylabel("gap (0 = indistinguishable)")
-    verdict = ("an unknown effect remains" if ledger.unexplained
-               else "nothing is missing" if not ledger.steps else "explained")
-    ax.set_title(f"diagnosis: {verdict}; gap {ledger.gap_initial:.3f} -> {ledger.gap_final:.3f}", fontsize=9)
-    ax.legend(fontsize=8)
-    if show:
-        d = series[0]
-        name = d["quantity"]
-        bx = axes[1][0]
-        for obs, label in ((ledger.observed, "measured"), (ledger.simulated, "final model")):
-            v = obs.values[name]
-            bx.plot(np.arange(v.size), lowpass(v, "mean", 200) / 1e6, lw=1, label=label)
-        bx.axvspan(d["rounds"][0], d["rounds"][1], color="C3", alpha=0.15,
-                   label=f"differs ({d['shape']}, {abs(d['difference_ns']) / 1e6:.3g} ms)")
-        bx.set_xlabel("round")
-        bx.set_ylabel(f"{name} (ms, 200-round mean)")
-        bx.set_title(f"where the unknown effect shows: {d['what']}", fontsize=9)
-        bx.legend(fontsize=8)
-    fig.tight_layout()
-    return fig

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from .gap import lowpass
+
 #: the compared quantities in the rig's terms
 QUANTITY = {
     "T_r": "the round-trip time T_r (plant send to the send of the round that applies the reply)",
@@ -242,7 +244,6 @@ def describe_unknown(meas: Any, sim: Any, terms: dict[str, float], period_ns: in
     the difference between two runs of the model (``sim`` and ``sim2``, other seeds), so that a
     history-dependent state one run has and another lacks is not reported — the rounds and
     seconds, the largest difference (ns) and the shape; and the worst other terms."""
-    from .gap import lowpass
 
     out: list[dict[str, Any]] = []
     n = min(meas.n_rounds, sim.n_rounds)

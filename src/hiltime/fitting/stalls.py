@@ -30,6 +30,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from .observe import Measurement
+from .pieces import step_free_local, tick_residuals
+
 I64 = npt.NDArray[np.int64]
 #: a tick of a catch-up burst is at least this late (a tick on its deadline is not)
 BURST_LATE_NS = 20_000
@@ -178,7 +181,7 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
     return Stalls(chosen, events, items, affected, np.asarray(spacing, dtype=np.int64), missed, shift_at)
 
 
-def plant_stalls(m: Any) -> tuple[Stalls, npt.NDArray[np.bool_], I64]:
+def plant_stalls(m: Measurement) -> tuple[Stalls, npt.NDArray[np.bool_], I64]:
     """The plant's stalls (from its send times of a :class:`~hiltime.fitting.observe.Measurement`),
     the rounds they cover and per round the plant ticks skipped before it; cached on ``m``."""
     key = "_plant_stalls"
@@ -196,9 +199,8 @@ def plant_stalls(m: Any) -> tuple[Stalls, npt.NDArray[np.bool_], I64]:
     return m.__dict__[key]  # type: ignore[no-any-return]
 
 
-def controller_stalls(m: Any) -> Stalls:
+def controller_stalls(m: Measurement) -> Stalls:
     """The controller's stalls (from its tick times, without clock steps); cached on ``m``."""
-    from .fit import step_free_local, tick_residuals
 
     key = "_ctrl_stalls"
     if key not in m.__dict__:

@@ -1,4 +1,4 @@
-"""Validate a model against a capture pair: replay and stochastic comparison, report figures.
+"""Validate a model against a capture pair: replay and stochastic comparison (drawn by :mod:`hiltime.report.fitfigures`).
 
 - **Replay** (:func:`replay`): drive the model's queue core with the *measured* tick,
   send and arrival times (the clock fit maps controller times to plant time) and compare,
@@ -33,12 +33,15 @@ from ..model.trace import Trace
 from ..schema import SETTLED_FATES
 from .gap import VALIDATION_SERIES, Gap, compute_gap, ks_statistic, lowpass, series_term
 from .observe import Measurement, Observables
+from .pieces import plant_lateness, simulate_observables
 
 I64 = npt.NDArray[np.int64]
 TOLERANCE_NS = 20_000
 #: an arrival this close to the reading host's tick may go either way (capture timestamps are
 #: not the application's reads; the plant's ticks and the clock are estimated)
 AMBIGUOUS_NS = 30_000
+#: rounds of the moving mean of the series figures (1 s at 5 ms)
+SERIES_WINDOW = 200
 
 
 def replay_trace(m: Measurement) -> Trace:
@@ -49,7 +52,6 @@ def replay_trace(m: Measurement) -> Trace:
     fit = m.clock
     n = m.n_rounds
     tp = m.plant_period_ns
-    from .fit import plant_lateness
 
     k = np.arange(n, dtype=np.int64)
     tick = k * tp + plant_lateness(m, cap=False)  # a late send is a late tick (the process woke late)
@@ -245,6 +247,19 @@ class Validation:
     def to_pandas(self) -> pd.DataFrame:
         return pd.DataFrame([{"quantity": k, **v} for k, v in self.distances.items()])
 
+    def cdfs(self, name: str) -> dict[str, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]:
+        """``{"measured": (x_ns, p), "simulated": (x_ns, p)}``: the empirical CDF of ``name`` (known values)."""
+        out = {}
+        for label, obs in (("measured", self.measured), ("simulated", self.simulated)):
+            x = np.sort(obs.values[name][np.isfinite(obs.values[name])])
+            out[label] = (x, np.arange(1, x.size + 1) / max(x.size, 1))
+        return out
+
+    def filtered(self, name: str) -> dict[str, npt.NDArray[np.float64]]:
+        """``{"measured": ..., "simulated": ...}``: ``name`` per round, 200-round moving mean (ns)."""
+        return {"measured": lowpass(self.measured.values[name], "mean", SERIES_WINDOW),
+                "simulated": lowpass(self.simulated.values[name], "mean", SERIES_WINDOW)}
+
     def to_dict(self) -> dict[str, Any]:
         return {"replay": self.replay.to_dict(), "gap": self.gap.value, "gap_terms": self.gap.terms,
                 "distances": self.distances, "series": self.series}
@@ -252,7 +267,6 @@ class Validation:
 
 def validate(m: Measurement, cfg: ModelConfig, seed: int = 7) -> Validation:
     """Replay and stochastic validation of ``cfg`` against ``m``."""
-    from .fit import simulate_observables
 
     rep = replay(m, cfg)
     sim = simulate_observables(cfg, m.n_rounds, seed, m.has_scope)
@@ -271,50 +285,3 @@ def validate(m: Measurement, cfg: ModelConfig, seed: int = 7) -> Validation:
             series[sname] = t
     return Validation(replay=rep, gap=gap, distances=dist, series=series, measured=m.obs, simulated=sim,
                       sample_time_ns=m.plant_period_ns)
-
-
-def draw_validation_cdfs(v: Validation, fig: Any) -> None:
-    """Measured against simulated CDFs of T_r, D_q1, D_q2, the one-way delays and dt_P, with
-    the KS statistic and Wasserstein distance of each (onto ``fig``, a matplotlib Figure)."""
-    names = [n for n in ("T_r", "D_q1", "D_q2", "d_fwd", "d_rev", "dt_P") if n in v.distances]
-    axes = fig.subplots(2, 3, squeeze=False)
-    for ax, name in zip(axes.ravel(), names, strict=False):
-        for obs, label in ((v.measured, "measured"), (v.simulated, "simulated")):
-            x = np.sort(obs.values[name][np.isfinite(obs.values[name])]) / 1e6
-            ax.step(x, np.arange(1, x.size + 1) / max(x.size, 1), where="post", label=label)
-        d = v.distances[name]
-        ax.set_title(f"{name}: KS {d['ks']:.3f}, W {d['wasserstein_ns'] / 1e3:.1f} us", fontsize=9)
-        ax.set_xlabel("ms")
-    axes.ravel()[0].legend(fontsize=8)
-    q = next((k for k in ("T_r", "D_q1", "used") if k in v.replay.agreement), None)
-    agree = f"; replay agreement {q} {100 * v.replay.agreement[q]:.1f} %" if q is not None else ""
-    fig.suptitle(f"measured vs simulated (gap {v.gap.value:.3f}{agree})")
-
-
-def draw_validation_series(v: Validation, fig: Any) -> None:
-    """The low-pass filtered dt_P and T_r series (thesis Fig. 4.10), measured and simulated."""
-    axes2 = fig.subplots(2, 1, sharex=True)
-    for ax, sname in zip(axes2, ("dt_P", "T_r"), strict=True):
-        for obs, label in ((v.measured, "measured"), (v.simulated, "simulated")):
-            y = lowpass(obs.values[sname], "mean", 200) / 1e6
-            ax.plot(np.arange(y.size) * v.sample_time_ns / 1e9, y, label=label, lw=1)
-        ax.set_ylabel(f"{sname} (ms)")
-        ax.set_title(f"{sname}, 1 s moving average (series distance {v.series.get(sname, float('nan')):.3f})", fontsize=9)
-    axes2[0].legend(fontsize=8)
-    axes2[-1].set_xlabel("time (s)")
-
-
-def validation_figures(v: Validation) -> list[Any]:
-    """Matplotlib figures for the validation section (the report only draws them).
-
-    1. :func:`draw_validation_cdfs`; 2. :func:`draw_validation_series`.
-    """
-    from matplotlib.figure import Figure
-
-    figs = []
-    for draw, size in ((draw_validation_cdfs, (11, 6)), (draw_validation_series, (11, 5))):
-        fig = Figure(figsize=size)
-        draw(v, fig)
-        fig.tight_layout()
-        figs.append(fig)
-    return figs

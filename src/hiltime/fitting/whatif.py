@@ -30,6 +30,7 @@ from ..model import Distribution, ModelConfig
 from ..model.effects import STALL_POLICIES, BufferDepth, Stall
 from ..outdir import Outputs
 from .observe import Observables
+from .pieces import simulate_observables
 
 STATS = ("T_r_median_ns", "T_r_p99_ns", "D_q1_mean_ns", "D_q2_mean_ns", "ctrl_dropped", "plant_dropped",
          "ctrl_empty", "plant_empty")
@@ -344,7 +345,6 @@ def whatif(cfg: ModelConfig, n_rounds: int, seed: int = 1, *, measured: Observab
     >>> sorted(w.current) == sorted(w.predicted)
     True
     """
-    from .fit import simulate_observables
 
     new = change_config(cfg, **changes)
     a = simulate_observables(cfg, n_rounds, seed)

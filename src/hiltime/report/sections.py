@@ -20,6 +20,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.transforms import blended_transform_factory
 
+from . import fitfigures
 from .data import NsColumn, ReportData
 from .decimate import m4_indices, occupancy_indices, padded_range
 from .style import BOTTOM, COLOURS, TOP, time_unit
@@ -333,11 +334,9 @@ def draw_queuing(data: ReportData, fig: Figure) -> None:
 
 #: The report's sections, in thesis order.  Append to add one.
 def draw_validation_cdfs(data: ReportData, fig: Figure) -> None:
-    """The fitted model against the measurement: distributions (drawn by hiltime.fitting)."""
-    from ..fitting.validate import draw_validation_cdfs as draw
-
+    """The fitted model against the measurement: distributions (:mod:`.fitfigures`)."""
     assert data.validation is not None  # the section applies only then
-    draw(data.validation, fig)
+    fitfigures.draw_validation_cdfs(data.validation, fig)
     _fit_to_page(fig, hspace=0.55)
 
 
@@ -353,10 +352,8 @@ def _fit_to_page(fig: Figure, hspace: float = 0.4) -> None:
 
 def draw_validation_series(data: ReportData, fig: Figure) -> None:
     """The fitted model against the measurement: the drift-driven sawtooth (Fig. 4.10)."""
-    from ..fitting.validate import draw_validation_series as draw
-
     assert data.validation is not None  # the section applies only then
-    draw(data.validation, fig)
+    fitfigures.draw_validation_series(data.validation, fig)
     _fit_to_page(fig)
 
 
