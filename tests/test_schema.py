@@ -24,6 +24,7 @@ from hiltime.model import ClockModel, ModelConfig, run_oracle, simulate
 from hiltime.report import data as report_data_mod
 from hiltime.report import explorer, summary
 from hiltime.report.assemble import report_data
+from hiltime.report.assemble import report_data
 from hiltime.timeline.write import write_rounds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,6 +43,7 @@ def test_timeline_and_frame_columns_are_the_schema(analysis: Analysis) -> None:
     assert tuple(analysis.timeline.cols) == schema.MEASURED_COLUMNS
     df = analysis.to_pandas()
     assert tuple(df.columns) == schema.MEASURED_COLUMNS
+    assert tuple(analysis.rounds.columns) == schema.MEASURED_COLUMNS  # the public API's table
     for name in df.columns:
         col = schema.COLUMNS[name]
         if col.dtype == "int64" and name != "round":
