@@ -24,7 +24,6 @@ from hiltime.model import ClockModel, ModelConfig, run_oracle, simulate
 from hiltime.report import data as report_data_mod
 from hiltime.report import explorer, summary
 from hiltime.report.assemble import report_data
-from hiltime.report.assemble import report_data
 from hiltime.timeline.write import write_rounds
 
 ROOT = Path(__file__).resolve().parents[1]
