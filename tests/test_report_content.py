@@ -657,11 +657,14 @@ def test_validation_figures_plot_the_measurement(run: Run, figures: dict[str, Fi
         assert agrees(m.group(2), v["distances"][name]["ks"]), name
         assert agrees(m.group(3), v["distances"][name]["wasserstein_ns"], 1e-3), name
         if name in ("T_r", "D_q1", "D_q2", "dt_P"):  # the measured CDF is the column's
-            (line,) = [ln for ln in ax.get_lines() if ln.get_label() == "measured"] or [ax.get_lines()[0]]
-            x = np.asarray(line.get_xdata(), dtype=np.float64)
+            measured, simulated = ax.get_lines()[:2]  # the first panel's legend names them
+            x = np.asarray(measured.get_xdata(), dtype=np.float64)
             col = np.sort(r[name].dropna().astype("float64").to_numpy()) / 1e6
-            assert x.size == pytest.approx(col.size, rel=0.01), name
-            assert np.median(x) == pytest.approx(np.median(col), abs=0.02), name
+            assert np.array_equal(x, col), name  # every measured round, in ms
+            assert not np.array_equal(np.asarray(simulated.get_xdata(), dtype=np.float64), col), name
+    first = fig.axes[0]
+    assert [t.get_text() for t in first.get_legend().get_texts()] == ["measured", "simulated"]
+    assert [ln.get_label() for ln in first.get_lines()[:2]] == ["measured", "simulated"]
     series = figures["validation_series"]
     for ax, name in zip(series.axes, ("dt_P", "T_r"), strict=True):
         assert ax.get_ylabel() == f"{name} (ms)"
