@@ -95,7 +95,8 @@ def test_counts_match_the_truth(pairs: dict[str, Path], case: str) -> None:
 def test_timestamps_and_delays_match_the_truth(pairs: dict[str, Path], case: str) -> None:
     t, truth = _truth(pairs[case])
     epoch = truth["epoch_start_ns"]
-    df = _analyze(pairs[case]).to_pandas()
+    a = _analyze(pairs[case])
+    df = a.to_pandas()
 
     def col(name: str) -> np.ndarray:
         return df[name].astype("float64").to_numpy()
@@ -116,13 +117,16 @@ def test_timestamps_and_delays_match_the_truth(pairs: dict[str, Path], case: str
     ok = ~np.isnan(want_tr)
     assert np.array_equal(np.isnan(got_tr), ~ok)
     assert np.array_equal(got_tr[ok], want_tr[ok])
-    # delivery time and controller queuing delay: within the clock fit's error
-    td = col("T_d") - tcol("T_d")
-    assert np.nanmax(np.abs(td)) < 2_000, np.nanmax(np.abs(td))
-    dq1 = col("D_q1") - tcol("D_q1")
-    assert np.nanmax(np.abs(dq1)) < 2_000
+    # delivery time and controller queuing delay: within the clock fit's error, round by round
     te = col("T_e") - tcol("T_e")
     assert np.nanmax(np.abs(te)) < 100  # scope edges are exact to the ns in the export
+    from test_layouts import drift_bound_ns
+
+    bound = drift_bound_ns(df, a.summary(), truth)
+    td = col("T_d") - tcol("T_d")
+    assert np.nanmax(np.abs(td) - bound) <= 0, np.nanmax(np.abs(td))
+    dq1 = col("D_q1") - tcol("D_q1")  # D_q1 = dt_P - T_d - T_e: T_d's error and T_e's
+    assert np.nanmax(np.abs(dq1) - bound - 100) <= 0, np.nanmax(np.abs(dq1))
     dq2 = col("D_q2") - np.where(k >= 0, po[np.clip(k, 0, len(t) - 1)] - tcol("t_BD"), np.nan)
     assert np.nanmax(np.abs(dq2)) == 0
 

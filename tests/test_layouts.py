@@ -75,6 +75,14 @@ def analyses(dirs: dict[str, Path]) -> dict[str, object]:
             for lay, d in dirs.items()}
 
 
+def drift_bound_ns(df: pd.DataFrame, summary: dict, truth: dict) -> np.ndarray:
+    """How far the clock fit can move a drift-corrected round (T_d, D_q1), in ns: its Δt_B times
+    the fitted drift's error against the truth, plus 2 ns of integer rounding.  T_d left
+    uncorrected is off by the whole drift times Δt_B (≈ 360 ns at +120 ppm): outside it."""
+    err_ppm = abs(summary["clock"]["drift_ppm"] - truth["clock"]["drift_ppm"])
+    return np.abs(df["dt_B"].astype("float64").to_numpy()) * err_ppm * 1e-6 + 2.0
+
+
 class Truth:
     """The truth tables of one simulated pair, and each count by its README definition."""
 
@@ -161,9 +169,12 @@ def test_delays_and_round_trip_per_layout(dirs: dict[str, Path], analyses: dict[
     tbd = np.where(t.t_BD >= 0, t.t_BD + truth.epoch, np.nan)
     body = slice(0, ROUNDS - 12)
     assert np.array_equal(col("t_BD")[body], tbd[body], equal_nan=True)
-    assert np.nanmax(np.abs(col("D_q1") - np.where(t.D_q1 >= 0, t.D_q1, np.nan))) < 2_000
+    bound = drift_bound_ns(df, s, truth.doc)  # the clock fit's error, round by round
+    dq1 = np.abs(col("D_q1") - np.where(t.D_q1 >= 0, t.D_q1, np.nan))
+    assert np.nanmax(dq1 - bound - 100) <= 0, np.nanmax(dq1)  # D_q1 = dt_P - T_d - T_e: T_e's 100 ns too
     first = (t.reply_seq == t.ctrl_tick).to_numpy()  # the truth's T_d follows the applied reply
-    assert np.nanmax(np.abs(col("T_d") - np.where(t.T_d >= 0, t.T_d, np.nan))[first]) < 2_000
+    td = np.abs(col("T_d") - np.where(t.T_d >= 0, t.T_d, np.nan))
+    assert np.nanmax((td - bound)[first]) <= 0, np.nanmax(td[first])
     po = t.t_PO.to_numpy()
     k = t.apply_tick.to_numpy()
     want_tr = np.where(k >= 0, po[np.clip(k, 0, ROUNDS - 1)] - po, np.nan)
