@@ -122,7 +122,7 @@ def test_timestamps_and_delays_match_the_truth(pairs: dict[str, Path], case: str
     assert np.nanmax(np.abs(te)) < 100  # scope edges are exact to the ns in the export
     from test_layouts import drift_bound_ns
 
-    bound = drift_bound_ns(df, a.summary(), truth)
+    bound = drift_bound_ns(df, a.summary, truth)
     td = col("T_d") - tcol("T_d")
     assert np.nanmax(np.abs(td) - bound) <= 0, np.nanmax(np.abs(td))
     dq1 = col("D_q1") - tcol("D_q1")  # D_q1 = dt_P - T_d - T_e: T_d's error and T_e's

@@ -66,18 +66,14 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
 
 @pytest.fixture(scope="module")
 def figures(run: Run) -> dict[str, Figure]:
-    """The figures the report draws, by section key, from the chain ``hiltime analyze`` runs."""
-    from hiltime.analysis import analyze
-    from hiltime.fitting import fit_model
-    from hiltime.fitting.observe import measurement_from_analysis
-    from hiltime.fitting.validate import validate
+    """The figures the report draws, by section key: the library's own chain (``hiltime analyze``
+    runs the same: analysis with its validation -> report data -> figures drawn once)."""
+    import hiltime
     from hiltime.report import build_figures
     from hiltime.report.assemble import report_data
 
-    d = run.dir
-    a = analyze(d / "plant.pcap", d / "controller.pcap", d / "rig.toml", d / "scope.csv")
-    m = measurement_from_analysis(a, source=str(d))
-    a.validation = validate(m, fit_model(m).config)
+    a = hiltime.analyze(run.dir)
+    assert json.loads(json.dumps(a.summary)) == run.summary  # the very analysis the CLI wrote
     data = report_data(a)
     figs = {rf.section.key: rf.figure for rf in build_figures(data)}
     assert all(f is not None for f in figs.values()), [k for k, f in figs.items() if f is None]
