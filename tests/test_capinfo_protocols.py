@@ -69,8 +69,9 @@ def test_mavlink_message_table_as_pymavlink_reads_the_frames(capsys: pytest.Capt
                     if (m.get_header().srcSystem, m.get_header().srcComponent) == (s["sysid"], s["compid"])]
             steps = [(b - a) % 256 for a, b in zip(seqs, seqs[1:], strict=False)]
             assert s["frames"] == len(seqs)
-            assert (s["seq_gaps"], s["seq_lost"]) == (sum(d != 1 for d in steps),
-                                                    sum(d - 1 for d in steps if 1 < d < 128))
+            assert (s["seq_gaps"], s["seq_lost"], s["seq_repeats"], s["seq_back"]) == (
+                sum(1 < d < 128 for d in steps), sum(d - 1 for d in steps if 1 < d < 128),
+                steps.count(0), sum(d >= 128 for d in steps))
     main(["capinfo", str(path)])
     text = capsys.readouterr().out
     assert "MAVLink v2" in text and "MANUAL_CONTROL           sys 255 comp 190" in text
@@ -82,7 +83,7 @@ def test_villas_flow(capsys: pytest.CaptureFixture[str]) -> None:
     (f,) = doc["protocols"]
     assert (f["protocol"], f["frames"], f["sport"], f["dport"]) == ("VILLAS", 10, 12000, 12001)
     (s,) = f["senders"]
-    assert (s["samples"], s["seq_gaps"], s["seq_lost"]) == (10, 0, 0)
+    assert (s["samples"], s["seq_gaps"], s["seq_lost"], s["seq_repeats"], s["seq_back"]) == (10, 0, 0, 0, 0)
     assert 110_000 <= s["delay_min_ns"] and 15_000_000 < s["delay_max_ns"] < 17_000_000  # README: first +16 ms
     assert 110_000 <= s["delay_median_ns"] <= 205_000
 
@@ -121,6 +122,7 @@ def test_tcp_mavlink_with_a_capture_gap(tmp_path: Path, capsys: pytest.CaptureFi
     assert sum(hs.values()) == t["frames"] and set(hs) <= {m.get_type() for m in hil_messages(0)}
     (s,) = t["senders"]
     assert s["seq_gaps"] == 1 and s["seq_lost"] == len(frames) - t["frames"]
+    assert s["seq_repeats"] == s["seq_back"] == 0
 
 
 def test_capinfo_json_of_raw_payloads_loads_neither_numba_nor_pandas() -> None:

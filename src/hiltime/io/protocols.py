@@ -59,8 +59,9 @@ class FlowProtocol:
     messages : list of dict
         MAVLink: message, msgid, sysid, compid, frames, first_ns, last_ns, rate_hz.
     senders : list of dict
-        MAVLink: sysid, compid, frames, seq_gaps (places the header seq jumps), seq_lost
-        (frames those jumps skip). VILLAS: source_index, samples, seq_gaps, seq_lost,
+        MAVLink: sysid, compid, frames, seq_gaps (places the 8-bit header seq jumps ahead),
+        seq_lost (frames those jumps skip), seq_repeats, seq_back (steps back: reordering or a
+        restart). VILLAS: source_index, samples, the same four for the u32 sequence,
         delay_min_ns / delay_median_ns / delay_max_ns (capture time minus origin timestamp).
     tcp : dict
         TCP only: segments, retransmitted, out_of_order, gaps (stream offset and size).
@@ -125,10 +126,10 @@ class FlowProtocol:
                 delay = (f"  capture - origin: min {d['delay_min_ns'] / 1e3:.1f} / median "
                          f"{d['delay_median_ns'] / 1e3:.1f} / max {d['delay_max_ns'] / 1e3:.1f} us")
                 lines.append(f"    source {d['source_index']}: {d['samples']} samples, "
-                             f"{d['seq_lost']} missing by sequence ({d['seq_gaps']} gaps){delay}")
+                             f"{d['seq_lost']} missing by sequence ({d['seq_gaps']} gaps){_odd(d)}{delay}")
             else:
                 lines.append(f"    sender sys {d['sysid']} comp {d['compid']}: {d['frames']} frames, "
-                             f"{d['seq_lost']} missing by seq ({d['seq_gaps']} gaps)")
+                             f"{d['seq_lost']} missing by seq ({d['seq_gaps']} gaps){_odd(d)}")
         return lines
 
 
@@ -137,14 +138,20 @@ def _rate(n: int, first: int, last: int) -> float:
     return (n - 1) * 1e9 / (last - first) if last > first else float("nan")
 
 
-def _seq_gaps(seq: I64, modulo: int) -> tuple[int, int]:
-    """(jumps, frames skipped) of a sender's counter; a repeat or a step back is a jump, not a loss."""
-    if seq.size < 2:
-        return 0, 0
+def _odd(d: Row) -> str:
+    parts = [f"{d[k]} {w}" for k, w in (("seq_repeats", "repeated"), ("seq_back", "stepping back")) if d[k]]
+    return (", " + ", ".join(parts)) if parts else ""
+
+
+def _seq_steps(seq: I64, modulo: int) -> Row:
+    """A sender's counter, step by step (mod ``modulo``): ``seq_gaps`` steps forward by more
+    than one and the ``seq_lost`` values they skip; ``seq_repeats`` (same value again) and
+    ``seq_back`` (a step back of less than half the range: reordering or a restart), which
+    lose nothing."""
     d = np.diff(seq) % modulo
-    jump = d != 1
-    lost = np.where(jump & (d != 0) & (d < modulo // 2), d - 1, 0)
-    return int(np.count_nonzero(jump)), int(lost.sum())
+    gap = (d > 1) & (d < modulo // 2)
+    return {"seq_gaps": int(np.count_nonzero(gap)), "seq_lost": int((d[gap] - 1).sum()),
+            "seq_repeats": int(np.count_nonzero(d == 0)), "seq_back": int(np.count_nonzero(d >= modulo // 2))}
 
 
 def _groups(key: I64) -> tuple[I64, list[I64]]:
@@ -174,9 +181,8 @@ def _mavlink_tables(frames: mavlink.FrameTable, ts: I64) -> tuple[list[Row], lis
     seq = frames.seq[ok].astype(np.int64)
     senders: list[Row] = []
     for key, rows in sorted(zip(*_groups((sysid << 8) | compid), strict=True), key=lambda kr: int(kr[0])):
-        jumps, lost = _seq_gaps(seq[rows], 256)
         senders.append({"sysid": int(key) >> 8, "compid": int(key) & 0xFF, "frames": int(rows.size),
-                        "seq_gaps": jumps, "seq_lost": lost})
+                        **_seq_steps(seq[rows], 256)})
     return msgs, senders
 
 
@@ -184,9 +190,8 @@ def _villas_senders(samples: villas.SampleTable, ts: I64) -> list[Row]:
     out: list[Row] = []
     for src in np.unique(samples.source_index):
         m = samples.source_index == src
-        jumps, lost = _seq_gaps(samples.sequence[m], 1 << 32)
         delay = ts[m] - samples.origin_ns[m]
-        out.append({"source_index": int(src), "samples": int(m.sum()), "seq_gaps": jumps, "seq_lost": lost,
+        out.append({"source_index": int(src), "samples": int(m.sum()), **_seq_steps(samples.sequence[m], 1 << 32),
                     "delay_min_ns": int(delay.min()), "delay_median_ns": int(np.median(delay)),
                     "delay_max_ns": int(delay.max())})
     return out
