@@ -26,13 +26,27 @@ from __future__ import annotations
 import os
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from .errors import AnalysisError, HiltimeWarning
 from .units import format_duration
+
+if TYPE_CHECKING:  # types only: checks run inside the analyzer, on what it read
+    from .io.capture import CaptureTable
+    from .rig import Host, PayloadLayout
+    from .timeline.select import Direction
+
+
+class _TwoDirections(Protocol):
+    """One host's capture as the analyzer keeps it: its two rig directions."""
+
+    @property
+    def fwd(self) -> Direction: ...
+    @property
+    def rev(self) -> Direction: ...
 
 I64 = npt.NDArray[np.int64]
 
@@ -54,10 +68,10 @@ MAX_PLAUSIBLE_DRIFT_PPM = 1000.0
 MERGED_DUPLICATE_FRACTION = 0.4
 
 
-def same_file(plant: Any, controller: Any) -> None:
+def same_file(plant: str | Path | CaptureTable | None, controller: str | Path | CaptureTable | None) -> None:
     """Refuse one file given as both captures."""
-    if plant is None or controller is None or hasattr(plant, "ts_ns") or hasattr(controller, "ts_ns"):
-        return
+    if not isinstance(plant, str | Path) or not isinstance(controller, str | Path):
+        return  # a table already read is no file
     p, c = Path(plant), Path(controller)
     try:
         same = os.path.samefile(p, c)
@@ -70,7 +84,7 @@ def same_file(plant: Any, controller: Any) -> None:
         )
 
 
-def payload_fits(cap: Any, direction: str, src: Any, dst: Any, layout: Any, path: str) -> None:
+def payload_fits(cap: CaptureTable, direction: str, src: Host, dst: Host, layout: PayloadLayout, path: str) -> None:
     """Refuse a layout whose fields lie beyond the datagrams' payload; warn on another ``size``.
 
     Looks at the datagrams between the rig's ports in this direction (the ones the profile
@@ -109,7 +123,7 @@ def _sizes(sizes: npt.NDArray[Any], counts: npt.NDArray[Any]) -> str:
     return ", ".join(parts) + (", ..." if sizes.size > 3 else "")
 
 
-def same_timestamps(po: Any, pd_: Any, plant: str, controller: str) -> None:
+def same_timestamps(po: Direction, pd_: Direction, plant: str, controller: str) -> None:
     """Refuse two captures whose rig datagrams carry the very same timestamps (one capture twice)."""
     if po.empty or pd_.empty:
         return
@@ -127,7 +141,7 @@ def same_timestamps(po: Any, pd_: Any, plant: str, controller: str) -> None:
         )
 
 
-def merged_single(side: Any, path: str) -> None:
+def merged_single(side: _TwoDirections, path: str) -> None:
     """Warn when one capture shows most rig datagrams twice in both directions (a merge of two hosts)."""
     fr = [d.duplicates / max(len(d) + d.duplicates, 1) for d in (side.fwd, side.rev)]
     if min(fr) >= MERGED_DUPLICATE_FRACTION:
@@ -229,7 +243,7 @@ def _counter_like(values: npt.NDArray[Any]) -> bool:
     return bool(np.isin(steps, (0.0, 1.0)).mean() >= 0.8 and np.ptp(v) > 0)
 
 
-def counter_layout(cap: Any, direction: str, src: Any, dst: Any, layout: Any, path: str) -> None:
+def counter_layout(cap: CaptureTable, direction: str, src: Host, dst: Host, layout: PayloadLayout, path: str) -> None:
     """Name a round counter read at the wrong byte order or offset, with the fix.
 
     When the profile's ``round`` field does not count up but the same type at another byte
