@@ -179,3 +179,41 @@ def test_sigint_at_any_moment_of_a_large_analyze(tmp_path: Path) -> None:
     assert [by[n] for n in ("staged", "cpu-0.25", "cpu-0.5")] == [(130, True)] * 3, outcomes
     assert by["committed"] == (0, True), outcomes
     print(outcomes)
+
+
+# -- SIGKILL: the next run into the directory removes what the killed one left ---------------------
+
+def test_temporaries_of_a_killed_analyze_go_with_the_next_run(tmp_path: Path) -> None:
+    """SIGKILL cannot be handled: the killed run's hidden temporary files stay beside its outputs.
+    The next run that writes into that directory removes those whose process is gone (with a
+    note), keeps those of a live process, and removes those of a pid reused since."""
+    src = tmp_path / "big"
+    assert main(["simulate", LOOPBACK, "--rounds", "4000", "--seed", "2", "--out", str(src), "--quiet",
+                 "--no-scope"]) == 0
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = subprocess.Popen(_analyze_cmd(src, out), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    while proc.poll() is None and not list(out.glob(".hiltime-*")):
+        time.sleep(0.002)
+    proc.kill()
+    assert proc.wait() == -signal.SIGKILL
+    left = sorted(p.name for p in out.glob(".hiltime-*"))
+    assert left and all(n.startswith(f".hiltime-{proc.pid}-") for n in left), left
+    # a live process's temporary file (written after it started), and one of a pid reused since
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        time.sleep(0.05)
+        mine = out / f".hiltime-{live.pid}-abc-s.json"
+        mine.write_text("being written")
+        reused = out / f".hiltime-{live.pid}-old-r.pdf"
+        reused.write_text("left long ago")
+        os.utime(reused, (time.time() - 3600, time.time() - 3600))
+        run = subprocess.run(_analyze_cmd(src, out), cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert run.returncode == 0, run.stderr
+        notes = [x for x in run.stderr.splitlines() if x.startswith("hiltime: note:")]
+        assert len(notes) == 1 and f"removed {len(left) + 1} temporary file(s) left by killed runs" in notes[0], \
+            run.stderr
+        assert sorted(p.name for p in out.iterdir()) == sorted(["r.parquet", "r.pdf", "s.json", mine.name])
+    finally:
+        live.kill()
+        live.wait()

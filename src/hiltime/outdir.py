@@ -29,8 +29,10 @@ Examples
 from __future__ import annotations
 
 import os
+import re
 import signal
 import stat
+import sys
 import tempfile
 import threading
 from collections.abc import Iterable, Iterator
@@ -44,6 +46,7 @@ from .errors import HiltimeError, OutputError
 #: Prefix of the temporary files beside an output, followed by the writer's pid and "-"
 #: (hidden; removed on failure or Ctrl-C, and by :func:`remove_stale_temps` after a SIGKILL).
 TEMP_PREFIX = ".hiltime-"
+_TEMP_NAME = re.compile(re.escape(TEMP_PREFIX) + r"(\d+)-.+")
 
 
 def _why(exc: OSError) -> str:
@@ -168,8 +171,13 @@ def _file_mode() -> int:
 
 
 def _new_temp(final: Path, cannot: str = "cannot write") -> Path:
-    """A new empty file beside ``final``, with a hidden name that keeps its suffix."""
+    """A new empty file beside ``final``, with a hidden name that keeps its suffix.
+
+    The first time a run writes into a directory, the temporary files that killed runs left
+    there are removed (:func:`sweep_stale_temps`).
+    """
     parent = final.parent if str(final.parent) else Path(".")
+    sweep_stale_temps(parent)
     try:
         fd, name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", suffix=f"-{final.name}", dir=parent)
     except OSError as exc:
@@ -181,32 +189,74 @@ def _new_temp(final: Path, cannot: str = "cannot write") -> Path:
     return Path(name)
 
 
+def _started_after(pid: int, mtime: float) -> bool:
+    """Did the live process ``pid`` start after ``mtime`` (so it is not the file's writer: the
+    pid was reused)?  False where /proc cannot tell."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            start_ticks = int(fh.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/stat") as fh:
+            btime = next(int(x.split()[1]) for x in fh if x.startswith("btime "))
+    except (OSError, ValueError, IndexError, StopIteration):
+        return False
+    return btime + start_ticks / os.sysconf("SC_CLK_TCK") > mtime + 2.0  # btime is whole seconds
+
+
 def remove_stale_temps(directory: str | Path) -> list[str]:
     """Remove hiltime's temporary files in ``directory`` whose writing process no longer exists.
 
-    Only a run killed with SIGKILL (or a crash of the machine) leaves them.
-    Returns the paths removed.
+    Only a run killed with SIGKILL (or a crash of the machine) leaves them.  A file whose
+    pid belongs to a live process is kept, unless that process started after the file was
+    last written (the pid was reused).  Returns the paths removed.
     """
-    import re
-
     removed: list[str] = []
     try:
         entries = list(os.scandir(directory))
     except OSError:
         return removed
     for e in entries:
-        m = re.fullmatch(re.escape(TEMP_PREFIX) + r"(\d+)-.+", e.name)
+        m = _TEMP_NAME.fullmatch(e.name)
         if m is None or not e.is_file(follow_symlinks=False):
             continue
+        pid = int(m.group(1))
         try:
-            os.kill(int(m.group(1)), 0)
-            continue  # still running (or another process with that pid: leave it)
+            os.kill(pid, 0)
+            alive = True
         except ProcessLookupError:
-            pass
+            alive = False
         except (PermissionError, OverflowError):
+            alive = True  # another user's process (or no such pid possible): leave it
+        try:
+            mtime = e.stat(follow_symlinks=False).st_mtime
+        except OSError:
+            continue
+        if alive and (pid == os.getpid() or not _started_after(pid, mtime)):
             continue
         _unlink(Path(e.path))
-        removed.append(e.path)
+        if not os.path.lexists(e.path):
+            removed.append(e.path)
+    return removed
+
+
+#: Directories already swept by this process (see :func:`sweep_stale_temps`).
+_SWEPT: set[str] = set()
+
+
+def sweep_stale_temps(directory: str | Path) -> list[str]:
+    """:func:`remove_stale_temps`, once per directory and process, with a note on stderr.
+
+    Called before the first temporary file of a run is created in ``directory``, so that the
+    leftovers of a run killed with SIGKILL go with the next run that writes there.
+    """
+    key = os.path.realpath(directory)
+    if key in _SWEPT:
+        return []
+    _SWEPT.add(key)
+    removed = remove_stale_temps(directory)
+    if removed:
+        names = ", ".join(Path(r).name for r in removed[:3]) + (f" and {len(removed) - 3} more" if len(removed) > 3 else "")
+        print(f"hiltime: note: {directory}: removed {len(removed)} temporary file(s) left by killed runs "
+              f"(their process no longer exists): {names}", file=sys.stderr)
     return removed
 
 
