@@ -16,8 +16,8 @@ from hiltime.analysis import analyze
 from hiltime.clock.detect import window_series
 from hiltime.clock.envelope import Direction as ClockDirection
 from hiltime.errors import HiltimeWarning
-from hiltime.synth.hostile import counter_jump, extra_round, timestamp_off
-from hiltime.timeline.outliers import consistent_mask, jump_tolerance
+from hiltime.synth.hostile import counter_jump, extra_round, stray_field, timestamp_off
+from hiltime.timeline.outliers import consistent_mask, counter_mask, jump_tolerance
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "captures/sim-slow"
@@ -180,6 +180,67 @@ def test_counter_jump_keeps_one_side_in_every_direction(tmp_path: Path, clean: o
     same = half.set_index("round").fate.astype(str).reindex(kept.index)
     differ = kept.index[(kept != same).to_numpy()]
     assert list(differ) == [kept.index.max()] and kept[differ[0]] == "in_flight" and same[differ[0]] == "applied"
+
+
+# --- the counters beside the round: seq and consumed ------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(60, 400),
+    period=st.sampled_from([2_500_000, 4_000_000, 5_000_000, 6_000_000]),
+    step=st.integers(1, 2),  # counts per reading (a plant reading a faster controller's newest)
+    held=st.lists(st.integers(0, 399), max_size=60),  # readings that repeat the last value (empty reads)
+    gap=st.integers(0, 4000),  # readings missing (a capture gap, a stall): time and counter go on
+    bad=st.lists(st.tuples(st.integers(0, 399), st.sampled_from([-1, 1]), st.integers(4, 14)), max_size=5),
+    seed=st.integers(0, 2**16),
+)
+def test_counter_mask_sets_aside_exactly_the_strays(n: int, period: int, step: int, held: list[int], gap: int,
+                                                    bad: list[tuple[int, int, int]], seed: int) -> None:
+    """A seq / consumed counter at its own rate (not the plant's), with plateaus and a gap: only the
+    planted strays (a value far from its neighbours' in either direction) are set aside."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(n, dtype=np.int64)
+    k[n // 2:] += gap
+    c = k * step
+    for h in held:
+        if 0 < h < n:
+            c[h] = c[h - 1]
+    c = np.maximum.accumulate(c) + 10**14  # room below for strays that read less
+    t = k * period + rng.integers(0, period // 10, n)
+    truth = np.ones(n, dtype=bool)
+    for pos, sign, exp in bad:
+        if pos < n:
+            c[pos] = c[pos] + sign * (10**exp + 10**4)
+            truth[pos] = False
+    assert counter_mask(c, t).tolist() == truth.tolist()
+
+
+@pytest.mark.parametrize(("fname", "capture", "off_by_one"), [
+    ("seq", "controller.pcap", None),            # the controller's copy: joined from the plant's
+    ("seq", "plant.pcap", "wire_loss_rev"),      # the plant's copy: that reply's arrival is unknown
+    ("consumed", "plant.pcap", "plant_buffer_drops"),  # the tick's reading is unknown
+    ("consumed", "controller.pcap", None),
+])
+@pytest.mark.parametrize("value", [3_000_000, 2**40])
+def test_stray_seq_or_consumed_is_set_aside(tmp_path: Path, clean: object, fname: str, capture: str,
+                                            off_by_one: str | None, value: int) -> None:
+    """A bit flip in a reply's seq or a plant packet's consumed: before, nothing said so and the
+    consumed one counted 6 plant drops that never happened (every reply 'before the last applied');
+    now the datagram is set aside, named in a warning, and the counts are the clean capture's, but
+    for the one count that needed that datagram (off by exactly one, as the warning says)."""
+    a, warns = _analyze(stray_field(SRC, tmp_path / "h", fname, value, capture=capture))
+    named = [w for w in warns if f"their {fname} counter does not follow" in w]
+    assert len(named) == 1 and ": 1 of " in named[0] and f"{fname} {value} set aside" in named[0], warns
+    assert len(warns) == 1, warns
+    assert a.timeline.n_rounds == clean.timeline.n_rounds  # type: ignore[attr-defined]
+    want = dict(clean.summary["counts"])  # type: ignore[attr-defined]
+    if off_by_one is not None:
+        want[off_by_one] += 1
+    assert a.summary["counts"] == want  # type: ignore[attr-defined]
+    # one datagram fewer moves a median by a few ns at most (the clock fit sees one point less)
+    for k, v in clean.summary["delivery_s"].items():  # type: ignore[attr-defined]
+        assert abs(a.summary["delivery_s"][k] - v) < 2e-6, k  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize("name", ["rig-quadcopter", "rig-echo-impaired"])

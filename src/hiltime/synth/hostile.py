@@ -154,3 +154,20 @@ def counter_jump(src: str | Path, dst: str | Path, jump: int, where: float = 0.5
 
 
 __all__ = ["YEAR_S", "counter_jump", "extra_round", "pcap_records", "timestamp_off"]
+
+
+def stray_field(src: str | Path, dst: str | Path, fname: str, value: int, where: float = 0.5,
+                capture: str = "plant.pcap") -> Path:
+    """Copy ``src`` where one datagram of ``capture`` has its ``fname`` field read ``value`` (a bit
+    flip): ``"consumed"`` in a plant packet, ``"seq"`` in a controller reply."""
+    d = _copy_dir(src, dst)
+    rig = load_rig(d / "rig.toml")
+    port, layout = ((rig.plant.port, rig.plant_to_controller) if fname == "consumed"
+                    else (rig.controller.port, rig.controller_to_plant))
+    path = d / capture
+    data = bytearray(path.read_bytes())
+    _, _, offs, _ = pcap_records(data)
+    _, pay = _udp_payload_starts(data, offs, port, sport=True)
+    _write_round(data, int(pay[int(len(pay) * where)]), layout[fname], value)
+    path.write_bytes(bytes(data))
+    return d

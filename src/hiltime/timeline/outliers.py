@@ -23,6 +23,13 @@ round ("none yet") are kept when they lie in the kept time span.  When fewer tha
 :data:`MIN_KEPT` of the packets follow one another, the field is no counter at all
 (a wrong payload layout): that is an error, not outliers.  Every packet
 set aside is counted and named in a :class:`~hiltime.errors.HiltimeWarning`.
+
+The counters beside the round, the controller's ``seq`` on the replies and what
+the plant ``consumed`` on its packets, are checked the same way at their own
+rate (measured from the data): a datagram whose ``seq`` or ``consumed`` jumps
+is set aside (a stray value would otherwise size the reply table, or make every
+reply look "before the last applied" and count as a plant drop), with its own
+warning.
 """
 
 from __future__ import annotations
@@ -125,6 +132,41 @@ def consistent_mask(r: I64, t: I64, sample_time_ns: int, prefer: tuple[int, int]
     return keep
 
 
+def counter_rate(c: I64, t: I64) -> float | None:
+    """Counts per ns of a counter read at times ``t`` (sorted), robust to a few strays: the
+    median slope over a lag of a twentieth of the packets.  None when it cannot be told."""
+    n = c.size
+    if n < 8:
+        return None
+    lag = max(1, n // 20)
+    dc = (c[lag:] - c[:-lag]).astype(np.float64)
+    dt = (t[lag:] - t[:-lag]).astype(np.float64)
+    ok = dt > 0
+    if not ok.any():
+        return None
+    rate = float(np.median(dc[ok] / dt[ok]))
+    return rate if rate > 0 else None
+
+
+def counter_mask(c: I64, t: I64) -> B:
+    """Which readings of a counter beside the round (``seq``, ``consumed``; all >= 0, sorted by
+    time ``t``) follow the others: :func:`consistent_mask` at the counter's own rate (a
+    controller may tick at another rate than the plant), measured from the data.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.arange(12) * 4_000_000; c = np.arange(12) * 2  # 2 counts per 4 ms
+    >>> c[5] = 2**40  # a bit flip
+    >>> counter_mask(c, t).tolist()
+    [True, True, True, True, True, False, True, True, True, True, True, True]
+    """
+    rate = counter_rate(c, t)
+    if rate is None:
+        return np.ones(c.size, dtype=bool)
+    return consistent_mask(c, t, max(int(round(1.0 / rate)), 1))
+
+
 def round_range(d: Direction) -> tuple[int, int] | None:
     """The (min, max) of the rounds of ``d`` (None when it carries none)."""
     r = d.round[d.round >= 0]
@@ -169,27 +211,46 @@ def set_aside_outliers(d: Direction, sample_time_ns: int, source: str,
         hi = int(d.ts_ns[kv[-1]]) + int(STALL_MAX_S * 1e9)
         inv = ~valid
         keep[inv] = (d.ts_ns[inv] >= lo) & (d.ts_ns[inv] <= hi)
-    n_out = int((~keep).sum())
-    if n_out == 0:
+    n_round = int((~keep).sum())
+    if n_round:
+        out_r = d.round[~keep & valid]
+        out_t = d.ts_ns[~keep]
+        kept_r = d.round[keep & valid]
+        what = []
+        if out_r.size and kept_r.size:
+            lo_r, hi_r = int(kept_r.min()), int(kept_r.max())
+            far = out_r[np.argmax(np.maximum(out_r - hi_r, lo_r - out_r))]
+            what.append(f"rounds {lo_r}..{hi_r} kept, e.g. round {int(far)} set aside")
+        kt = d.ts_ns[keep]
+        if kt.size:
+            lo_t, hi_t = int(kt.min()), int(kt.max())
+            off = np.maximum(out_t - hi_t, lo_t - out_t)
+            if off.size and int(off.max()) > int(STALL_MAX_S * 1e9):
+                what.append(f"the farthest timestamped {int(off.max()) / 1e9 / 86400:.4g} days outside the run")
+        msg = (f"{source}: {d.name}: {n_round} of {n} datagram(s) set aside: their round counter or timestamp "
+               f"does not follow the others (a bit flip, a stray packet or a counter that jumps)"
+               + (f"; {'; '.join(what)}" if what else ""))
+        warnings.warn(msg, HiltimeWarning, stacklevel=2)
+    # the counters beside the round: the controller's seq (replies), what the plant consumed
+    for fname in ("seq", "consumed"):
+        vals = getattr(d, fname)
+        if vals is None:
+            continue
+        idx = np.flatnonzero(keep & (vals >= 0))
+        ok = counter_mask(vals[idx], d.ts_ns[idx])
+        if ok.all():
+            continue
+        bad, good = idx[~ok], vals[idx[ok]]
+        keep[bad] = False
+        lo_c, hi_c = int(good.min()), int(good.max())
+        far = vals[bad][np.argmax(np.maximum(vals[bad] - hi_c, lo_c - vals[bad]))]
+        warnings.warn(
+            f"{source}: {d.name}: {bad.size} of {n} datagram(s) set aside: their {fname} counter does not follow "
+            f"the others (a bit flip, a stray packet or a counter that jumps); {fname} {lo_c}..{hi_c} kept, "
+            f"e.g. {fname} {int(far)} set aside (a count that needs them may be off by as many)",
+            HiltimeWarning, stacklevel=2)
+    if keep.all():
         return d
-    out_r = d.round[~keep & valid]
-    out_t = d.ts_ns[~keep]
-    kept_r = d.round[keep & valid]
-    what = []
-    if out_r.size and kept_r.size:
-        lo_r, hi_r = int(kept_r.min()), int(kept_r.max())
-        far = out_r[np.argmax(np.maximum(out_r - hi_r, lo_r - out_r))]
-        what.append(f"rounds {lo_r}..{hi_r} kept, e.g. round {int(far)} set aside")
-    kt = d.ts_ns[keep]
-    if kt.size:
-        lo_t, hi_t = int(kt.min()), int(kt.max())
-        off = np.maximum(out_t - hi_t, lo_t - out_t)
-        if off.size and int(off.max()) > int(STALL_MAX_S * 1e9):
-            what.append(f"the farthest timestamped {int(off.max()) / 1e9 / 86400:.4g} days outside the run")
-    msg = (f"{source}: {d.name}: {n_out} of {n} datagram(s) set aside: their round counter or timestamp "
-           f"does not follow the others (a bit flip, a stray packet or a counter that jumps)"
-           + (f"; {'; '.join(what)}" if what else ""))
-    warnings.warn(msg, HiltimeWarning, stacklevel=2)
     return replace(
         d,
         ts_ns=d.ts_ns[keep],
@@ -201,4 +262,5 @@ def set_aside_outliers(d: Direction, sample_time_ns: int, source: str,
     )
 
 
-__all__ = ["JUMP_S", "STALL_MAX_S", "consistent_mask", "jump_tolerance", "round_range", "set_aside_outliers"]
+__all__ = ["JUMP_S", "STALL_MAX_S", "consistent_mask", "counter_mask", "counter_rate", "jump_tolerance",
+           "round_range", "set_aside_outliers"]
