@@ -54,16 +54,17 @@ GROUPS: dict[str, Group] = {
     "clock": Group(
         ("hiltime/clock/fit.py", "hiltime/clock/detect.py", "hiltime/clock/envelope.py",
          "hiltime/clock/result.py"),
-        ("test_clock_parts.py", "test_clock_fit.py"),
+        ("test_clock_result_values.py", "test_clock_parts.py", "test_clock_fit.py"),
     ),
     "timeline": Group(
         ("hiltime/timeline/layout.py", "hiltime/timeline/match.py", "hiltime/timeline/outliers.py",
          "hiltime/timeline/rounds.py", "hiltime/timeline/select.py"),
-        ("test_layouts.py", "test_outliers.py", "test_analyze_timeline.py", "test_timeline_values.py"),
+        ("test_timeline_values.py", "test_outliers.py", "test_layouts.py", "test_analyze_timeline.py"),
     ),
     "fitting": Group(
         ("hiltime/fitting/catalog.py", "hiltime/fitting/diagnose.py"),
-        ("test_diagnose_params.py", "test_diagnose_words.py", "test_diagnose_pairs.py"),
+        ("test_ledger_values.py", "test_diagnose_params.py", "test_diagnose_words.py",
+         "test_diagnose_pairs.py"),
     ),
     "capture": Group(
         ("hiltime/io/capture/decode.py", "hiltime/io/capture/pcap.py", "hiltime/io/capture/pcapng.py"),
@@ -110,6 +111,18 @@ def prepare(name: str, group: Group) -> Path:
     return work
 
 
+def survivors(name: str, group: Group) -> list[str]:
+    """Mutants of the last run of a group that survived (mutmut keeps a result once it has one;
+    these are run again, against the tests as they are now)."""
+    out: list[str] = []
+    for mod in group.modules:
+        meta = BUILD / name / "mutants" / "src" / (mod + ".meta")
+        if meta.exists():
+            codes = json.loads(meta.read_text())["exit_code_by_key"]
+            out += sorted(k for k, c in codes.items() if c in SURVIVED)
+    return out
+
+
 def equivalent() -> dict[str, str]:
     """Mutant name -> why it is equivalent, from equivalent.md."""
     out: dict[str, str] = {}
@@ -119,32 +132,33 @@ def equivalent() -> dict[str, str]:
     return out
 
 
-def results(name: str, group: Group) -> list[tuple[str, int, int, int, list[str]]]:
-    """Per module: (module, killed, equivalent, checked, surviving mutant names)."""
+def results(name: str, group: Group) -> list[tuple[str, int, int, int, int, list[str]]]:
+    """Per module: (module, killed, equivalent, checked, mutants, surviving mutant names)."""
     eq = equivalent()
     rows = []
     for mod in group.modules:
         meta = BUILD / name / "mutants" / "src" / (mod + ".meta")
         if not meta.exists():
-            rows.append((mod, 0, 0, 0, []))
+            rows.append((mod, 0, 0, 0, 0, []))
             continue
         codes: dict[str, int | None] = json.loads(meta.read_text())["exit_code_by_key"]
         checked = {k: c for k, c in codes.items() if c is not None and c != 34}
         killed = sum(c in KILLED for c in checked.values())
         survivors = sorted(k for k, c in checked.items() if c in SURVIVED)
         n_eq = sum(s in eq for s in survivors)
-        rows.append((mod, killed, n_eq, len(checked), [s for s in survivors if s not in eq]))
+        rows.append((mod, killed, n_eq, len(checked), len(codes), [s for s in survivors if s not in eq]))
     return rows
 
 
 def report(names: list[str]) -> int:
-    """Print the kill rate per module; 1 if a survivor is neither killed nor listed."""
+    """Print the kill rate per module (killed / (checked - equivalent)); 1 if a survivor is
+    neither killed nor listed.  ``checked`` < ``mutants``: only a subset was run (--mutants)."""
     open_survivors = 0
-    print(f"{'module':44} {'killed':>7} {'equiv':>6} {'checked':>8} {'rate':>7}")
+    print(f"{'module':40} {'killed':>7} {'equiv':>6} {'checked':>8} {'mutants':>8} {'rate':>7}")
     for name in names:
-        for mod, killed, n_eq, checked, left in results(name, GROUPS[name]):
+        for mod, killed, n_eq, checked, total, left in results(name, GROUPS[name]):
             rate = f"{100 * killed / (checked - n_eq):.1f}%" if checked > n_eq else "-"
-            print(f"{mod:44} {killed:7d} {n_eq:6d} {checked:8d} {rate:>7}")
+            print(f"{mod:40} {killed:7d} {n_eq:6d} {checked:8d} {total:8d} {rate:>7}")
             for s in left:
                 print(f"    survived: {s}")
             open_survivors += len(left)
@@ -168,11 +182,13 @@ def main(argv: list[str] | None = None) -> int:
             work = prepare(name, GROUPS[name])
             print(f"== mutation group {name}: {', '.join(GROUPS[name].modules)}", flush=True)
             env = dict(os.environ, HILTIME_REQUIRE_TOOLS="0")
-            rc = subprocess.call([str(mutmut), "run", "--max-children", str(args.max_children),
-                                  *args.mutants], cwd=work, env=env)
-            if rc not in (0, 1):  # mutmut's own failure (the clean run failed ...)
-                print(f"mutmut failed in {work} (exit {rc})", file=sys.stderr)
-                return rc
+            run = [str(mutmut), "run", "--max-children", str(args.max_children)]
+            again = [] if args.mutants else survivors(name, GROUPS[name])
+            for names_ in ([*args.mutants],) + ((again,) if again else ()):
+                rc = subprocess.call([*run, *names_], cwd=work, env=env)
+                if rc not in (0, 1):  # mutmut's own failure (the clean run failed ...)
+                    print(f"mutmut failed in {work} (exit {rc})", file=sys.stderr)
+                    return rc
     return report(names)
 
 

@@ -1,0 +1,242 @@
+"""Outlier rule and payload layouts, value by value, on counters built by hand.
+
+The rule (:mod:`hiltime.timeline.outliers`): between two packets the round may run ahead of
+the time, or back, by at most ``jump_tolerance`` rounds (10 s of rounds, between 100 and
+10 000); a pause longer than an hour with the counter not following is a break too.  Each
+case below is on the edge of one of these limits, so that moving a limit by one flips it.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hiltime.errors import AnalysisError, HiltimeWarning
+from hiltime.rig import parse_rig
+from hiltime.timeline.layout import NO_CONSUMED, ROUND_CONSUMED, Layout, layout_of
+from hiltime.timeline.outliers import (
+    JUMP_MAX_ROUNDS,
+    JUMP_MIN_ROUNDS,
+    STALL_MAX_S,
+    consistent_mask,
+    jump_tolerance,
+    round_range,
+    set_aside_outliers,
+)
+from hiltime.timeline.select import Direction
+
+ROOT = Path(__file__).resolve().parents[1]
+TS = 5_000_000
+TOL = jump_tolerance(TS)  # 2000 rounds = 10 s at 5 ms
+H = int(STALL_MAX_S * 1e9)
+
+
+def test_jump_tolerance_is_ten_seconds_of_rounds_within_its_bounds() -> None:
+    assert TOL == 2000
+    assert jump_tolerance(10**9) == JUMP_MIN_ROUNDS == 100  # 10 rounds of 1 s: raised to 100
+    assert jump_tolerance(100_000_000) == 100
+    assert jump_tolerance(50_000_000) == 200
+    assert jump_tolerance(1_000_000) == JUMP_MAX_ROUNDS == 10_000
+    assert jump_tolerance(999_000) == 10_000  # would be 10 010
+    assert jump_tolerance(0) == 10_000 and jump_tolerance(-5) == 10_000  # no division by zero
+    assert jump_tolerance(3_000_000) == 3333  # rounded: 3333.3
+    assert jump_tolerance(2_999_000) == 3334  # 3334.4 rounded down, not up
+    assert isinstance(jump_tolerance(TS), int)
+
+
+def _mask(r: list[int], t_rounds: list[float], prefer: tuple[int, int] | None = None) -> list[bool]:
+    t = (np.array(t_rounds, dtype=np.float64) * TS).astype(np.int64)
+    return consistent_mask(np.array(r, np.int64), t, TS, prefer).tolist()
+
+
+def test_a_counter_may_run_ahead_or_back_by_the_tolerance_and_no_more() -> None:
+    # ahead of the time by exactly TOL: kept; by TOL + 1: the later packets are another run
+    assert _mask([0, 1, 2 + TOL, 3 + TOL], [0, 1, 2, 3]) == [True] * 4
+    assert _mask([0, 1, 2, 3 + TOL + 1, 4 + TOL + 1], [0, 1, 2, 3, 4]) == [True, True, True, False, False]
+    # back by exactly TOL: kept; by TOL + 1 rounds: set aside
+    assert _mask([5000, 5001, 5002, 5003 - TOL, 5004 - TOL], [0, 1, 2, 3, 4])[3:] == [True, True]
+    assert _mask([5000, 5001, 5002, 5002 - TOL - 1, 5003 - TOL - 1], [0, 1, 2, 3, 4]) == [True] * 3 + [False] * 2
+    # the time running ahead of the counter (a sender that paused) is no break
+    assert _mask([0, 1, 2, 3], [0, 1, 2, 3 + 50 * TOL]) == [True] * 4
+
+
+def test_a_pause_longer_than_an_hour_breaks_unless_the_counter_followed_half_of_it() -> None:
+    hour = H / TS  # rounds in STALL_MAX_S
+    # just over an hour without the counter moving: a break (the longer run wins)
+    assert _mask([0, 1, 2, 3, 4], [0, 1, 2, 3, 4 + hour + 1]) == [True] * 4 + [False]
+    # exactly an hour: still one run
+    assert _mask([0, 1, 2, 3, 4], [0, 1, 2, 3, 3 + hour]) == [True] * 5
+    # over an hour with the counter following more than half of it: one run
+    assert _mask([0, 1, 2, 3, 4 + int(hour * 0.6)], [0, 1, 2, 3, 4 + hour + 1]) == [True] * 5
+
+
+def test_the_longest_run_is_kept_and_runs_that_continue_it_rejoin() -> None:
+    far = 10**9
+    # a stray in the middle: both sides continue each other around it
+    assert _mask([10, 11, far, 12, 13], [0, 1, 2, 3, 4]) == [True, True, False, True, True]
+    # the later run is longer: the earlier one, far away, is set aside
+    assert _mask([far, far + 1, 0, 1, 2], [0, 1, 2, 3, 4]) == [False, False, True, True, True]
+    # the earlier run is longer: the later jump is set aside
+    assert _mask([0, 1, 2, far, far + 1], [0, 1, 2, 3, 4]) == [True, True, True, False, False]
+    # runs before the main one that continue it are taken back, one by one, backwards
+    assert _mask([0, far, 2, far + 5, 4, 5, 6], [0, 1, 2, 3, 4, 5, 6]) == [True, False, True, False] + [True] * 3
+    assert _mask([5], [0]) == [True] and _mask([], []) == []
+
+
+def test_prefer_keeps_the_run_with_the_rounds_another_direction_kept() -> None:
+    far = 10**9
+    r, t = [far, far + 1, far + 2, 0, 1], [0, 1, 2, 3, 4]
+    assert _mask(r, t) == [True, True, True, False, False]  # alone: the longer run
+    assert _mask(r, t, prefer=(0, 50)) == [False, False, False, True, True]  # the plant kept 0..50
+    # a preferred range no run touches: the longest run, as without it
+    assert _mask(r, t, prefer=(far // 2, far // 2 + 10)) == [True, True, True, False, False]
+    # the range is widened by the tolerance: rounds TOL past its end still count as inside
+    assert _mask(r, t, prefer=(-TOL - 50, -TOL)) == [False, False, False, True, True]
+    assert _mask(r, t, prefer=(-TOL - 50, -TOL - 1)) == [True, True, True, False, False]
+    assert _mask(r, t, prefer=(far + 2 + TOL, far + 3 + TOL))[:3] == [True, True, True]
+    # equal hits: the longer run
+    r2, t2 = [0, 1, 2, far, far + 1], [0, 1, 2, 3, 4]
+    assert _mask(r2, t2, prefer=(2, far)) == [True, True, True, False, False]
+
+
+def _direction(rounds: list[int], ts: list[int], **kw: object) -> Direction:
+    return Direction("plant out", np.array(ts, np.int64), np.array(rounds, np.int64), **kw)  # type: ignore[arg-type]
+
+
+def test_set_aside_outliers_names_how_many_and_the_farthest() -> None:
+    n, base = 12, 10**6
+    rounds = [base + k for k in range(n)]
+    rounds[4], rounds[8] = base + 10**9, 3
+    ts = [k * TS for k in range(n)]
+    seq = np.arange(n, dtype=np.int64) + 100
+    d = _direction(rounds, ts, seq=seq, consumed=seq - 1, stamp_ns=seq * 7, notes=["x"])
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        kept = set_aside_outliers(d, TS, "plant.pcap")
+    keep = [k for k in range(n) if k not in (4, 8)]
+    assert kept.round.tolist() == [base + k for k in keep]
+    assert kept.ts_ns.tolist() == [k * TS for k in keep]
+    assert kept.seq is not None and kept.seq.tolist() == [k + 100 for k in keep]
+    assert kept.consumed is not None and kept.consumed.tolist() == [k + 99 for k in keep]
+    assert kept.stamp_ns is not None and kept.stamp_ns.tolist() == [(k + 100) * 7 for k in keep]
+    assert kept.notes == ["x"] and kept.notes is not d.notes
+    msgs = [str(x.message) for x in w if issubclass(x.category, HiltimeWarning)]
+    assert msgs == ["plant.pcap: plant out: 2 of 12 datagram(s) set aside: their round counter or timestamp "
+                    "does not follow the others (a bit flip, a stray packet or a counter that jumps); "
+                    "rounds 1000000..1000011 kept, e.g. round 1001000000 set aside"]
+    # the farthest below the kept range is named when it is the farther
+    rounds[4] = base + 10**5
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        set_aside_outliers(_direction(rounds, ts), TS, "p")
+    assert str(w[0].message).endswith("; rounds 1000000..1000011 kept, e.g. round 3 set aside")
+
+
+def test_set_aside_outliers_keeps_a_clean_direction_itself() -> None:
+    d = _direction([0, 1, 2, -1, 3], [0, TS, 2 * TS, 3 * TS, 4 * TS])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert set_aside_outliers(d, TS, "p") is d
+        one = _direction([7], [0])
+        assert set_aside_outliers(one, TS, "p") is one
+
+
+def test_packets_without_a_round_are_kept_within_an_hour_of_the_run() -> None:
+    ts = [k * TS for k in range(10)] + [9 * TS + H, 9 * TS + H + 1, -H, -H - 1]
+    d = _direction(list(range(10)) + [-1, -1, -1, -1], ts)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        kept = set_aside_outliers(d, TS, "c.pcap")
+    assert kept.ts_ns.tolist() == [k * TS for k in range(10)] + [9 * TS + H, -H]
+    assert kept.round.tolist() == list(range(10)) + [-1, -1]
+    msg = str(w[0].message)
+    assert msg.startswith("c.pcap: plant out: 2 of 14 datagram(s) set aside")
+    assert msg.endswith("(a bit flip, a stray packet or a counter that jumps)")  # 1 ns outside: nothing far
+
+
+def test_a_timestamp_days_outside_the_run_is_named_in_days() -> None:
+    day = 86_400 * 10**9
+    d = _direction(list(range(11)), [k * TS for k in range(10)] + [10 * day])
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        kept = set_aside_outliers(d, TS, "c.pcap")
+    assert kept.round.tolist() == list(range(10))
+    days = (10 * day - 9 * TS) / day
+    assert str(w[0].message).endswith(f"; rounds 0..9 kept, e.g. round 10 set aside; "
+                                      f"the farthest timestamped {days:.4g} days outside the run")
+    # just over an hour outside the kept span: named too (the limit is STALL_MAX_S past the span)
+    d2 = _direction(list(range(11)), [k * TS for k in range(10)] + [9 * TS + H + 1])
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        set_aside_outliers(d2, TS, "c.pcap")
+    assert str(w[0].message).endswith(f"the farthest timestamped {(H + 1) / day:.4g} days outside the run")
+
+
+def test_a_counter_that_never_follows_the_time_is_refused() -> None:
+    rng = np.random.default_rng(3)
+    r = rng.integers(0, 10**12, 8)
+    d = _direction(r.tolist(), [k * TS for k in range(8)])
+    with pytest.raises(AnalysisError, match=r"^p\.pcap: plant out: the round counter makes no sense: only 1 of 8 "):
+        set_aside_outliers(d, TS, "p.pcap")
+    # seven packets are too few to call the layout wrong: the stray ones are set aside instead
+    d7 = _direction(r[:7].tolist(), [k * TS for k in range(7)])
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        assert len(set_aside_outliers(d7, TS, "p.pcap")) == 1
+    # two in eight following each other is exactly a quarter: kept
+    r2 = r.copy()
+    r2[1] = r2[0] + 1
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        assert len(set_aside_outliers(_direction(r2.tolist(), [k * TS for k in range(8)]), TS, "p")) == 2
+
+
+def test_round_range() -> None:
+    assert round_range(_direction([-1, 5, 3, 9, -1], [0, 1, 2, 3, 4])) == (3, 9)
+    assert round_range(_direction([-1, -1], [0, 1])) is None
+    assert round_range(_direction([0], [0])) == (0, 0)
+
+
+def test_layout_names_unknowns_and_notes() -> None:
+    plain = Layout(has_seq=False, consumed=None)
+    assert plain.name == "round" and not plain.plant_side
+    assert plain.unknown() == dict.fromkeys(("T_r", "D_q2", "plant_buffer_drops", "plant_empty_reads"), NO_CONSUMED)
+    assert plain.notes() == [
+        f"payload layout 'round': T_r, D_q2, plant_buffer_drops, plant_empty_reads unknown: {NO_CONSUMED}",
+        "payload layout 'round': replies carry no 'seq': each arrival is matched to a send carrying the same "
+        "round, in order (per round, the last arrival to the last send before it)",
+    ]
+    assert plain.notes(matched=False) == plain.notes()[:1]
+    by_round = Layout(has_seq=False, consumed="round")
+    assert by_round.name == "round+consumed" and by_round.plant_side
+    assert by_round.unknown() == {"plant_buffer_drops": ROUND_CONSUMED, "plant_empty_reads": ROUND_CONSUMED}
+    assert by_round.notes()[0] == (f"payload layout 'round+consumed': plant_buffer_drops, plant_empty_reads "
+                                   f"unknown: {ROUND_CONSUMED}")
+    full = Layout(has_seq=True, consumed="seq")
+    assert full.name == "round+seq+consumed" and full.unknown() == {} and full.notes() == []
+    assert full.to_dict() == {"name": "round+seq+consumed", "seq": True, "consumed": "seq", "unknown": {}}
+    assert Layout(has_seq=True, consumed=None).name == "round+seq"
+    assert Layout(has_seq=True, consumed=None).notes()[0].startswith("payload layout 'round+seq': T_r, D_q2")
+    assert len(Layout(has_seq=True, consumed=None).notes()) == 1  # seq: no matching note
+
+
+def test_layout_of_a_profile_follows_its_seq_and_consumed_fields() -> None:
+    doc = tomllib.loads((ROOT / "captures/sim-slow/rig.toml").read_text())
+
+    def layout(drop_seq: bool, drop_consumed: bool) -> Layout:
+        d = copy.deepcopy(doc)
+        if drop_seq:
+            del d["payload"]["controller_to_plant"]["seq"]
+        if drop_consumed:
+            del d["payload"]["plant_to_controller"]["consumed"]
+        return layout_of(parse_rig(d))
+
+    assert layout(False, False) == Layout(has_seq=True, consumed="seq")
+    assert layout(True, False) == Layout(has_seq=False, consumed="round")
+    assert layout(False, True) == Layout(has_seq=True, consumed=None)
+    assert layout(True, True) == Layout(has_seq=False, consumed=None)
