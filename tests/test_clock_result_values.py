@@ -141,3 +141,48 @@ def test_summary_of_one_direction_has_unknown_delays_for_the_other(fit: ClockFit
     assert s["rev_delay"] == {"min_s": None, "median_s": None, "mean_s": None, "max_s": None}
     assert s["window_scale_s"] == 0.0  # no window refinement: no scale
     assert one.to_pandas()["direction"].tolist() == ["fwd"] * 3
+
+
+E = 1_700_000_000 * S  # an epoch-scale time: float64 holds it only to 256 ns
+
+
+@pytest.fixture(scope="module")
+def epoch_fit(fit: ClockFit) -> ClockFit:
+    return replace(fit, t0_ref_ns=S0 + E, _starts=fit._starts + E,
+                   segments=[ClockSegment(s.ref_start_ns + E, s.ref_end_ns + E, s.offset_start_ns, s.drift_ppm)
+                             for s in fit.segments])
+
+
+def test_epoch_times_of_any_integer_type_convert_exactly(epoch_fit: ClockFit) -> None:
+    # capture readers hand over uint64 or Python ints; a float64 detour would cost up to 256 ns
+    # and put a time just before a step on its far side
+    refs = [E + 2 * S + 12_345, E + S1 - 1, E + S1, E + 4 * S + 7]
+    want = [r + round(_offset(r - E)) for r in refs]
+    for arr in (np.array(refs, np.uint64), np.array(refs, np.int64), refs):
+        got = epoch_fit.to_local(arr)
+        assert isinstance(got, np.ndarray) and got.dtype == np.int64
+        assert got.tolist() == want
+        off = epoch_fit.offset_at(arr)
+        assert isinstance(off, np.ndarray) and off.tolist() == [w - r for w, r in zip(want, refs, strict=True)]
+    assert epoch_fit.to_local(np.uint64(E + S1 - 1)) == want[1]
+    assert epoch_fit.offset_at(np.uint64(E + S1 - 1)) == want[1] - refs[1]  # before the step: 5.2 ms
+    back = epoch_fit.to_ref(np.array(want, np.int64))
+    assert np.abs(back - np.array(refs, np.int64)).max() <= 1
+
+
+def test_durations_come_back_as_int64_and_pick_the_segment_exactly(epoch_fit: ClockFit) -> None:
+    got = epoch_fit.duration_to_ref([S, 2 * S])
+    assert isinstance(got, np.ndarray) and got.dtype == np.int64
+    assert np.abs(got - np.array([S, 2 * S]) / (1 + 40e-6)).max() <= 1
+    # 1 ns before the second segment starts: still the first segment's rate
+    just_before = epoch_fit.duration_to_ref(np.array([S], np.int64), at_ref_ns=np.array([E + S1 - 1], np.uint64))
+    assert just_before.dtype == np.int64
+    assert abs(int(just_before[0]) - S / (1 + R0)) <= 1
+    at = epoch_fit.duration_to_ref(np.array([S], np.uint64), at_ref_ns=E + S1)
+    assert abs(int(at[0]) - S / (1 + R1)) <= 1
+
+
+def test_residuals_given_as_floats_are_tabled_as_int64_ns(fit: ClockFit) -> None:
+    f = replace(fit, residual_ns={"fwd": np.array([10.0, 30.0, 0.0]), "rev": [0.0, 20.0]})
+    t = f.to_pandas()
+    assert t["residual_ns"].dtype == np.int64 and t["residual_ns"].tolist() == [10, 30, 0, 0, 20]

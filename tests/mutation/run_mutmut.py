@@ -68,8 +68,8 @@ GROUPS: dict[str, Group] = {
     ),
     "capture": Group(
         ("hiltime/io/capture/decode.py", "hiltime/io/capture/pcap.py", "hiltime/io/capture/pcapng.py"),
-        ("test_capture_decode.py", "test_capture_reading.py", "test_capture_formats.py",
-         "test_capture_damage.py"),
+        ("test_capture_formats.py", "test_capture_damage.py", "test_capture_decode.py", "test_capture_walk.py",
+         "test_capture_corpus.py"),
     ),
 }
 
