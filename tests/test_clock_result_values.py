@@ -166,8 +166,10 @@ def test_epoch_times_of_any_integer_type_convert_exactly(epoch_fit: ClockFit) ->
         assert isinstance(off, np.ndarray) and off.tolist() == [w - r for w, r in zip(want, refs, strict=True)]
     assert epoch_fit.to_local(np.uint64(E + S1 - 1)) == want[1]
     assert epoch_fit.offset_at(np.uint64(E + S1 - 1)) == want[1] - refs[1]  # before the step: 5.2 ms
-    back = epoch_fit.to_ref(np.array(want, np.int64))
-    assert np.abs(back - np.array(refs, np.int64)).max() <= 1
+    for arr in (np.array(want, np.int64), np.array(want, np.uint64)):
+        back = epoch_fit.to_ref(arr)
+        assert isinstance(back, np.ndarray) and back.dtype == np.int64
+        assert np.abs(back - np.array(refs, np.int64)).max() <= 1
 
 
 def test_durations_come_back_as_int64_and_pick_the_segment_exactly(epoch_fit: ClockFit) -> None:
@@ -179,6 +181,7 @@ def test_durations_come_back_as_int64_and_pick_the_segment_exactly(epoch_fit: Cl
     assert just_before.dtype == np.int64
     assert abs(int(just_before[0]) - S / (1 + R0)) <= 1
     at = epoch_fit.duration_to_ref(np.array([S], np.uint64), at_ref_ns=E + S1)
+    assert isinstance(at, np.ndarray) and at.dtype == np.int64
     assert abs(int(at[0]) - S / (1 + R1)) <= 1
 
 

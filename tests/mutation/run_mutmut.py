@@ -82,7 +82,7 @@ def _toml_list(items: list[str]) -> str:
     return "[" + ", ".join(json.dumps(i) for i in items) + "]"
 
 
-def prepare(name: str, group: Group) -> Path:
+def prepare(name: str, group: Group, only_tests: list[str] | None = None) -> Path:
     """The scratch directory of one group: the project's pyproject with a [tool.mutmut] table,
     ``src``, ``tests`` and ``captures`` linked in, ``shared`` (the tcpdump corpus) beside it."""
     work = BUILD / name
@@ -90,7 +90,7 @@ def prepare(name: str, group: Group) -> Path:
     text = (ROOT / "pyproject.toml").read_text()
     if "[tool.mutmut]" in text:
         raise SystemExit("pyproject.toml: has its own [tool.mutmut]; the groups are set in " + __file__)
-    tests = [f"tests/{t}" for t in group.tests if (ROOT / "tests" / t).exists()]
+    tests = [f"tests/{t}" for t in only_tests or group.tests if (ROOT / "tests" / t).exists()]
     text += (
         "\n[tool.mutmut]\n"
         'source_paths = ["src"]\n'
@@ -170,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("groups", nargs="*", help=f"groups to run: {', '.join(GROUPS)} (default: all)")
     ap.add_argument("--mutants", nargs="+", default=[],
                     help="only these mutant names or globs (e.g. 'hiltime.clock.fit.*')")
+    ap.add_argument("--tests", nargs="+", default=None,
+                    help="run only these of the group's test files (a quicker run; its kill rate is a lower bound)")
     ap.add_argument("--report-only", action="store_true", help="print the last run's kill rates")
     ap.add_argument("--max-children", type=int, default=1, help="mutmut workers (default 1)")
     args = ap.parse_args(argv)
@@ -179,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.report_only:
         mutmut = Path(sys.executable).with_name("mutmut")
         for name in names:
-            work = prepare(name, GROUPS[name])
+            work = prepare(name, GROUPS[name], args.tests)
             print(f"== mutation group {name}: {', '.join(GROUPS[name].modules)}", flush=True)
             env = dict(os.environ, HILTIME_REQUIRE_TOOLS="0")
             run = [str(mutmut), "run", "--max-children", str(args.max_children)]
