@@ -145,7 +145,7 @@ def test_other_summary_keys_are_listed_with_seconds_in_a_unit() -> None:
     assert other.header == ("key", "value")
     assert list(other.rows) == [
         ("payload_layout", "round+seq"),
-        ("layout_unknown", UNKNOWN),
+        ("layout_unknown", "none"),  # known to be empty
         ("warnings", "a, b"),
         ("valid", "True"),
         ("edge.skipped_s", "250 ms"),
