@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import HiltimeError, HiltimeWarning
+from ..errors import HiltimeError, HiltimeWarning, InputFileError
 
 #: The six event counts of an analysis, as the summary names them.
 COUNTS = ("wire_loss_fwd", "wire_loss_rev", "controller_buffer_drops", "plant_buffer_drops",
@@ -176,8 +176,6 @@ def process_run(path: str | Path, name: str | None = None, diagnose: bool = Fals
         warnings.simplefilter("always", HiltimeWarning)
         try:
             if not p.exists():
-                from ..errors import InputFileError
-
                 raise InputFileError(f"{p}: no such directory")
             f = find_capture_dir(p)
             assert f["rig"] is not None  # find_capture_dir requires it

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..errors import HiltimeWarning, ParameterError
+from ..errors import AnalysisError, HiltimeWarning, InputFileError, ParameterError
 from ..model import Distribution, ModelConfig
 from ..model.effects import STALL_POLICIES, BufferDepth, Stall
 from ..outdir import Outputs
@@ -298,7 +298,6 @@ def predict_control_change(w: WhatIf, trajectory: str | Path, plant_period_ns: i
     """Rise time and overshoot of the roll pulses (thesis Fig. 4.2 / 4.11) at the current and
     the predicted latency: the median T_r in sample times read off the SIL curve
     (:func:`hiltime.quad.sil.sil_curve`, pulse amplitude from the trajectory's ``ref_roll``)."""
-    from ..errors import AnalysisError, InputFileError
     from ..quad.params import QuadParams
     from ..quad.predict import onto_grid
     from ..quad.reference import PulseReference

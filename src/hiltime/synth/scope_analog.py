@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ParameterError
+from .scope import _decimal_bytes
 
 I64 = npt.NDArray[np.int64]
 F64 = npt.NDArray[np.float64]
@@ -197,8 +198,6 @@ def _picoscope_de(t: I64, v: F64, ch: str) -> str:
 
 
 def _saleae2(t: I64, v: F64, ch: str) -> str:
-    from .scope import _decimal_bytes
-
     chars, used = _decimal_bytes(t)
     ts = [row[m].tobytes().decode("ascii") for row, m in zip(chars, used, strict=True)]
     return f"Time [s],{ch}\n" + "".join(f"{a},{b:.6f}\n" for a, b in zip(ts, np.asarray(v).tolist(), strict=True))
