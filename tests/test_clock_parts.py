@@ -13,7 +13,7 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
 from hiltime.clock.envelope import Basis, Direction, envelope_lp, window_minima_fit
-from hiltime.clock.hull import lower_hull
+from hiltime.clock.hull import lower_hull, monotone_chain
 from hiltime.clock.synth import make_pair
 
 
@@ -37,6 +37,20 @@ def test_lower_hull_matches_qhull(seed: int, n: int) -> None:
     ours = set(lower_hull(x, y).tolist())
     # The qhull lower facets include the leftmost and rightmost points; so do we.
     assert ours == scipy_lower_hull(x, y)
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 10**6), n=st.integers(0, 3000), grid=st.booleans())
+def test_pruned_hull_equals_the_chain(seed: int, n: int, grid: bool) -> None:
+    """Pruning + chain = the chain alone, with collinear points (integer grid) and with ties in x."""
+    rng = np.random.default_rng(seed)
+    if grid:  # small integers: collinear triples and (every other case) ties in x, exact arithmetic
+        x = (np.sort(rng.integers(0, 40, n)) if seed % 2 else np.arange(n) * 3).astype(np.float64)
+        y = rng.integers(0, 8, n).astype(np.float64)
+    else:  # a delay series: slow trend, lognormal noise, ns-sized numbers
+        x = np.sort(rng.uniform(0, 3600, n))
+        y = 1e-3 + 3.5e-5 * x + rng.lognormal(-9, 1, n)
+    assert lower_hull(x, y).tolist() == monotone_chain(x, y).tolist()
 
 
 def test_lower_hull_small_cases() -> None:

@@ -35,13 +35,6 @@ from .rig import RigProfile, load_rig
 from .schema import FATES, SUMMARY_STATS
 from .timeline.layout import layout_of
 from .timeline.outliers import round_range, set_aside_outliers
-from .timeline.protocol import (
-    ProtocolFindings,
-    board_clock,
-    renumber_header_seq,
-    replies_without_lockstep,
-    select_protocol,
-)
 from .timeline.rounds import (
     Replies,
     Timeline,
@@ -63,6 +56,7 @@ if TYPE_CHECKING:  # types only: these modules need the analyzer, not the other 
     from .io.capture import CaptureTable
     from .io.scope import Alignment
     from .quad.predict import ControlPrediction
+    from .timeline.protocol import ProtocolFindings  # MAVLink/VILLAS: numba, pymavlink (~0.7 s)
 
 I64 = npt.NDArray[np.int64]
 Progress = Callable[[str], object]
@@ -416,6 +410,9 @@ def _analyze(
             notes += [f"{name}: damage at byte {d.offset}: {d.message}" for d in cap.damage]
             out_, in_ = ("plant out", "plant in") if role == "plant" else ("controller in", "controller out")
             if profile.messages is not None:
+                # MAVLink/VILLAS decoding loads numba and pymavlink (~0.7 s, ~90 MB): only for their rigs
+                from .timeline.protocol import select_protocol
+
                 fwd, rev = select_protocol(cap, role, profile, dedupe_window_ns=win)
             else:
                 checks.payload_fits(cap, "plant->controller", p, c, profile.plant_to_controller, str(cap.path))
@@ -448,6 +445,14 @@ def _analyze(
         notes += d.notes
     if profile.messages is not None:
         fwd_bits = rev_bits = None  # a time key does not wrap; the header seq is unwrapped at selection
+        # MAVLink/VILLAS decoding loads numba and pymavlink (~0.7 s, ~90 MB): only for their rigs
+        from .timeline.protocol import (
+            ProtocolFindings,
+            board_clock,
+            renumber_header_seq,
+            replies_without_lockstep,
+        )
+
         renumber_header_seq(bo, bd)
         if bo.lockstep is False or bd.lockstep is False:
             replies_without_lockstep(pd_, bo, bd, c.receive_buffer, notes)

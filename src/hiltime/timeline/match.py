@@ -14,15 +14,16 @@ delayed past the next one's send).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import cache
+
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
 I64 = npt.NDArray[np.int64]
 
 
-@njit(cache=True, nogil=True)
-def _match(s_key: I64, s_t: I64, a_key: I64, a_t: I64, max_delay: np.int64) -> I64:
+def _match(s_key: I64, s_t: I64, a_key: I64, a_t: I64, max_delay: np.int64) -> I64:  # pragma: no cover - compiled
     out = np.full(a_key.shape[0], -1, np.int64)
     i = a_key.shape[0] - 1
     j = s_key.shape[0] - 1
@@ -40,6 +41,14 @@ def _match(s_key: I64, s_t: I64, a_key: I64, a_t: I64, max_delay: np.int64) -> I
             i -= 1
             j -= 1
     return out
+
+
+@cache
+def _compiled() -> Callable[..., I64]:
+    """:func:`_match` compiled: numba loads in ~0.5 s and ~90 MB, only for replies without seq."""
+    from numba import njit
+
+    return njit(cache=True, nogil=True)(_match)  # type: ignore[no-any-return]
 
 
 def match_by_round(send_round: I64, send_t: I64, arr_round: I64, arr_t: I64, max_delay_ns: int) -> I64:
@@ -64,7 +73,7 @@ def match_by_round(send_round: I64, send_t: I64, arr_round: I64, arr_t: I64, max
     at = np.asarray(arr_t, np.int64)
     so = np.lexsort((st, sr))
     ao = np.lexsort((at, ar))
-    m = _match(np.ascontiguousarray(sr[so]), np.ascontiguousarray(st[so]), np.ascontiguousarray(ar[ao]),
+    m = _compiled()(np.ascontiguousarray(sr[so]), np.ascontiguousarray(st[so]), np.ascontiguousarray(ar[ao]),
                np.ascontiguousarray(at[ao]), np.int64(max_delay_ns))
     out = np.full(ar.size, -1, np.int64)
     ok = m >= 0
