@@ -62,6 +62,9 @@ def register(subparsers: Any) -> None:
                         "quadcopter: the real control loop; mavlink: PX4's simulator interface "
                         "(HIL_SENSOR / HIL_ACTUATOR_CONTROLS, a protocol = \"mavlink\" profile such as "
                         "rigs/px4-hil.toml) (default echo)")
+    p.add_argument("--transport", choices=("udp", "tcp"), default="udp",
+                   help="--mode mavlink: UDP datagrams, or one TCP connection (the plant listens on its port, the "
+                        "controller connects from its own, as PX4 SITL connects to port 4560) (default udp)")
     p.add_argument("--lockstep", action="store_true",
                    help="--mode mavlink: the controller's replies carry the triggering HIL_SENSOR's time_usec and "
                         "the lockstep flag (PX4 SITL); without it they carry its board clock (HITL)")
@@ -119,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
         duration_ns=args.duration,
         mode=args.mode,
         lockstep=args.lockstep,
+        transport=args.transport,
         network=args.network,
         impairment=parse_impairment(args.impair),
         impair_engine=args.impair_engine,

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import ParameterError, RigProfileError
-from ..rig import MAX_RT_PRIORITY, MAX_RUN_TICKS, RigProfile
+from ..rig import MAX_RT_PRIORITY, MAX_RUN_TICKS, TRANSPORTS, RigProfile
 from ..units import MAX_DURATION_NS
 from .behave import check_quad_layouts
 from .impair import Impairment
@@ -28,6 +28,7 @@ class RigRunConfig:
     duration_ns : length of the plant's run.
     mode : ``"echo"`` (thesis Fig. 3.3), ``"quadcopter"`` or ``"mavlink"`` (:mod:`hiltime.rigrun.mavbehave`).
     lockstep : ``mavlink`` mode: replies carry the HIL_SENSOR's time_usec (PX4 SITL), else the board clock.
+    transport : ``"udp"``, or ``"tcp"`` (``mavlink`` mode: the plant listens, the controller connects).
     network : ``"auto"`` (namespaces if allowed, else loopback), ``"netns"`` or ``"loopback"``.
     impairment : per-direction delay / jitter / loss / spikes (namespaces only).
     impair_engine : ``"auto"`` (netem if the kernel has it and it can express
@@ -48,6 +49,7 @@ class RigRunConfig:
     duration_ns: int
     mode: str = "echo"
     lockstep: bool = False
+    transport: str = "udp"
     network: str = "auto"
     impairment: Impairment = field(default_factory=Impairment)
     impair_engine: str = "auto"
@@ -88,6 +90,12 @@ def validate_config(cfg: RigRunConfig, rig: RigProfile) -> None:
         check_mavlink_profile(rig)
     else:
         rig.require_raw(f"--mode {cfg.mode}")
+    if cfg.transport not in TRANSPORTS:
+        raise ParameterError(f"--transport {cfg.transport}: must be one of {', '.join(TRANSPORTS)}")
+    if cfg.transport == "tcp" and cfg.mode != "mavlink":
+        raise ParameterError(f"--transport tcp: only with --mode mavlink (not --mode {cfg.mode})")
+    if cfg.transport == "tcp" and not cfg.impairment.is_none:
+        raise ParameterError("--transport tcp: no --impair (the impairment stages forward UDP only)")
     if cfg.lockstep and cfg.mode != "mavlink":
         raise ParameterError(f"--lockstep: only with --mode mavlink (not --mode {cfg.mode})")
     if cfg.network not in NETWORKS:

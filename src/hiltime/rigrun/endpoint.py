@@ -43,9 +43,11 @@ from typing import Any
 import numpy as np
 
 from ..rig import load_rig
+from . import stream
 from .behave import Behaviour, EchoController, EchoPlant, QuadControllerSide, QuadPlantSide
 from .mavbehave import MavlinkController, MavlinkPlant
 from .rt import set_realtime, sleep_until, tick_stats
+from .stream import StreamBuffer
 
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux value; Python does not export it
 
@@ -125,8 +127,22 @@ def _send(sock: socket.socket, data: bytes, peer: tuple[str, int]) -> bool:
         return False
 
 
-def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.socket, behaviour: Behaviour) -> dict[str, Any]:
-    """The periodic loop; returns statistics and saves per-tick arrays."""
+def _send_stream(sock: socket.socket, data: bytes) -> bool:
+    """Write one tick's frames to the TCP stream (blocking until the kernel took them all)."""
+    try:
+        sock.sendall(data)
+        return True
+    except OSError:
+        return False
+
+
+def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.socket, behaviour: Behaviour,
+                 key_message: str | None = None) -> dict[str, Any]:
+    """The periodic loop; returns statistics and saves per-tick arrays.
+
+    ``key_message``: a TCP connection (``sock`` connected) whose stream is cut into
+    message groups at that MAVLink message (:class:`~hiltime.rigrun.stream.StreamBuffer`).
+    """
     stop = False
 
     def _stop(signum: int, frame: FrameType | None) -> None:
@@ -135,7 +151,8 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    buf = ReceiveBuffer(sock, int(cfg["fifo_capacity"]))
+    buf: ReceiveBuffer | StreamBuffer = (ReceiveBuffer(sock, int(cfg["fifo_capacity"])) if key_message is None
+                                         else StreamBuffer(sock, int(cfg["fifo_capacity"]), key_message))
     peer = (cfg["peer"][0], int(cfg["peer"][1]))
     period = float(cfg["period_ns"])
     spin = int(cfg["spin_ns"])
@@ -165,7 +182,7 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
         packet = buf.pop()
         out = behaviour.step(k, packet)
         if out is not None:
-            if _send(sock, out, peer):
+            if (_send(sock, out, peer) if key_message is None else _send_stream(sock, out)):
                 sent += 1
             else:
                 send_errors += 1
@@ -196,7 +213,7 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
         "fifo_capacity": buf.capacity,
         "fifo_max_occupancy": buf.max_occupancy,
         "kernel_drops_rxq_ovfl": buf.kernel_drops,
-        "kernel_drops_proc_net_udp": proc_udp_drops(int(cfg["bind"][1])),
+        "kernel_drops_proc_net_udp": proc_udp_drops(int(cfg["bind"][1])) if key_message is None else None,
         "socket_rcvbuf_bytes": sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF),
         "tick": stats.to_dict(),
         "model_errors": int(getattr(behaviour, "errors", 0)),
@@ -223,18 +240,30 @@ def main(argv: list[str] | None = None) -> int:
     else:
         tx, rx = rig.controller_to_plant, rig.plant_to_controller
         behaviour = QuadControllerSide(tx, rx, rig.sample_time_ns) if cfg["mode"] == "quadcopter" else EchoController(tx, rx)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(cfg["socket_buffer"]))
-    sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 18)  # a stalled receiver must not fail our sends
-    sock.bind((cfg["bind"][0], int(cfg["bind"][1])))
-    sock.setblocking(False)
+    bind, peer = (cfg["bind"][0], int(cfg["bind"][1])), (cfg["peer"][0], int(cfg["peer"][1]))
+    key_message = None
+    if cfg.get("transport") == "tcp":
+        assert rig.messages is not None  # the runner allows TCP for MAVLink profiles only
+        incoming = rig.messages.controller_to_plant if cfg["role"] == "plant" else rig.messages.plant_to_controller
+        key_message = incoming.message
+        # the simulator listens (and says ready), the flight stack then connects (PX4 SITL)
+        server = stream.listen(bind) if cfg["role"] == "plant" else None
+        sock = server if server is not None else stream.connect(bind, peer)
+    else:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(cfg["socket_buffer"]))
+        sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 18)  # a stalled receiver must not fail our sends
+        sock.bind(bind)
+        sock.setblocking(False)
     sched = set_realtime(int(cfg.get("rt_priority", 0)))
     print("ready", flush=True)
+    if key_message is not None and cfg["role"] == "plant":
+        sock = stream.accept(sock)  # the runner starts the controller once we are ready
     line = sys.stdin.readline().split()
     if len(line) != 2 or line[0] != "start":
         return 1  # the parent went away before starting us
-    result = run_endpoint(cfg, int(line[1]), n_ticks, sock, behaviour)
+    result = run_endpoint(cfg, int(line[1]), n_ticks, sock, behaviour, key_message)
     result["sched"] = sched.__dict__
     Path(cfg["result"]).write_text(json.dumps(result))
     sock.close()

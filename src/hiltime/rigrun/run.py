@@ -109,6 +109,8 @@ def run_rig(cfg: RigRunConfig, verbose: bool = True) -> RigRunResult:
                 pa, ca = loopback_addresses(rig.plant, rig.controller)
                 net = Network(kind="loopback", plant_addr=pa, ctrl_addr=ca)
             eff = effective_profile(rig, pa, ca)
+            if eff.messages is not None:  # the transport run is the one the written profile names
+                eff = dataclasses.replace(eff, messages=dataclasses.replace(eff.messages, transport=cfg.transport))
             (work / "rig.toml").write_text(eff.to_toml(), encoding="utf-8")
             (stage / "rig.toml").write_text(eff.to_toml(), encoding="utf-8")
             if verbose:
@@ -130,6 +132,7 @@ def _endpoint_config(role: str, cfg: RigRunConfig, eff: RigProfile, work: Path, 
         "role": role,
         "mode": cfg.mode,
         "lockstep": cfg.lockstep,
+        "transport": cfg.transport,
         "drift_ppm": cfg.drift_ppm,
         "rig": str(work / "rig.toml"),
         "bind": [me.address, me.port],
@@ -168,10 +171,10 @@ def _run(
 
     # captures first: nothing may be sent before both listen
     if net.kind == "loopback":
-        bpf = (f"udp and ((host {eff.plant.address} and port {eff.plant.port}) or "
+        bpf = (f"{cfg.transport} and ((host {eff.plant.address} and port {eff.plant.port}) or "
                f"(host {eff.controller.address} and port {eff.controller.port}))")
     else:
-        bpf = "udp"
+        bpf = cfg.transport
     for role, iface in (("plant", net.plant_if), ("controller", net.ctrl_if)):
         cap = Capture(stage / f"{role}.pcap", iface, bpf, net.exec_prefix(role))
         procs.captures.append(cap)
@@ -197,9 +200,12 @@ def _run(
     n_ctrl = max(1, math.ceil((cfg.duration_ns - phase) / ctrl_period))
     plant = start_child(net.exec_prefix("plant"), "hiltime.rigrun.endpoint",
                    _endpoint_config("plant", cfg, eff, work, float(ts), n_plant), procs.endpoints)
+    if cfg.transport == "tcp":
+        wait_ready(plant, "plant process")  # listening: the controller connects at its start
     ctrl = start_child(net.exec_prefix("controller"), "hiltime.rigrun.endpoint",
                   _endpoint_config("controller", cfg, eff, work, ctrl_period, n_ctrl), procs.endpoints)
-    wait_ready(plant, "plant process")
+    if cfg.transport != "tcp":
+        wait_ready(plant, "plant process")
     wait_ready(ctrl, "controller process")
 
     rt_off = realtime_minus_monotonic()
@@ -231,7 +237,10 @@ def _run(
         wait_quiet(procs.captures)  # the bridge may still hold frames if it was stalled
         terminate(procs.bridge)
         bridge_result = json.loads((work / "bridge.json").read_text())
-    expected = expected_records(net.kind, engine, endpoints, bridge_result)
+    # TCP: segments are not sends (ACKs, coalescing): wait until the captures are quiet
+    expected: list[int | None] = [None, None]
+    if cfg.transport == "udp":
+        expected = expected_records(net.kind, engine, endpoints, bridge_result)
     wait_written(procs.captures, expected)  # tcpdump writes what it has read before SIGINT
     tcpdump: dict[str, dict[str, int | None]] = {}
     for role, cap in zip(("plant", "controller"), procs.captures, strict=True):
@@ -258,7 +267,7 @@ def _run(
     manifest: dict[str, Any] = {
         "hiltime_rig_run": 1,
         "mode": cfg.mode,
-        **({"mavlink": {"lockstep": cfg.lockstep, "transport": "udp", "timesync_every_ticks": TIMESYNC_EVERY,
+        **({"mavlink": {"lockstep": cfg.lockstep, "transport": cfg.transport, "timesync_every_ticks": TIMESYNC_EVERY,
                         "board_clock": "the controller's emulated clock rate (drift_ppm), zero at its first tick "
                                        f"+ {BOARD_BOOT_US} us"}} if cfg.mode == "mavlink" else {}),
         "rig": {"source": str(cfg.rig_path), "name": eff.name, "sample_time_ns": ts},

@@ -5,7 +5,7 @@ time, one sample time per round, starting one sample time in (time 0 never keys 
 round: a reply with ``time_usec`` 0 has none).  The controller answers
 ``HIL_ACTUATOR_CONTROLS``: with lockstep (PX4 SITL) its ``time_usec`` is the
 ``time_usec`` of the HIL_SENSOR it used and ``flags`` bit 0 is set; without
-(HITL on the board's own clock) ``time_usec`` is the board's clock in us and
+(HITL on the board's own clock) ``time_usec`` is the board's clock in us at the control step and
 ``flags`` is 0.  The header ``seq`` is each sender's counter mod 256: the plant's
 round, the controller's tick.  Every frame of one direction has the same length
 (v2 drops trailing zero bytes, so the last fields are kept nonzero), one frame per
@@ -74,7 +74,8 @@ def hil_actuator_payloads(
 ) -> npt.NDArray[np.uint8]:
     """``uint8[n, L]``: one HIL_ACTUATOR_CONTROLS frame per controller tick.
 
-    ``board_local_ns``: the controller clock at each send (used without lockstep).
+    ``board_local_ns``: the controller clock at each control step's start, when it read its
+    input (used without lockstep; the rig's controller stamps its replies the same way).
     """
     n = int(np.asarray(seq).shape[0])
     if lockstep:

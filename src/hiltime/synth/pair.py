@@ -203,7 +203,8 @@ def build_capture_pair(rig: RigProfile, result: Any, seed: int, options: SynthOp
     send_true = _col(ticks, "t_BO_true").astype(np.int64)
     used = _col(ticks, "round_used").astype(np.int64)
     if rig.messages is not None:
-        pay_r = hil_actuator_payloads(used, seq, t_bo, opt.lockstep, rig.sample_time_ns, rig.messages.controller_to_plant, rng)
+        tick_local = _col(ticks, "t_BI").astype(np.int64)  # the board's time at each control step
+        pay_r = hil_actuator_payloads(used, seq, tick_local, opt.lockstep, rig.sample_time_ns, rig.messages.controller_to_plant, rng)
     else:
         pay_r = build_payloads(rig.controller_to_plant, {"round": used, "seq": seq}, send_true, 1, rng)
 

@@ -251,14 +251,31 @@ def _replay_fifo(arr_t: I64, arr_round: I64, send_t: I64, capacity: np.int64) ->
     return out
 
 
+def _read_times(bo: Direction) -> I64:
+    """When each reply's control step read its input, on the controller capture's clock.
+
+    The reply's ``time_usec`` is the board's time at the step; mapped onto the capture's
+    clock by the lower envelope of (capture time - board time) it falls at most the shortest
+    step's duration early.  A message that arrived after the step read its input (while it
+    computed) is then not counted as read.  Without usable board times: the send times.
+    """
+    t = np.asarray(bo.ts_ns, np.int64)
+    good = bo.stamp_ns > 0 if bo.stamp_ns is not None else np.zeros(t.size, bool)
+    if int(good.sum()) < 3 or bo.stamp_ns is None:
+        return np.ascontiguousarray(t)
+    empty = np.empty(0, np.int64)
+    fit = fit_clock(bo.stamp_ns[good], t[good], empty, empty, steps="none", segments="none")
+    read = np.where(good, np.minimum(np.asarray(fit.to_local(bo.stamp_ns), np.int64), t), t)
+    return np.ascontiguousarray(np.maximum.accumulate(read))
+
+
 def replies_without_lockstep(pd_: Direction, bo: Direction, bd: Direction, capacity: int, notes: list[str]) -> None:
     """Key replies that carry the board's own time (no lockstep) to rounds, in place.
 
     At the controller, the plant messages that reached it and the replies it sent are
     replayed through its receive buffer as the profile gives it (``capacity`` messages,
     arrivals dropped when full, one popped per reply, an empty buffer repeating the last
-    round).  A message that arrived while the controller computed the reply it then sent
-    is counted as if it had come before (the captures cannot tell).  The plant host's
+    round), each reply read at the board time it carries (:func:`_read_times`).  The plant host's
     copy of a reply takes the round of the controller's copy with the same header seq.
     Without the controller's capture a reply's round is not known: it stays -1.
     """
@@ -271,10 +288,10 @@ def replies_without_lockstep(pd_: Direction, bo: Direction, bd: Direction, capac
         return
     ok = pd_.round >= 0
     bo.round = _replay_fifo(np.ascontiguousarray(pd_.ts_ns[ok]), np.ascontiguousarray(pd_.round[ok]),
-                            np.ascontiguousarray(bo.ts_ns), np.int64(capacity))
+                            _read_times(bo), np.int64(capacity))
     notes.append("replies carry the board's clock, not the simulator's time (no lockstep): each reply is keyed to "
                  f"a round by replaying the controller's capture through its receive buffer ({capacity} message(s), "
-                 "full: arrivals dropped), one message per reply")
+                 "full: arrivals dropped), one message per reply, read at the board time the reply carries")
     if not bd.empty and bd.seq is not None and bo.seq is not None and bo.seq.size:
         order = np.argsort(bo.seq, kind="stable")
         j = np.clip(np.searchsorted(bo.seq[order], bd.seq), 0, order.size - 1)

@@ -1,0 +1,114 @@
+"""The real rig in MAVLink mode (``hiltime rig run rigs/px4-hil.toml --mode mavlink``), UDP and TCP.
+
+Each run is read twice: by the analyzer (through ``hiltime.io.mavlink`` / ``io.tcp``) and,
+for the truth, by pymavlink from the packets tcpdump wrote (UDP datagrams by scapy; the
+TCP stream as the receiver got it).  The analyzer's counts must equal the endpoints' own
+counters, and the drift the emulated clock's within what this run's delivery-time noise
+allows (tests/rig_noise.py: measured in the same run, from the true delays).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from hiltime.analysis import analyze
+from hiltime.cli import main
+from hiltime.rig import load_rig
+from rig_noise import drift_resolution_ppm
+from test_rigrun_run import SOCKET_BUFFER, _shared_root, read_udp, rig_lock
+
+pytestmark = pytest.mark.rig
+
+ROOT = Path(__file__).resolve().parents[1]
+PX4 = ROOT / "rigs" / "px4-hil.toml"
+DRIFT = 150.0
+DRIFT_RESOLUTION_MAX_PPM = 10.0
+
+
+def _unwrap8(seq: list[int]) -> list[int]:
+    out, base, last = [], 0, None
+    for s in seq:
+        if last is not None and s < last - 128:
+            base += 256
+        out.append(base + s)
+        last = s
+    return out
+
+
+class MavRun:
+    """A MAVLink rig run as pymavlink reads it: (t, round, seq) per HIL message, each direction, each capture."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.manifest = json.loads((out / "manifest.json").read_text())
+        rig = load_rig(out / "rig.toml")
+        self.ts_us = rig.sample_time_ns // 1000
+        pp = rig.plant.port
+        p = read_udp(out / "plant.pcap")
+        c = read_udp(out / "controller.pcap")
+        self.p_sent, self.p_recv = self._side([r for r in p if r[2] == pp], "HIL_SENSOR"), self._side([r for r in p if r[2] != pp], "HIL_ACTUATOR_CONTROLS")
+        self.c_recv, self.c_sent = self._side([r for r in c if r[2] == pp], "HIL_SENSOR"), self._side([r for r in c if r[2] != pp], "HIL_ACTUATOR_CONTROLS")
+
+    def _side(self, records: list[tuple[int, str, int, bytes]], name: str) -> list[tuple[int, int, int]]:
+        parser = mav.MAVLink(None)
+        rows = []
+        for t, _, _, payload in records:
+            for m in parser.parse_buffer(payload) or []:
+                if m.get_type() == name:
+                    rows.append((t, m.time_usec // self.ts_us, m.get_seq()))
+        seqs = _unwrap8([s for _, _, s in rows])
+        return [(t, r, s) for (t, r, _), s in zip(rows, seqs, strict=True)]
+
+
+def _run(factory: pytest.TempPathFactory, name: str, *extra: str) -> Path:
+    out = _shared_root(factory) / f"rigrun-mavlink-{name}"
+    with rig_lock(factory):
+        if not (out / "manifest.json").exists():
+            assert main(["rig", "run", str(PX4), "--mode", "mavlink", "--out", str(out), "--force", "--duration", "4",
+                         f"--drift-ppm={DRIFT}", "--clock-offset=-1ms", *SOCKET_BUFFER, *extra]) == 0
+    return out
+
+
+def _counts_as_the_endpoints_counted(out: Path) -> dict:
+    m = json.loads((out / "manifest.json").read_text())
+    s = analyze(out / "plant.pcap", out / "controller.pcap", out / "rig.toml").summary
+    ep = m["endpoints"]
+    assert s["warnings"] == []
+    assert s["counts"]["controller_buffer_drops"] == ep["controller"]["app_drops"]
+    # the controller sends nothing before its first sensor message: those empty reads leave no trace
+    assert 0 <= ep["controller"]["empty_reads"] - s["counts"]["controller_empty_reads"] <= 2
+    assert s["counts"]["wire_loss_fwd"] == 0 and s["counts"]["wire_loss_rev"] == 0
+    assert s["fates"].get("unknown", 0) == 0
+    assert s["rounds"] == ep["plant"]["sent"]
+    return s
+
+
+def test_mavlink_udp_without_lockstep(tmp_path_factory: pytest.TempPathFactory) -> None:
+    out = _run(tmp_path_factory, "udp")
+    s = _counts_as_the_endpoints_counted(out)
+    run = MavRun(out)
+    assert len(run.p_sent) == run.manifest["endpoints"]["plant"]["sent"]
+    resolution, shifts = drift_resolution_ppm(run, "min")
+    if resolution > DRIFT_RESOLUTION_MAX_PPM:
+        pytest.skip(f"delivery-time envelope moved {shifts} us in a 4 s run "
+                    f"(drift resolution {resolution:.1f} ppm > {DRIFT_RESOLUTION_MAX_PPM} ppm): machine too loaded")
+    assert abs(s["clock"]["drift_ppm"] - DRIFT) <= 2 * resolution + 0.5, (s["clock"], resolution)
+    # the board clock in the replies (no lockstep): a third estimate, from the packets and the
+    # plant's capture alone.  Its envelope is one-way and includes the control step (a Python
+    # step of ~0.2 ms whose shortest duration moves with the load), so it is coarser than the
+    # two-way capture fit: 6.8 ppm off in a 4 s run with a busy core (1.7 ppm delivery noise)
+    assert s["protocol"]["lockstep"] is False
+    assert abs(s["protocol"]["board_clock"]["drift_ppm"] - DRIFT) <= 4 * resolution + 10.0, s["protocol"]
+
+
+def test_mavlink_tcp_lockstep(tmp_path_factory: pytest.TempPathFactory) -> None:
+    out = _run(tmp_path_factory, "tcp", "--transport", "tcp", "--lockstep")
+    s = _counts_as_the_endpoints_counted(out)
+    assert s["protocol"]["lockstep"] is True
+    assert not any("gap" in n for n in s["notes"]), s["notes"]
+    # every HIL_SENSOR the plant sent is in its capture's reassembled stream, one round each
+    assert s["rounds"] == json.loads((out / "manifest.json").read_text())["endpoints"]["plant"]["sent"]
