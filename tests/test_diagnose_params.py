@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from hiltime.fitting import diagnose, load_measurement
@@ -267,3 +268,41 @@ def test_drift_change_over_replications(tmp_path: Path) -> None:
     within(float(a.mean()), first, float(a.std(ddof=1)) / np.sqrt(n), "initial drift", z=T99)
     within(float(b.mean()), then, float(b.std(ddof=1)) / np.sqrt(n), "drift after the change", z=T99)
     within(float(t.mean()), at, float(t.std(ddof=1)) / np.sqrt(n), "time of the change", z=T99)
+
+
+# ----------------------------------------------------------------- the other side of each effect
+def test_plant_buffer_capacity_is_the_true_one(tmp_path: Path) -> None:
+    """The plant slower than the controller: replies pile up in the plant's buffer, which
+    really holds 2 (64 declared)."""
+    cfg = true_model(plant_period=5_100_000, effects=(BufferDepth(plant=2),))
+    p = params(run(tmp_path, cfg, rounds=3000), "buffer-depth")
+    assert (p["plant"], p["controller"], p["declared_plant"]) == (2, 1, 64), p
+
+
+def test_reordering_of_the_replies(tmp_path: Path) -> None:
+    """Replies overtaking each other: the count is the truth's, reply by reply (a reply that
+    arrives before an earlier one; a spike whose next reply is also late overtakes nothing)."""
+    cfg = true_model(effects=(DeliveryTail(prob=0.01, extra="uniform:low=5.5ms,high=9ms", direction="rev"),
+                              Reordering(direction="rev")))
+    cap = make_capture(tmp_path, cfg, 11, rounds=3000)
+    p = params(diagnose(load_measurement(cap), base="thesis"), "reordering")
+    ticks = pd.read_parquet(cap / "truth_ticks.parquet")
+    arrival = ticks[~ticks.rev_lost].sort_values("seq").arrival_true.to_numpy()
+    overtaking = int((arrival[1:] < np.maximum.accumulate(arrival)[:-1]).sum())
+    assert (p["direction"], p["fwd_reordered"], p["rev_reordered"]) == ("rev", 0, overtaking) and overtaking > 20, p
+
+
+def test_stalls_on_both_hosts(tmp_path: Path) -> None:
+    """Plant stalls that skip and controller stalls that catch up, different rates: each host's
+    count and length are its own."""
+    truth = {"plant": (0.002, "skip", 8_000_000, 14_000_000), "controller": (0.004, "catch-up", 12_000_000, 20_000_000)}
+    cfg = true_model(effects=tuple(
+        Stall(prob=prob, length=f"uniform:low={low}ns,high={high}ns", host=host, policy=policy,
+              spacing="uniform:low=70us,high=160us") for host, (prob, policy, low, high) in truth.items()))
+    p = params(run(tmp_path, cfg, rounds=5000), "stall")
+    assert p["host"] == "both", p
+    for host, (prob, policy, low, high) in truth.items():
+        q = p[host]
+        assert (q["host"], q["policy"]) == (host, policy), q
+        within(q["stalls"], prob * 5000, q["stalls_se"], f"{host} stall count")
+        within(q["length_median_ns"], (low + high) / 2, q["length_median_se_ns"], f"{host} stall length median")
