@@ -20,11 +20,14 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import HiltimeError, HiltimeWarning, InputFileError
+
+if TYPE_CHECKING:
+    from ..analysis import Analysis
 
 #: The six event counts of an analysis, as the summary names them.
 COUNTS = ("wire_loss_fwd", "wire_loss_rev", "controller_buffer_drops", "plant_buffer_drops",
@@ -117,7 +120,7 @@ def _quantiles(values: Any) -> list[float] | None:
     return [float(x) / 1e9 for x in np.percentile(v, QUANTILES)]
 
 
-def _fill_analysis(row: dict[str, Any], a: Any, summary: dict[str, Any]) -> dict[str, list[float] | None]:
+def _fill_analysis(row: dict[str, Any], a: Analysis, summary: dict[str, Any]) -> dict[str, list[float] | None]:
     # the analyzer's own statistics: unknown (-1) left out the same way
     from ..analysis import _stats
 

@@ -29,6 +29,8 @@ from ..analysis import Analysis, analyze
 from ..clock import ClockFit
 from ..errors import AnalysisError
 from ..inputs import find_capture_dir
+from ..timeline.layout import Layout
+from ..timeline.rounds import Timeline
 
 I64 = npt.NDArray[np.int64]
 F64 = npt.NDArray[np.float64]
@@ -253,12 +255,12 @@ COUNT_OF = {"wire_loss_fwd": "fwd_lost", "wire_loss_rev": "rev_lost", "controlle
             "plant_empty_reads": "plant_empty"}
 
 
-def unknown_counts(layout: Any) -> frozenset[str]:
+def unknown_counts(layout: Layout) -> frozenset[str]:
     """The compared counts (and per-round values) a payload layout cannot determine."""
     return frozenset(COUNT_OF.get(q, q) for q in layout.unknown())
 
 
-def reply_ticks(timeline: Any) -> tuple[I64, I64]:
+def reply_ticks(timeline: Timeline) -> tuple[I64, I64]:
     """(per reply, per round): the controller tick of each reply and of each round's first
     reply.  Replies with ``seq`` carry it; without, the controller capture's replies are
     numbered in send order, 0 = the first captured: one reply per tick that ran, as the
