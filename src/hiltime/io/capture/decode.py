@@ -1,8 +1,10 @@
 """L2-L4 decoding of capture records: link layer -> IPv4/IPv6 -> UDP.
 
 Pure functions of the file's bytes plus the record index (offset, caplen, link
-type).  Two engines implement the same rules: a numba kernel (default, one pass
-per record) and vectorised numpy gathers; tests assert they agree.
+type).  Two engines implement the same rules: vectorised numpy gathers (the
+default: loading numba costs more than it saves on one file; plain Ethernet/IPv4/UDP
+records take a fast path) and a numba kernel (one pass per record); tests assert
+they agree.
 
 Rules
 -----
