@@ -149,6 +149,12 @@ def test_shipped_rig_capture_against_its_manifest(name: str, drift_tol: float) -
     assert abs(s["clock"]["drift_ppm"] - m["controller_clock"]["drift_ppm"]) < drift_tol
     assert abs(s["clock"]["offset_s"] - m["controller_clock"]["offset_ns"] / 1e9) < 5e-6
     assert s["protocol"]["lockstep"] is True
+    # the flight stack's own TIMESYNC estimate: within the bound its round trips allow (seen:
+    # +15.6 ppm over UDP, -43 ppm over TCP, against bounds of 168 and 295 ppm)
+    sync = s["protocol"]["timesync"]
+    assert sync["exchanges"] >= 20 and sync["used"] >= sync["exchanges"] // 2
+    assert abs(sync["minus_capture_drift_ppm"]) <= sync["resolution_ppm"], sync
+    assert abs(sync["drift_ppm"] - s["clock"]["drift_ppm"]) == pytest.approx(abs(sync["minus_capture_drift_ppm"]))
     requests = -(-ep["controller"]["ticks"] // TIMESYNC_EVERY)  # ticks 0, 250, ... that had a reply
     other = [n for n in s["notes"] if n.startswith("controller out:") and "other MAVLink" in n]
     assert other and f"TIMESYNC 1/1 x{requests}" in other[0] and f"HEARTBEAT 1/1 x{requests}" in other[0]

@@ -13,6 +13,7 @@ report are in :mod:`hiltime.pipeline`; :func:`hiltime.analyze` runs them all.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -451,13 +452,14 @@ def _analyze(
             board_clock,
             renumber_header_seq,
             replies_without_lockstep,
+            timesync_clock,
         )
 
         renumber_header_seq(bo, bd)
         if bo.lockstep is False or bd.lockstep is False:
             replies_without_lockstep(pd_, bo, bd, c.receive_buffer, notes)
         lockstep = bo.lockstep if bo.lockstep is not None else bd.lockstep
-        protocol_summary: ProtocolFindings | None = ProtocolFindings(profile.protocol, lockstep, board_clock(bd))
+        protocol_summary: ProtocolFindings | None = ProtocolFindings(profile.protocol, lockstep, board_clock(bd), {})
     else:
         protocol_summary = None
         fwd_bits = wrap_bits(profile.plant_to_controller["round"])
@@ -484,6 +486,9 @@ def _analyze(
 
     with _step(progress, "fitting the controller clock"):
         fit = _fit_clock(po, pd_, bo, bd, ts, profile, notes if single is None else [])
+        if protocol_summary is not None:  # the flight stack's TIMESYNC answers travel plant -> controller
+            protocol_summary = dataclasses.replace(protocol_summary, timesync=timesync_clock(
+                pd_, bo, capture_drift_ppm=float(fit.drift_ppm) if fit is not None else None))
         to_ref = fit.to_ref if fit is not None else None
 
     alignment = None

@@ -49,14 +49,17 @@ class ProtocolFindings:
     lockstep : the replies carry the lockstep flag (None: no reply seen).
     board_clock : the board clock's drift from the replies' own time stamps
         (:func:`board_clock`): ``drift_ppm`` (None with ``unknown``: why), ``pairs``, ``method``.
+    timesync : the flight stack's own two-way clock exchange (:func:`timesync_clock`).
     """
 
     name: str
     lockstep: bool | None
     board_clock: dict[str, object]
+    timesync: dict[str, object]
 
     def to_dict(self) -> dict[str, object]:
-        return {"name": self.name, "lockstep": self.lockstep, "board_clock": dict(self.board_clock)}
+        return {"name": self.name, "lockstep": self.lockstep, "board_clock": dict(self.board_clock),
+                "timesync": dict(self.timesync)}
 
 def key_to_round(values: I64, spec: MessageSpec, sample_time_ns: int) -> I64:
     """Round per key value: nearest whole sample time for a time field, the value for a counter.
@@ -160,8 +163,12 @@ def select_mavlink(
         flags = np.asarray(mf["flags"]).astype(np.uint64)
         lock = (flags & np.uint64(LOCKSTEP_FLAG)) != 0
         lockstep = bool(lock[key != 0].mean() > 0.5) if (key != 0).any() else None
+    ts_frames = fields(frames, "TIMESYNC", ["tc1", "ts1"])
+    ts_pos = _positions(index, ts_frames.record) if len(ts_frames) else np.empty(0, np.int64)
+    timesync = np.stack([np.asarray(ts_frames["tc1"]).astype(np.int64), np.asarray(ts_frames["ts1"]).astype(np.int64),
+                         ts[ts_pos]], axis=1) if len(ts_frames) else np.empty((0, 3), np.int64)
     return Direction(name=name, ts_ns=f_ts, round=rounds, seq=seq, consumed=None, duplicates=dups,
-                     notes=notes, stamp_ns=key_to_ns(key, spec), lockstep=lockstep)
+                     notes=notes, stamp_ns=key_to_ns(key, spec), lockstep=lockstep, timesync=timesync)
 
 
 def _tcp_frames(cap: Any, name: str, src: Host, dst: Host) -> tuple[FrameTable, I64, I64, list[str]]:
@@ -341,4 +348,47 @@ def board_clock(bd: Direction) -> dict[str, object]:
     return {"drift_ppm": float(fit.drift_ppm), "pairs": int(ok.sum()),
             "method": "lower envelope of the replies' time_usec (board clock) against their arrival in the plant's capture"}
 
-__all__ = ["LOCKSTEP_FLAG", "ProtocolFindings", "board_clock", "renumber_header_seq", "key_to_ns", "key_to_round", "replies_without_lockstep", "select_mavlink", "select_protocol"]
+
+def timesync_clock(answers: Direction, requests: Direction, *, capture_drift_ppm: float | None) -> dict[str, object]:
+    """The flight stack's TIMESYNC exchanges as a clock estimate of its own.
+
+    The flight stack asks with ``ts1`` = its clock (``tc1`` 0); the simulator answers with
+    ``tc1`` = its clock and ``ts1`` echoed.  As the flight stack does, each exchange is
+    taken at its midpoint: the simulator's ``tc1`` against the board's ``ts1`` plus half the
+    round trip, the round trip measured on the controller's capture (request out to answer
+    in; ``requests`` = the controller's replies direction, ``answers`` = the plant's
+    messages as the controller received them), and only the exchanges with the shortest
+    round trips (at most the median) are kept, as PX4 rejects slow ones.  The line through
+    them is the board's drift against the simulator, beside hiltime's (``capture_drift_ppm``);
+    ``resolution_ppm`` bounds its error (a simulator that answers at its next tick makes
+    round trips of a sample time or more, so this estimate is far coarser than the captures').
+    """
+    ans = answers.timesync if answers.timesync is not None else np.empty((0, 3), np.int64)
+    req = requests.timesync if requests.timesync is not None else np.empty((0, 3), np.int64)
+    ans, req = ans[ans[:, 0] != 0], req[req[:, 0] == 0]
+    if not ans.size or not req.size:
+        return {"exchanges": 0, "drift_ppm": None,
+                "unknown": "no TIMESYNC request and answer in the controller's capture"}
+    order = np.argsort(req[:, 1], kind="stable")
+    j = np.clip(np.searchsorted(req[order, 1], ans[:, 1]), 0, order.size - 1)
+    hit = req[order[j], 1] == ans[:, 1]
+    tc1, ts1 = ans[hit, 0], ans[hit, 1]
+    rtt = ans[hit, 2] - req[order[j[hit]], 2]
+    n = int(tc1.size)
+    if n < 3:
+        return {"exchanges": n, "drift_ppm": None, "unknown": "fewer than 3 TIMESYNC exchanges"}
+    fast = rtt <= np.median(rtt)
+    mid = ts1[fast] + rtt[fast] // 2
+    slope = np.polyfit((mid - mid[0]).astype(np.float64), (tc1[fast] - mid).astype(np.float64), 1)[0]
+    drift = float(-slope / (1.0 + slope) * 1e6)  # the board's rate against the simulator's
+    # a midpoint is off by at most half its round trip (all of it one way): the line's slope by
+    # at most the longest round trip kept over the span
+    span = float(mid[-1] - mid[0])
+    resolution = float(rtt[fast].max()) / span * 1e6 if span > 0 else None
+    return {"exchanges": n, "used": int(fast.sum()), "round_trip_median_s": float(np.median(rtt)) / 1e9,
+            "resolution_ppm": resolution,
+            "drift_ppm": drift, "minus_capture_drift_ppm": None if capture_drift_ppm is None else drift - capture_drift_ppm,
+            "method": "TIMESYNC midpoints (tc1 against ts1 + round trip / 2) of the exchanges with at most the "
+                      "median round trip, a straight line"}
+
+__all__ = ["LOCKSTEP_FLAG", "ProtocolFindings", "board_clock", "renumber_header_seq", "timesync_clock", "key_to_ns", "key_to_round", "replies_without_lockstep", "select_mavlink", "select_protocol"]

@@ -42,6 +42,9 @@ class Direction:
     stamp_ns: I64 | None = None
     #: MAVLink replies: they carry the lockstep flag (HIL_ACTUATOR_CONTROLS.flags bit 0); None: not told
     lockstep: bool | None = None
+    #: MAVLink: the TIMESYNC frames in this direction, ``int64[k, 3]``: tc1, ts1 (ns; tc1 = 0: a request)
+    #: and the capture time of the datagram (TCP: segment) that carried it; None for raw
+    timesync: I64 | None = None
 
     def __len__(self) -> int:
         return int(self.ts_ns.size)
