@@ -6,8 +6,8 @@ For every plant round r (one datagram per plant tick, carrying r):
   host (controller capture, controller clock);
 - ``t_BO`` the controller sends the *first* reply carrying r (controller clock),
   ``t_BD`` that same reply reaches the plant host (plant clock);
-- ``t_apply`` the plant tick that first applies a reply carrying r, known only
-  when the plant reports what it applied (``consumed``) and replies carry ``seq``.
+- ``t_apply`` the plant's send of the round whose tick first applies a reply carrying r,
+  known only when the plant reports what it applied (``consumed``).
 
 Then Δt_P = t_BD − t_PO and Δt_B = t_BO − t_PD (thesis §3.5.2), Δt_B corrected
 for the controller clock's drift, the delivery time T_d = Δt_P − Δt_B (eq. 3.5),
@@ -29,6 +29,7 @@ import numpy.typing as npt
 from .. import intsets
 from ..errors import AnalysisError
 from ..schema import COLUMNS, FATES, MEASURED_COLUMNS, UNKNOWN_INT
+from . import stages as st
 from .layout import Layout
 from .match import match_by_round
 from .select import Direction, wrap_bits
@@ -102,29 +103,6 @@ class Timeline:
             else:
                 data[name] = arr
         return pd.DataFrame(data)
-
-
-def _first_index_by_key(keys: I64, ts: I64, base: int, n: int) -> I64:
-    """For each key in 0..n-1 (keys - base), the index of its earliest row; -1 where absent."""
-    out = np.full(n, -1, dtype=np.int64)
-    k = keys - base
-    m = (k >= 0) & (k < n)
-    idx = np.flatnonzero(m)
-    if idx.size == 0:
-        return out
-    order = idx[np.lexsort((ts[idx], k[idx]))]
-    kk = k[order]
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = kk[1:] != kk[:-1]
-    out[kk[first]] = order[first]
-    return out
-
-
-def _take(values: I64, index: I64) -> I64:
-    out = np.full(index.size, UNK, dtype=np.int64)
-    ok = index >= 0
-    out[ok] = values[index[ok]]
-    return out
 
 
 def align_epoch(dst: Direction, ref: Direction, bits: int | None) -> None:
@@ -252,230 +230,38 @@ def build_timeline(
     other side was not listening.  ``consumed`` says what the plant's ``consumed``
     field holds: ``"seq"`` (the applied reply's seq), ``"round"`` (the round the applied
     reply carried: replies without seq) or None (no such field); ``has_seq``: the
-    replies carry ``seq`` (default: whether the selected replies have it).
+    replies carry ``seq`` (default: whether the selected replies have it).  The stages are
+    those of :mod:`hiltime.timeline.stages`, in order.
     """
     if has_seq is None:
         has_seq = bo.seq is not None or bd.seq is not None
     lay = Layout(has_seq=bool(has_seq), consumed=consumed)
     notes: list[str] = list(lay.notes(matched=not bo.empty and not bd.empty))
-    have = [d.round[d.round >= 0] for d in (po, pd_) if not d.empty]
-    if not have or all(h.size == 0 for h in have):
-        raise AnalysisError("no plant-to-controller datagram carries a round counter")
-    r0 = int(min(int(h.min()) for h in have if h.size))
-    r1 = int(max(int(h.max()) for h in have if h.size))
-    n = r1 - r0 + 1
-    rounds = np.arange(r0, r1 + 1, dtype=np.int64)
+    cov = st.Coverage(coverage_plant, coverage_controller_ref, sample_time_ns)
 
-    ipo = _first_index_by_key(po.round, po.ts_ns, r0, n) if not po.empty else np.full(n, -1, np.int64)
-    ipd = _first_index_by_key(pd_.round, pd_.ts_ns, r0, n) if not pd_.empty else np.full(n, -1, np.int64)
-    t_PO = _take(po.ts_ns, ipo) if not po.empty else np.full(n, UNK, np.int64)
-    t_PD = _take(pd_.ts_ns, ipd) if not pd_.empty else np.full(n, UNK, np.int64)
-
+    r0, n = st.round_span(po, pd_)
+    ipo, t_PO, t_PD = st.forward(po, pd_, r0, n)
     rep = join_replies(bo, bd, to_ref, sample_time_ns)
-    # first reply carrying each round, by reply order
-    valid_rep = rep.round >= 0
-    rep_order = np.arange(len(rep), dtype=np.int64)
-    ifirst = _first_index_by_key(np.where(valid_rep, rep.round, -(10**18)), rep_order, r0, n)
-    t_BO = _take(rep.t_BO, ifirst)
-    t_BD = _take(rep.t_BD, ifirst)
-    reply_seq = _take(rep.seq, ifirst)
-
-    # T_e of the first reply's step
-    T_e = np.full(n, UNK, np.int64)
-    if exec_at_bo is not None and exec_at_bo[0].size:
-        bo_ts, te = exec_at_bo  # reply send times (controller clock, sorted) -> T_e of that step
-        known = t_BO >= 0
-        pos = np.clip(np.searchsorted(bo_ts, t_BO[known]), 0, bo_ts.size - 1)
-        hit = bo_ts[pos] == t_BO[known]
-        vals = np.where(hit, te[pos], UNK)
-        T_e[known] = vals
-
-    # --- drift-corrected controller interval, delivery time, queuing delay
-    dt_P = np.where((t_BD >= 0) & (t_PO >= 0), t_BD - t_PO, UNK)
-    dt_B = np.where((t_BO >= 0) & (t_PD >= 0), t_BO - t_PD, UNK)
-    dt_B_corr = np.full(n, UNK, np.int64)
-    d_fwd = np.full(n, UNK, np.int64)
-    d_rev = np.full(n, UNK, np.int64)
-    if to_ref is not None:
-        okb = dt_B != UNK
-        if okb.any():
-            dt_B_corr[okb] = to_ref(t_BO[okb]) - to_ref(t_PD[okb])
-        okf = (t_PD >= 0) & (t_PO >= 0)
-        if okf.any():
-            d_fwd[okf] = to_ref(t_PD[okf]) - t_PO[okf]
-        okr = (t_BO >= 0) & (t_BD >= 0)
-        if okr.any():
-            d_rev[okr] = t_BD[okr] - to_ref(t_BO[okr])
-    else:
-        dt_B_corr = dt_B.copy()
-    T_d = np.where((dt_P != UNK) & (dt_B_corr != UNK), dt_P - dt_B_corr, UNK)
-    te_known = T_e != UNK
-    D_q1 = np.where(T_d != UNK, dt_P - T_d - np.where(te_known, T_e, 0), UNK)
-
-    # --- the plant side: what it applied at each tick (needs consumed + seq)
-    t_apply = np.full(n, UNK, np.int64)
-    plant_empty = np.zeros(n, dtype=bool)
-    plant_applied_seq = np.full(n, UNK, np.int64)
-    plant_side_known = consumed is not None and po.consumed is not None and (consumed == "round" or (rep.seq >= 0).any())
-    applied_mask = np.zeros(n, dtype=bool)
-    plant_drops: int | None = None
-    plant_empty_reads: int | None = None
-    if plant_side_known and consumed == "round" and po.consumed is not None:
-        # consumed = the round the applied reply carried: its first tick applies the round
-        cons = _take(po.consumed, ipo)
-        plant_applied_seq = cons
-        ticks = np.flatnonzero((ipo >= 0) & (cons >= 0))
-        first_apply = _first_index_by_key(cons[ticks], ticks.astype(np.int64), r0, n)
-        has = first_apply >= 0
-        t_apply[has] = t_PO[ticks[first_apply[has]]]
-        applied_mask = has & (t_apply >= 0)
-        # a held round is an empty read or a stale reply applied: plant drops and empty reads unknown
-    elif plant_side_known and po.consumed is not None:
-        cons = _take(po.consumed, ipo)  # consumed seq at plant tick r (-1 none/unknown)
-        plant_applied_seq = cons
-        # plant empty read: the tick applied nothing new (value held, or none after a first)
-        seen_tick = ipo >= 0
-        prev = np.concatenate([[UNK], cons[:-1]])
-        prev_seen = np.concatenate([[False], seen_tick[:-1]])
-        held = (cons == prev) & (cons >= 0) & prev_seen  # the last value, held: nothing new in the buffer
-        plant_empty = seen_tick & ((cons < 0) | held)  # none yet = nothing ever arrived
-        plant_empty_reads = int(plant_empty.sum())
-        # map applied seq -> round used by that reply
-        s_sorted = rep.seq
-        pos = np.searchsorted(s_sorted, np.where(cons >= 0, cons, 0))
-        pos = np.clip(pos, 0, max(len(rep) - 1, 0))
-        hit = (cons >= 0) & (len(rep) > 0) & (s_sorted[pos] == cons) if len(rep) else np.zeros(n, bool)
-        app_round = np.where(hit, rep.round[pos], UNK)
-        fresh = hit & ~plant_empty & (app_round >= 0)
-        # first tick applying each round
-        ticks = np.flatnonzero(fresh)
-        ar = app_round[ticks]
-        first_apply = _first_index_by_key(ar, ticks.astype(np.int64), r0, n)
-        has = first_apply >= 0
-        k_idx = ticks[first_apply[has]]
-        t_apply[has] = t_PO[k_idx]
-        applied_mask = has & (t_apply >= 0)
-        # plant buffer drops: replies that reached the plant and were never applied, before the last applied
-        applied_seqs = intsets.unique(cons[cons >= 0])
-        if applied_seqs.size:
-            last_applied = int(applied_seqs.max())
-            reached = (rep.t_BD >= 0) & (rep.seq >= 0) & (rep.seq < last_applied)
-            plant_drops = int((reached & ~np.isin(rep.seq, applied_seqs)).sum())
-        else:
-            plant_drops = 0
-    T_r = np.where((t_apply >= 0) & (t_PO >= 0), t_apply - t_PO, UNK)
-    D_q2 = np.where((T_r != UNK) & (dt_P != UNK), T_r - dt_P, UNK)
-
-    # --- fates and counts
-    used = np.zeros(n, dtype=bool)
-    rr = rep.round[valid_rep] - r0
-    rr = rr[(rr >= 0) & (rr < n)]
-    used[rr] = True
-    last_used = int(rep.round[valid_rep].max()) - r0 if valid_rep.any() else -1
-
-    def covered_ctrl(t_ref: I64) -> B:
-        if coverage_controller_ref is None:
-            return np.zeros(t_ref.size, dtype=bool)
-        a, b = coverage_controller_ref
-        return (t_ref >= a) & (t_ref <= b - 2 * sample_time_ns)
-
-    def covered_plant(t_ref: I64) -> B:
-        if coverage_plant is None:
-            return np.zeros(t_ref.size, dtype=bool)
-        a, b = coverage_plant
-        return (t_ref >= a) & (t_ref <= b - 4 * sample_time_ns)
-
-    fate = np.full(n, "unknown", dtype=object)
-    at_ctrl = t_PD >= 0
-    sent_known = t_PO >= 0
-    # forward
-    lost_fwd = sent_known & ~at_ctrl & ~used & covered_ctrl(t_PO)
-    fate[lost_fwd] = "lost_fwd"
-    outside = sent_known & ~at_ctrl & ~used & ~covered_ctrl(t_PO)
-    fate[outside] = "outside_capture" if coverage_controller_ref is not None else "unknown"
-    # at the controller but never used
-    idx = np.arange(n)
-    never_used = at_ctrl & ~used
-    fate[never_used & (idx < last_used)] = "dropped_controller"
-    fate[never_used & (idx >= last_used)] = "in_flight"
-    if pd_.empty:  # no controller capture: a round never used may be lost or dropped
-        fate[sent_known & ~used] = "unknown"
-    # used: follow its first reply
-    first_bd = t_BD >= 0
-    first_bo = t_BO >= 0
-    fate[used & first_bd] = "delivered"
-    t_bo_ref = np.full(n, UNK, np.int64)
-    if to_ref is not None and first_bo.any():
-        t_bo_ref[first_bo] = to_ref(t_BO[first_bo])
-    cov_p = covered_plant(np.where(first_bo, t_bo_ref, np.where(t_PO >= 0, t_PO, 0)))
-    fate[used & ~first_bd & first_bo & cov_p] = "lost_rev"
-    fate[used & ~first_bd & first_bo & ~cov_p] = "in_flight" if coverage_plant is not None else "unknown"
-    if plant_side_known:
-        last_applied_round = int(np.flatnonzero(applied_mask).max()) if applied_mask.any() else -1
-        delivered_not_applied = used & first_bd & ~applied_mask
-        fate[delivered_not_applied & (idx < last_applied_round)] = "dropped_plant"
-        fate[delivered_not_applied & (idx >= last_applied_round)] = "in_flight"
-        fate[applied_mask] = "applied"
-
-    controller_empty = np.zeros(n, dtype=bool)
-    if len(rep):
-        # a stale reply just before the first reply carrying r: the controller read empty
-        has_first = ifirst > 0
-        controller_empty[has_first] = rep.stale[ifirst[has_first] - 1]
-
-    ctrl_known = not bo.empty or not bd.empty
-    rev_complete = not bo.empty  # counts from the controller's own capture see every reply
-    counts: dict[str, int | None] = {
-        "wire_loss_fwd": int(lost_fwd.sum()) if (not po.empty and not pd_.empty) else None,
-        "wire_loss_rev": _rev_loss(rep, covered_plant, to_ref) if (not bo.empty and not bd.empty) else None,
-        "controller_buffer_drops": int((fate == "dropped_controller").sum()) if (ctrl_known and not pd_.empty) else None,
-        "plant_buffer_drops": plant_drops,
-        "controller_empty_reads": int(rep.stale.sum()) if (rev_complete or (bd.seq is not None and ctrl_known)) else None,
-        "plant_empty_reads": plant_empty_reads,
-    }
-    if not rev_complete and ctrl_known and counts["controller_empty_reads"] is not None:
+    ifirst, t_BO, t_BD, reply_seq = st.first_replies(rep, r0, n)
+    T_e = st.exec_times(exec_at_bo, t_BO)
+    iv = st.intervals(t_PO, t_PD, t_BO, t_BD, T_e, to_ref)
+    plant = st.plant_side(po, ipo, t_PO, rep, consumed, r0)
+    T_r = np.where((plant.t_apply >= 0) & (t_PO >= 0), plant.t_apply - t_PO, UNK)
+    D_q2 = np.where((T_r != UNK) & (iv["dt_P"] != UNK), T_r - iv["dt_P"], UNK)
+    fate, lost_fwd = st.fates(t_PO, t_PD, t_BO, t_BD, rep, r0, plant, cov, to_ref, controller_captured=not pd_.empty)
+    empty = st.controller_empty(rep, ifirst)
+    counts = st.counts(po, bd, pd_, bo, rep, fate, lost_fwd, plant, cov, to_ref)
+    if bo.empty and not bd.empty and counts["controller_empty_reads"] is not None:
         notes.append("controller capture missing: controller empty reads counted from the replies that reached the plant")
 
     cols: dict[str, npt.NDArray[Any]] = {
-        "round": rounds,
-        "t_PO": t_PO,
-        "t_PD": t_PD,
-        "t_BO": t_BO,
-        "t_BD": t_BD,
-        "t_apply": t_apply,
-        "reply_seq": reply_seq,
-        "dt_P": dt_P,
-        "dt_B": dt_B,
-        "dt_B_corr": dt_B_corr,
-        "d_fwd": d_fwd,
-        "d_rev": d_rev,
-        "T_d": T_d,
-        "D_q1": D_q1,
-        "D_q2": D_q2,
-        "T_r": T_r,
-        "T_e": T_e,
-        "consumed": plant_applied_seq,
-        "fate": fate.astype(str),
-        "controller_empty": controller_empty,
-        "plant_empty": plant_empty,
-        "stale": controller_empty,
+        "round": np.arange(r0, r0 + n, dtype=np.int64),
+        "t_PO": t_PO, "t_PD": t_PD, "t_BO": t_BO, "t_BD": t_BD, "t_apply": plant.t_apply, "reply_seq": reply_seq,
+        "dt_P": iv["dt_P"], "dt_B": iv["dt_B"], "dt_B_corr": iv["dt_B_corr"], "d_fwd": iv["d_fwd"], "d_rev": iv["d_rev"],
+        "T_d": iv["T_d"], "D_q1": iv["D_q1"], "D_q2": D_q2, "T_r": T_r, "T_e": T_e, "consumed": plant.consumed,
+        "fate": fate, "controller_empty": empty, "plant_empty": plant.plant_empty, "stale": empty,
     }
     return Timeline(cols=cols, replies=rep, counts=counts, notes=notes, layout=lay)
-
-
-def _rev_loss(rep: Replies, covered_plant: Callable[[I64], B], to_ref: ClockMap | None) -> int | None:
-    """``wire_loss_rev``; marks the replies counted in ``rep.lost``.  None without a clock fit
-    (a send time cannot be placed in the plant capture's span)."""
-    sent = rep.t_BO >= 0
-    rep.lost = np.zeros(len(rep), dtype=bool)
-    if to_ref is None:
-        return None
-    if not sent.any():
-        return 0
-    t_ref = np.full(len(rep), UNK, np.int64)
-    t_ref[sent] = to_ref(rep.t_BO[sent])
-    rep.lost = sent & (rep.t_BD < 0) & covered_plant(t_ref)
-    return int(rep.lost.sum())
 
 
 __all__ = ["Replies", "Timeline", "align_epoch", "build_timeline", "check_counters", "join_replies", "wrap_bits"]
