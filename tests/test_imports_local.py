@@ -19,9 +19,10 @@ CLI = ("cli.py", "__init__.py", "commands/")
 
 #: module -> (why its function-local imports are there, the hiltime modules it may import so)
 ALLOWED: dict[str, tuple[str, frozenset[str]]] = {
-    "analysis.py": ("`analyze --json` of a long capture loads neither the report nor the readers until used (issue 11 §5)",
+    "analysis.py": ("`analyze --json` of a long capture loads neither the report nor the readers until used, and "
+                    "a raw-payload rig not the MAVLink/VILLAS selection (issue 11 §5)",
                     frozenset({"hiltime.clock", "hiltime.io.capture", "hiltime.io.scope", "hiltime.report.assemble",
-                               "hiltime.report.html"})),
+                               "hiltime.report.html", "hiltime.timeline.protocol"})),
     "pipeline.py": ("each later stage (fit, validation, control prediction) loads scipy, SimPy or the quadcopter "
                     "only when it runs", frozenset({"hiltime.fitting", "hiltime.fitting.basics", "hiltime.fitting.diagnose", "hiltime.fitting.observe",
                                                     "hiltime.fitting.validate", "hiltime.model", "hiltime.quad.predict"})),
