@@ -11,8 +11,14 @@ capture measured in the same run.  Target: peak memory <= 1.5x and time <= 2x th
 (time as CPU seconds, user + system: on a shared machine the wall time says more about the
 neighbours than about hiltime; wall seconds are printed too).
 
+Also a bit flip in one reply's ``seq`` and in one plant packet's ``consumed`` (set aside
+since issue 9's last part).  ``--before REV`` runs every case a second time with hiltime as
+of git revision REV (``git archive``, run from a temporary copy of its ``src``): the table
+then gives, per class, before and after side by side (exit code, peak MB, CPU s), each
+against the clean capture under the same code.
+
 Usage: .venv/bin/python bench/bench_hostile.py [--capture captures/sim-slow] [--limit-gb 6]
-       [--timeout 300] [--commands analyze,fit] [--repeat 2] [--sigint]
+       [--timeout 300] [--commands analyze,fit] [--repeat 2] [--sigint] [--before REV]
 """
 
 from __future__ import annotations
@@ -29,12 +35,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from hiltime.synth.hostile import counter_jump, extra_round, timestamp_off  # noqa: E402
+from hiltime.synth.hostile import counter_jump, extra_round, stray_field, timestamp_off  # noqa: E402
 
 HILTIME = [sys.executable, "-m", "hiltime.cli"]
 
 
-def run(cmd: list[str], limit_bytes: int, timeout: float) -> tuple[int | str, float, float, str, float]:
+def run(cmd: list[str], limit_bytes: int, timeout: float,
+        env: dict[str, str] | None = None) -> tuple[int | str, float, float, str, float]:
     """Exit code (or 'timeout'), peak RSS (MB), wall seconds, the last stderr line and CPU seconds
     (user + system: what the machine's other load does not change much) of one child."""
 
@@ -43,7 +50,7 @@ def run(cmd: list[str], limit_bytes: int, timeout: float) -> tuple[int | str, fl
 
     t0 = time.perf_counter()
     with tempfile.TemporaryFile() as err:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err, preexec_fn=limit)
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err, preexec_fn=limit, env=env)
         deadline = t0 + timeout
         status = None
         while status is None:
@@ -73,6 +80,7 @@ def main() -> int:
     ap.add_argument("--commands", default="analyze,fit")
     ap.add_argument("--repeat", type=int, default=2, help="runs per case; the least time and memory count")
     ap.add_argument("--sigint", action="store_true", help="also: Ctrl-C latency of each command on the clean capture")
+    ap.add_argument("--before", metavar="REV", help="also run each case with hiltime as of git revision REV")
     args = ap.parse_args()
     src = ROOT / args.capture
     limit = int(args.limit_gb * 2**30)
@@ -85,32 +93,46 @@ def main() -> int:
             "round 1e12": extra_round(src, w / "r1e12", 10**12),
             "timestamp +3 years": timestamp_off(src, w / "ts", 3.0),
             "counter jump 1e9": counter_jump(src, w / "jump", 10**9),
+            "seq 2^40 (plant in)": stray_field(src, w / "seq", "seq", 2**40),
+            "consumed 2^40": stray_field(src, w / "cons", "consumed", 2**40),
         }
         cmds = args.commands.split(",")
+        codes: dict[str, dict[str, str] | None] = {"after": None}
+        if args.before:
+            old = w / "before"
+            old.mkdir()
+            archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.before, "src"], check=True,
+                                     capture_output=True).stdout
+            subprocess.run(["tar", "-x", "-C", str(old)], input=archive, check=True)
+            codes = {"before": {**os.environ, "PYTHONPATH": str(old / "src")}, **codes}
         # warm the numba cache so that the runs measure hiltime, not the compiler
-        for c in cmds:
-            run(_cmd(c, cases["clean"], w), limit, args.timeout)
-        print(f"capture {args.capture}, RLIMIT_AS {args.limit_gb:g} GiB, timeout {args.timeout:g} s")
-        print(f"{'case':20s} {'command':8s} {'exit':>7s} {'peak MB':>8s} {'x clean':>7s} {'wall s':>7s} "
+        for env in codes.values():
+            for c in cmds:
+                run(_cmd(c, cases["clean"], w), limit, args.timeout, env)
+        print(f"capture {args.capture}, RLIMIT_AS {args.limit_gb:g} GiB, timeout {args.timeout:g} s"
+              + (f"; before = {args.before}, after = the working tree" if args.before else ""))
+        print(f"{'case':20s} {'command':8s} {'code':6s} {'exit':>7s} {'peak MB':>8s} {'x clean':>7s} {'wall s':>7s} "
               f"{'cpu s':>7s} {'x clean':>7s}  last stderr line")
-        base: dict[str, tuple[float, float, float]] = {}
+        base: dict[tuple[str, str], tuple[float, float, float]] = {}
         ok = True
         for name, d in cases.items():
             for c in cmds:
-                runs = [run(_cmd(c, d, w), limit, args.timeout) for _ in range(max(args.repeat, 1))]
-                code, last = runs[0][0], runs[0][3]
-                mb, dt, cpu = (min(r[k] for r in runs) for k in (1, 2, 4))  # type: ignore[type-var]
-                if name == "clean":
-                    base[c] = (mb, dt, cpu)
-                bm, _, bc = base[c]
-                rm, rc = mb / bm, cpu / bc
-                if name != "clean" and (code not in (0, 2) or rm > 1.5 or rc > 2.0):
-                    ok = False
-                print(f"{name:20s} {c:8s} {code!s:>7s} {mb:8.0f} {rm:7.2f} {dt:7.2f} {cpu:7.2f} {rc:7.2f}  {last}")
-        print("target (peak <= 1.5x, CPU time <= 2x, exit 0 or 2):", "met" if ok else "NOT met")
+                for which, env in codes.items():
+                    runs = [run(_cmd(c, d, w), limit, args.timeout, env) for _ in range(max(args.repeat, 1))]
+                    code, last = runs[0][0], runs[0][3]
+                    mb, dt, cpu = (min(r[k] for r in runs) for k in (1, 2, 4))  # type: ignore[type-var]
+                    if name == "clean":
+                        base[(which, c)] = (mb, dt, cpu)
+                    bm, _, bc = base[(which, c)]
+                    rm, rc = mb / bm, cpu / bc
+                    if which == "after" and name != "clean" and (code not in (0, 2) or rm > 1.5 or rc > 2.0):
+                        ok = False
+                    print(f"{name:20s} {c:8s} {which:6s} {code!s:>7s} {mb:8.0f} {rm:7.2f} {dt:7.2f} {cpu:7.2f} "
+                          f"{rc:7.2f}  {last}")
+        print("target (after: peak <= 1.5x, CPU time <= 2x, exit 0 or 2):", "met" if ok else "NOT met")
         if args.sigint:
             for c in cmds:
-                full = base[c][2]  # CPU seconds of the clean run
+                full = base[("after", c)][2]  # CPU seconds of the clean run
                 lat = [_sigint(_cmd(c, cases["clean"], w), f * full) for f in (0.2, 0.4, 0.6, 0.8)]
                 print(f"Ctrl-C {c:8s}: exit codes {[x[0] for x in lat]}, from SIGINT to exit: wall s "
                       f"{', '.join(f'{x[1]:.2f}' for x in lat)}; cpu s {', '.join(f'{x[2]:.2f}' for x in lat)} "

@@ -13,6 +13,8 @@ assert relative to it, or skip -- with the figure -- where the machine was too l
   ~17 us for seconds at a time, more on a loaded machine; no drift estimate from one-way
   delays can tell such a shift from drift better than ``shift / duration``.
 * :func:`worst_lateness_ns`: the largest tick lateness of either endpoint (a process stall).
+* :func:`tick_lateness_ns`: each tick's lateness, from the tick times a capture or the scope
+  gives (how long the OS held the endpoint between its wake-up and the timestamp of the tick).
 """
 
 from __future__ import annotations
@@ -69,3 +71,25 @@ def drift_resolution_ppm(run: Any, stat: str = "min") -> tuple[float, dict[str, 
 def worst_lateness_ns(manifest: dict[str, Any]) -> int:
     """The largest tick lateness of either endpoint in the run (ns)."""
     return max(int(ep["tick"]["lateness_max_ns"]) for ep in manifest["endpoints"].values())
+
+
+def tick_lateness_ns(tick_t: Any, period_ns: int, window: int = 200) -> I64:
+    """How late each tick's timestamp is against the run's own grid of ``period_ns`` (ns, >= 0).
+
+    The grid is the earliest ``t_k - k * period`` within ``window`` ticks either side (a local
+    lower envelope: a skipped tick or a clock step only moves it locally).  A tick the OS held
+    up between the endpoint's wake-up (and drain of its FIFO) and the send or scope edge that
+    timestamps it is late by that long: an arrival meanwhile may count for either tick.
+
+    Examples
+    --------
+    >>> tick_lateness_ns([0, 5_000, 10_300, 15_000, 20_000], 5_000).tolist()
+    [0, 0, 300, 0, 0]
+    """
+    t = np.asarray(tick_t, dtype=np.int64)
+    if t.size == 0:
+        return t
+    x = t - np.arange(t.size, dtype=np.int64) * np.int64(period_ns)
+    pad = np.concatenate([np.full(window, x.max()), x, np.full(window, x.max())])
+    lows = np.lib.stride_tricks.sliding_window_view(pad, 2 * window + 1).min(axis=1)
+    return np.maximum(x - lows, 0)

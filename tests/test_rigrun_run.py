@@ -34,7 +34,7 @@ from hiltime.rig import load_rig
 from hiltime.rigrun import EmulatedClock, RigRunConfig, run_rig
 from hiltime.rigrun.netns import netem_available
 from hiltime.rigrun.pcaptime import pcap_timestamps
-from rig_noise import drift_resolution_ppm
+from rig_noise import drift_resolution_ppm, tick_lateness_ns
 
 pytestmark = [pytest.mark.rig, pytest.mark.xdist_group("rigrun")]
 
@@ -231,21 +231,23 @@ def check_fifo_replay(run: Run, min_agree: float) -> None:
     observed = [replies.get(k) for k in range(len(ticks))]
     drops = [0]
     arrivals = [t for t, _, _ in run.c_recv]
+    amb = ambiguous_ticks(ticks, arrivals, run, "controller")
     expect = replay_fifo(arrivals, [r for _, r, _ in run.c_recv], ticks, run.rig.controller.receive_buffer,
-                         observed, drops, disturbed_ticks(ticks) | ambiguous_ticks(ticks, arrivals, run, "controller"))
+                         observed, drops, disturbed_ticks(ticks) | amb)
     assert any(e is not None for e in expect)  # (the first ticks may find nothing: a stall at the start)
     _check_agreement(observed, expect, ticks, min_agree, "controller",
-                     drops[0], run.manifest["endpoints"]["controller"]["app_drops"])
+                     drops[0], run.manifest["endpoints"]["controller"]["app_drops"], amb)
     # plant: consumed = seq of the reply its FIFO gave at the tick (held after an empty read)
     none = 0xFFFFFFFF
     assert run.p_sent[0][2] == none
     consumed: list[int | None] = [None if c == none else c for _, _, c in run.p_sent]
     sends = [t for t, _, _ in run.p_sent]
     arrivals = [t for t, _, _ in run.p_recv]
+    amb = ambiguous_ticks(sends, arrivals, run, "plant")
     expect_p = replay_fifo(arrivals, [s for _, _, s in run.p_recv], sends, run.rig.plant.receive_buffer,
-                           consumed, drops, disturbed_ticks(sends) | ambiguous_ticks(sends, arrivals, run, "plant"))
+                           consumed, drops, disturbed_ticks(sends) | amb)
     _check_agreement(consumed, expect_p, sends, min_agree, "plant",
-                     drops[0], run.manifest["endpoints"]["plant"]["app_drops"])
+                     drops[0], run.manifest["endpoints"]["plant"]["app_drops"], amb)
 
 
 def disturbed_ticks(tick_t: list[int], after: int = DISTURBED_AFTER) -> npt.NDArray[np.bool_]:
@@ -260,21 +262,33 @@ def disturbed_ticks(tick_t: list[int], after: int = DISTURBED_AFTER) -> npt.NDAr
 
 
 def ambiguous_ticks(tick_t: list[int], arrival_t: list[int], run: Run, role: str) -> npt.NDArray[np.bool_]:
-    """Ticks with an arrival within the tick's own execution (twice the endpoint's median step,
-    at least 200 us, before the timestamp that stands for the tick): whether the endpoint's
-    drain saw it is not in the captures."""
+    """Ticks with an arrival within the tick's own execution: from its wake-up (the run's grid:
+    the tick's lateness, measured from the tick times of this run) to the timestamp that stands
+    for it, and twice the endpoint's median step (at least 200 us) before that.  Whether the
+    endpoint's drain saw such an arrival is not in the captures.  (With a core busy the OS holds
+    an endpoint between drain and send for hundreds of us now and then: 5.6 % of the slipping
+    run's replay disagreed, each at a tick held up like that, against a 2 % allowance.)"""
     window = max(2 * run.manifest["endpoints"][role]["tick"]["exec_p50_ns"], 200_000)
     t = np.asarray(tick_t, dtype=np.int64)
     a = np.asarray(arrival_t, dtype=np.int64)
-    return np.searchsorted(a, t, side="left") > np.searchsorted(a, t - window, side="left")
+    held = tick_lateness_ns(t, T_S)
+    return np.searchsorted(a, t, side="left") > np.searchsorted(a, t - window - held, side="left")
 
 
 def _check_agreement(observed: list[int | None], expect: list[int | None], tick_t: list[int],
-                     min_agree: float, who: str, replay_drops: int, app_drops: int) -> None:
+                     min_agree: float, who: str, replay_drops: int, app_drops: int,
+                     ambiguous: npt.NDArray[np.bool_]) -> None:
+    """``min_agree`` of the ticks agree, not counting a disagreement by one datagram at a tick
+    with an arrival during its execution (:func:`ambiguous_ticks`: the OS's holding of the
+    endpoint in this run, measured, not a fixed allowance); none is off by more than two
+    outside the ticks an OS stall disturbed; the drops are the endpoint's."""
     disturbed = disturbed_ticks(tick_t)
     ks = [k for k, (o, e) in enumerate(zip(observed, expect, strict=True)) if e is not None and o is not None]
     off = {k: observed[k] - expect[k] for k in ks if observed[k] != expect[k]}  # type: ignore[operator]
-    assert ks and 1 - len(off) / len(ks) >= min_agree, (who, len(off), len(ks), list(off.items())[:20])
+    explained = [k for k, d in off.items() if ambiguous[k] and abs(d) == 1]
+    unexplained = len(off) - len(explained)
+    assert ks and 1 - unexplained / len(ks) >= min_agree, (who, unexplained, len(explained), len(ks),
+                                                           [kd for kd in off.items() if kd[0] not in set(explained)][:20])
     far = {k: d for k, d in off.items() if abs(d) > 2 and not disturbed[k]}
     assert not far, (who, far)
     # and the declared depth drops what the endpoint dropped: each disagreement (a datagram
