@@ -47,7 +47,7 @@ def dist_text(d: Any) -> str:
     """A delivery/execution distribution with units on its durations (``gamma: min=150 us, ...``)."""
     import numpy as np
 
-    from ..model.config import _DIMENSIONLESS
+    from ..model.distribution import _DIMENSIONLESS
 
     if d.kind == "empirical":
         return f"empirical: {len(d.values)} values, median {format_duration(float(np.median(d.values)))}"

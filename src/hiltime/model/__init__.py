@@ -24,7 +24,9 @@ True
 
 from __future__ import annotations
 
-from .config import ClockModel, Distribution, ModelConfig
+from .clock import ClockModel
+from .config import ModelConfig
+from .distribution import Distribution
 from .effects import EFFECTS, CoreParams, Effect
 from .engine import run_engine
 from .oracle import run_oracle

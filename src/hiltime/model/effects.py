@@ -30,7 +30,8 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ParameterError
-from .config import ClockModel, Distribution, as_distribution
+from .clock import ClockModel
+from .distribution import Distribution, as_distribution
 
 if TYPE_CHECKING:
     from .config import ModelConfig

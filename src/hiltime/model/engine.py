@@ -30,7 +30,8 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from .config import ClockModel, ModelConfig
+from .clock import ClockModel
+from .config import ModelConfig
 from .effects import CoreParams
 from .eq34 import TERMS, eq34_terms
 from .result import ROUND_COLUMNS, ModelResult
@@ -339,7 +340,7 @@ def run_engine(trace: Trace, config: ModelConfig | CoreParams) -> ModelResult:
     >>> from hiltime.model import ModelConfig, generate_trace
     >>> cfg = ModelConfig(5_000_000, 5_000_000, plant_buffer=1, controller_buffer=1)
     >>> r = run_engine(generate_trace(cfg, 200, seed=3), cfg).to_pandas()
-    >>> sorted(set(r["T_r"][r["applied"]] // 5_000_000))  # eq. 3.3: one or two sample times
+    >>> sorted(set(r["T_r_tick"][r["applied"]] // 5_000_000))  # eq. 3.3 (in ticks): one or two sample times
     [1]
     """
     p = _params(config)

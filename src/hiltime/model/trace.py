@@ -23,7 +23,8 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ParameterError
-from .config import ClockModel, ModelConfig
+from .clock import ClockModel
+from .config import ModelConfig
 from .effects import STAGES, TraceDraft
 
 I64 = npt.NDArray[np.int64]
