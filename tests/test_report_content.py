@@ -161,6 +161,10 @@ def check_row(caption: str, row: list[str], header: list[str], s: Mapping[str, A
             assert value == str(len(s["warnings"])), where
         elif label.startswith("model validation gap"):
             assert agrees(value, s["validation"]["gap"]), where
+        elif label == "control: rise time, mean abs error":
+            assert unit == "ms" and agrees(value, s["control"]["mae_rise_time_s"], 1e3), where
+        elif label == "control: overshoot, mean abs error":
+            assert unit == "%" and agrees(value, s["control"]["mae_overshoot_pct"]), where
         elif unit == "rounds":
             assert value == str(s["counts"][_count_key(label)]), where
         else:
@@ -669,3 +673,65 @@ def test_validation_figures_plot_the_measurement(run: Run, figures: dict[str, Fi
         (measured,) = [ln for ln in ax.get_lines() if ln.get_label() == "measured"]
         y = np.asarray(measured.get_ydata(), dtype=np.float64)
         assert np.nanmean(y) == pytest.approx(r[name].astype("float64").mean() / 1e6, rel=0.02), name
+
+
+# ------------------------------------------------------------------ control (a quadcopter run on the real rig)
+
+
+@pytest.fixture(scope="module")
+def quad(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, dict[str, Any], _Tables, dict[str, Figure]]:
+    import hiltime
+    from hiltime.report import build_figures
+    from hiltime.report.assemble import report_data
+
+    a = hiltime.analyze(ROOT / "captures" / "rig-quadcopter")
+    html_path = tmp_path_factory.mktemp("quad") / "r.html"
+    a.write_report(html=html_path)
+    doc = _Tables()
+    doc.feed(html_path.read_text(encoding="utf-8"))
+    figs = {rf.section.key: rf.figure for rf in build_figures(report_data(a))}
+    return a, json.loads(json.dumps(a.summary)), doc, figs  # type: ignore[return-value]
+
+
+def test_control_summary_is_the_pulse_table(quad: tuple[Any, dict[str, Any], _Tables, dict[str, Figure]]) -> None:
+    a, s, _, _ = quad
+    pulses = a.control.to_pandas()
+    c = s["control"]
+    assert c["pulses"] == len(pulses) > 10
+    assert c["latency_samples"] == pytest.approx(pulses["latency_samples"].tolist())
+    for q, key in (("rise_time_s", "mae_rise_time_s"), ("overshoot_pct", "mae_overshoot_pct")):
+        mae = float((pulses[f"predicted_{q}"] - pulses[f"measured_{q}"]).abs().mean())
+        assert c[key] == pytest.approx(mae, rel=1e-9), key
+
+
+def test_control_figure_plots_measured_and_predicted(quad: tuple[Any, dict[str, Any], _Tables, dict[str, Figure]]) -> None:
+    a, s, _, figs = quad
+    pulses = a.control.to_pandas()
+    over, rise = figs["control"].axes[:2]
+    for ax, q, scale, ylabel in ((over, "overshoot_pct", 1.0, "overshoot [%]"), (rise, "rise_time_s", 1e3, "rise time [ms]")):
+        assert ax.get_ylabel() == ylabel
+        lines = {str(ln.get_label()): np.asarray(ln.get_ydata(), dtype=np.float64) for ln in ax.get_lines()}
+        assert np.array_equal(lines["measured (HIL)"], pulses[f"measured_{q}"].to_numpy(float) * scale), q
+        predicted = [v for k, v in lines.items() if k.startswith("predicted")]
+        assert len(predicted) == 1 and np.array_equal(predicted[0], pulses[f"predicted_{q}"].to_numpy(float) * scale), q
+    shown = [float(x) for x in re.findall(NUMBER, over.get_title().split(":", 1)[1])]
+    assert shown == pytest.approx([round(v, 2) for v in s["control"]["latency_samples"][:8]], abs=1e-9)
+
+
+def test_control_finding_and_every_table_row(quad: tuple[Any, dict[str, Any], _Tables, dict[str, Figure]]) -> None:
+    a, s, doc, _ = quad
+    c = s["control"]
+    text = doc.findings["control"]
+    m = re.search(rf"Control: (\d+) roll pulses on the trajectory, each under a measured latency of ({NUMBER}) to "
+                  rf"({NUMBER}) samples\. .* by ({NUMBER}) ms in rise time and ({NUMBER}) % in overshoot", text)
+    assert m is not None, text
+    assert int(m.group(1)) == c["pulses"]
+    assert agrees(m.group(2), min(c["latency_samples"])) and agrees(m.group(3), max(c["latency_samples"]))
+    assert agrees(m.group(4), c["mae_rise_time_s"], 1e3) and agrees(m.group(5), c["mae_overshoot_pct"])
+    # a real rig's report: every table row against its JSON as well
+    rig = a.rig.name
+    for caption, rows in doc.tables:
+        header, body = (rows[0], rows[1:]) if caption != "Report" else ([], rows)
+        for row in body:
+            check_row(caption, row, header, s, rig)
+    assert any(r[0].startswith("control: rise time") for r in dict(doc.tables)["Key figures"])
