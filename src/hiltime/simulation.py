@@ -260,5 +260,6 @@ def simulate(
     out_dir = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="hiltime-sim-"))
     if command is None:
         given = ", ".join(f"{k}={v!r}" for k, v in effects.items())
-        command = f"hiltime.simulate({str(rig)!r}, rounds={rounds}, seed={seed}{', ' + given if given else ''})"
+        named = profile.source if isinstance(rig, RigProfile) else os.fspath(rig)
+        command = f"hiltime.simulate({named!r}, rounds={rounds}, seed={seed}{', ' + given if given else ''})"
     return simulate_to_dir(profile, cfg, rounds, seed, out_dir, options, force=force, command=command)
