@@ -735,3 +735,30 @@ def test_control_finding_and_every_table_row(quad: tuple[Any, dict[str, Any], _T
         for row in body:
             check_row(caption, row, header, s, rig)
     assert any(r[0].startswith("control: rise time") for r in dict(doc.tables)["Key figures"])
+
+
+# ------------------------------------------------------------------ diagnosis (the ledger figure)
+
+
+def test_ledger_figure_draws_the_ledger_json(tmp_path: Path) -> None:
+    """``hiltime diagnose --json``'s gaps, effects and verdict are what the ledger figure draws."""
+    from hiltime.fitting import diagnose, load_measurement
+    from hiltime.model.effects import DeliveryTail
+    from hiltime.report.fitfigures import ledger_figure
+    from test_diagnose_hidden import make_capture, true_model
+
+    cfg = true_model(effects=(DeliveryTail(prob=0.02, extra="uniform:low=1ms,high=3ms", direction="fwd"),),
+                     loss=0.02)
+    cap = make_capture(tmp_path / "hidden", cfg, 11, rounds=3000)
+    out = tmp_path / "ledger.json"
+    assert main(["diagnose", str(cap), "--json", str(out), "--figure", str(tmp_path / "l.png"), "--quiet"]) == 0
+    led = json.loads(out.read_text())
+    ax = ledger_figure(diagnose(load_measurement(cap), base=led["base"], seed=1)).axes[0]
+    effects = [st["effect"] for st in led["steps"]]
+    assert set(effects) >= {"delivery-tail", "wire-loss"}, effects
+    assert [t.get_text() for t in ax.get_xticklabels()] == [f"base ({led['base']})", *effects]
+    gaps = [led["gap_initial"], *(st["gap_after"] for st in led["steps"])]
+    heights = [p.get_height() for p in ax.patches]
+    assert heights == pytest.approx([max(g, 1e-4) for g in gaps], abs=1e-6)
+    assert f"gap {led['gap_initial']:.3f} -> {led['gap_final']:.3f}" in ax.get_title()
+    assert ("an unknown effect remains" in ax.get_title()) == led["unexplained"]
