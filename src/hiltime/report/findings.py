@@ -159,8 +159,8 @@ def _latency(s: Mapping[str, Any], data: ReportData) -> Finding:
         parts.append(f"{word} {pct[k]:.1f} % ({means[k] / 1e6:.3f} ms)")
     samples = f" = {med / ts:.2f} T_s" if ts else ""
     p99 = _num(rt.get("p99"))
-    text = (f"The round-trip time T_r, from a sensor packet leaving the plant to its command applied, is "
-            f"{_ms(med)} (median{samples}"
+    text = (f"The round-trip time T_r, from a sensor packet leaving the plant to the send of the round that "
+            f"applies its command, is {_ms(med)} (median{samples}"
             + (f"; p99 {_ms(p99)}" if p99 is not None else "") + "). "
             f"Of its mean over the {n} rounds where every part is known: " + "; ".join(parts) + ".")
     top = order[0]

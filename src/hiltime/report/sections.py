@@ -303,7 +303,7 @@ def draw_roundtrip(data: ReportData, fig: Figure) -> None:
     event_rug(ax, rounds[data.fate_is("dropped_controller", "dropped_plant")], COLOURS["controller"],
               "dropped at a full buffer", 1.035, "v")
     event_rug(ax, rounds[data.fate_is("unknown")], COLOURS["fit"], "no command back, cause unknown", 1.058, "x")
-    ax.set_title("Round-trip time T_r: sensor packet out of the plant to its command applied", pad=30)
+    ax.set_title("Round-trip time T_r: plant send to the send of the round applying its command", pad=30)
     ax.set_ylabel(f"T_r [{unit}]")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.09), ncols=2, markerscale=1.5)
