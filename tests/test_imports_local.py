@@ -34,8 +34,6 @@ ALLOWED: dict[str, tuple[str, frozenset[str]]] = {
     "io/capture/pcap.py": ("numba kernels compile on first use", frozenset({"hiltime.io.capture._kernels"})),
     "io/capture/pcapng.py": ("numba kernels compile on first use", frozenset({"hiltime.io.capture._kernels"})),
     "io/mavlink.py": ("numba kernel compiles on first use", frozenset({"hiltime.io._mavlink_kernel"})),
-    "model/config.py": ("debt: the circle model/config <-> model/effects (config holds effects, effects read the "
-                        "config)", frozenset({"hiltime.model.effects"})),
     "campaign/batch.py": ("Dask loads only when a campaign runs; the campaign report draws a Campaign (circle "
                           "batch <-> report by type only)", frozenset({"hiltime.campaign.cluster", "hiltime.campaign.report"})),
     "campaign/sweep.py": ("Dask and the model fit load only when a sweep runs; the sweep report draws a Sweep",
