@@ -294,8 +294,17 @@ def replies_without_lockstep(pd_: Direction, bo: Direction, bd: Direction, capac
                      "controller's capture the round each reply answers is not known")
         return
     ok = pd_.round >= 0
-    bo.round = _replay_fifo(np.ascontiguousarray(pd_.ts_ns[ok]), np.ascontiguousarray(pd_.round[ok]),
-                            _read_times(bo), np.int64(capacity))
+    read = _read_times(bo)
+    bo.round = _replay_fifo(np.ascontiguousarray(pd_.ts_ns[ok]), np.ascontiguousarray(pd_.round[ok]), read,
+                            np.int64(capacity))
+    # a message that arrived between a step's read (as estimated) and its reply's send may have
+    # been read by it or not: the controller's drops and empty reads can be off by that many
+    arr = pd_.ts_ns[ok]
+    unsure = int((np.searchsorted(arr, bo.ts_ns, side="right") - np.searchsorted(arr, read, side="right")).sum())
+    if unsure:
+        notes.append(f"replies without lockstep: {unsure} plant message(s) reached the controller while a step was "
+                     "computing (between its read, from the board time, and its reply): whether that step read them "
+                     f"is not in the captures, so controller_buffer_drops and controller_empty_reads may each be off by up to {unsure}")
     notes.append("replies carry the board's clock, not the simulator's time (no lockstep): each reply is keyed to "
                  f"a round by replaying the controller's capture through its receive buffer ({capacity} message(s), "
                  "full: arrivals dropped), one message per reply, read at the board time the reply carries")
