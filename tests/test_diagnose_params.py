@@ -306,3 +306,11 @@ def test_stalls_on_both_hosts(tmp_path: Path) -> None:
         assert (q["host"], q["policy"]) == (host, policy), q
         within(q["stalls"], prob * 5000, q["stalls_se"], f"{host} stall count")
         within(q["length_median_ns"], (low + high) / 2, q["length_median_se_ns"], f"{host} stall length median")
+
+
+def test_read_policy_at_the_plant(tmp_path: Path) -> None:
+    """The plant slower than the controller, its 4-packet buffer read newest-first."""
+    cfg = true_model(plant_period=5_100_000, plant_buffer=4, effects=(ReadPolicy(policy="newest", host="plant"),))
+    cap = make_capture(tmp_path, cfg, 11, rounds=3000, plant_buffer=4)
+    p = params(diagnose(load_measurement(cap), base="thesis"), "read-policy")
+    assert p == {"host": "plant", "policy": "newest"}
