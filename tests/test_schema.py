@@ -166,3 +166,12 @@ def test_fates_and_columns_are_defined_only_in_the_schema() -> None:
                         and isinstance(value, (ast.Tuple, ast.List))):
                     offenders.append(f"{path.relative_to(SRC)}: {t.id}")
     assert offenders == []
+
+
+def test_the_schema_is_a_leaf() -> None:
+    """hiltime.schema imports the standard library only: any layer may take its names from it."""
+    tree = ast.parse((SRC / "schema.py").read_text(encoding="utf-8"))
+    imported = {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    imported |= {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert not any(isinstance(n, ast.ImportFrom) and n.level for n in ast.walk(tree))  # nothing of hiltime
+    assert imported <= {"__future__", "dataclasses", "typing", "sys", "pathlib"}
