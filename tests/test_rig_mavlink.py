@@ -109,13 +109,14 @@ def test_mavlink_udp_without_lockstep(tmp_path_factory: pytest.TempPathFactory) 
     assert abs(s["protocol"]["board_clock"]["drift_ppm"] - DRIFT) <= 4 * resolution + 10.0, s["protocol"]
 
 
-@pytest.mark.xfail(strict=False, reason="seen once with a core busy: 96 controller buffer drops in the captures "
-                   "against the endpoint's 122 (rigrun/stream.py or io/tcp under a long stall; not found yet); "
-                   "exact in the other runs and in captures/rig-mavlink-tcp")
+@pytest.mark.xfail(strict=False, reason="seen once with a core busy, before the TCP snap length was raised: 96 "
+                   "controller buffer drops in the captures against the endpoint's 122 (26 = one ~100 ms stall's "
+                   "frames in one segment, which a 2 KiB snap length cut); not seen since, kept until it is shown gone")
 def test_mavlink_tcp_lockstep(tmp_path_factory: pytest.TempPathFactory) -> None:
     out = _run(tmp_path_factory, "tcp", "--transport", "tcp", "--lockstep")
+    notes = analyze(out / "plant.pcap", out / "controller.pcap", out / "rig.toml").summary["notes"]
+    assert not any("gap" in n for n in notes), notes  # no segment cut by the snap length
     s = _counts_as_the_endpoints_counted(out)
     assert s["protocol"]["lockstep"] is True
-    assert not any("gap" in n for n in s["notes"]), s["notes"]
     # every HIL_SENSOR the plant sent is in its capture's reassembled stream, one round each
     assert s["rounds"] == json.loads((out / "manifest.json").read_text())["endpoints"]["plant"]["sent"]

@@ -66,7 +66,7 @@ from .outputs import (
 from .pcaptime import pcap_timestamps, rewrite_pcap_file
 from .scope import write_scope_csv
 from .stall import stall_ticks
-from .tcpdump import Capture, require_tcpdump, tcpdump_version
+from .tcpdump import TCP_RING_KIB, TCP_SNAPLEN, Capture, require_tcpdump, tcpdump_version
 
 SCOPE_PRETRIGGER_NS = 1_000_000  # the scope's zero: 1 ms before the first rising edge
 
@@ -176,7 +176,8 @@ def _run(
     else:
         bpf = cfg.transport
     for role, iface in (("plant", net.plant_if), ("controller", net.ctrl_if)):
-        cap = Capture(stage / f"{role}.pcap", iface, bpf, net.exec_prefix(role))
+        cap = (Capture(stage / f"{role}.pcap", iface, bpf, net.exec_prefix(role)) if cfg.transport == "udp" else
+               Capture(stage / f"{role}.pcap", iface, bpf, net.exec_prefix(role), TCP_SNAPLEN, TCP_RING_KIB))
         procs.captures.append(cap)
         cap.start()
 

@@ -26,6 +26,10 @@ from .rt import capture_death_signal
 
 SNAPLEN = 2048  # bytes; a rig datagram is a few hundred at most
 RING_KIB = 8192
+#: TCP runs: a stalled receiver gets the frames of many ticks in one (GSO) segment, which a 2 KiB
+#: snap length would cut (a gap in the stream); 16 KiB holds ~0.8 s of a 250 Hz MAVLink link
+TCP_SNAPLEN = 16384
+TCP_RING_KIB = 32768  # the same 2048 ring frames as the UDP setting gives 4096 of
 INSTALL_HINT = "tcpdump is not installed: install it with `apt-get install tcpdump`"
 
 _STATS = {
@@ -63,7 +67,8 @@ def parse_tcpdump_stats(text: str) -> dict[str, int | None]:
 class Capture:
     """One tcpdump process writing ``path`` from ``iface`` (optionally inside a namespace)."""
 
-    def __init__(self, path: Path, iface: str, bpf: str, prefix: list[str]) -> None:
+    def __init__(self, path: Path, iface: str, bpf: str, prefix: list[str],
+                 snaplen: int = SNAPLEN, ring_kib: int = RING_KIB) -> None:
         self.path = path
         self.iface = iface
         self.argv = [
@@ -71,7 +76,7 @@ class Capture:
             "--time-stamp-precision=nano", "-U",
             # immediate mode uses one ring frame per packet, sized by the snap length (64 KiB on lo):
             # a short snap length and an 8 MiB ring hold thousands of packets while tcpdump waits for a CPU
-            "-s", str(SNAPLEN), "-B", str(RING_KIB),
+            "-s", str(snaplen), "-B", str(ring_kib),
             # as root, keep root: the dropped-to "tcpdump" user may not write into the output dir
             *(["-Z", "root"] if os.geteuid() == 0 else []),
             "-w", str(path), bpf,
