@@ -8,6 +8,10 @@ a rejected proposal shows as a different string.
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
 
 from hiltime.fitting.diagnose import Ledger, LedgerStep
 from hiltime.model import ModelConfig
@@ -123,3 +127,33 @@ def test_ledger_text_of_nothing_missing_and_of_an_unknown_effect() -> None:
     ]
     assert _ledger([], terms_initial={}, unexplained=True, where={}, gap_final=0.3).text().splitlines()[1:] == [
         "an unknown effect remains: gap 0.300 and no catalog effect explains it"]
+
+
+def test_a_step_named_by_the_gap_has_no_evidence_note() -> None:
+    assert _ledger([_step()]).text().splitlines()[2] == "step 1: delivery-tail  gap 0.412 -> 0.081"
+
+
+def test_json_keeps_eight_terms_of_many_and_writes_what_to_dict_says(tmp_path: Path) -> None:
+    many = {f"t{i}": 0.01 * (i + 1) for i in range(12)}
+    d = _ledger([], terms_initial=many, terms_final=many).to_dict()
+    eight = [f"t{i}" for i in range(11, 3, -1)]
+    assert list(d["terms_initial"]) == eight and list(d["terms_final"]) == eight
+    led = _ledger([_step()], terms_initial=many)
+    out = led.write_json(tmp_path / "ledger.json")
+    text = out.read_text()
+    assert text.endswith("}\n") and text.startswith('{\n  "base": "thesis",')
+    assert json.loads(text) == json.loads(json.dumps(led.to_dict(), default=str))
+
+
+def test_filtered_is_the_moving_mean_of_the_named_series() -> None:
+    observed = SimpleNamespace(values={"T_d": np.array([0, 0, 0, 9, 9, 9.0]), "D_q1": np.zeros(6)})
+    simulated = SimpleNamespace(values={"T_d": np.full(6, 1.0), "D_q1": np.full(6, 5.0)})
+    led = _ledger([], observed=observed, simulated=simulated)
+    f = led.filtered("T_d", window=3)
+    assert list(f) == ["measured", "final model"]
+    # a centred 3-round mean, the edges extended by their own value
+    np.testing.assert_allclose(f["measured"], [0, 0, 3, 6, 9, 9])
+    np.testing.assert_allclose(f["final model"], np.ones(6))
+    np.testing.assert_allclose(led.filtered("D_q1")["final model"], np.full(6, 5.0))  # 200 rounds: constant
+    assert _ledger([], observed=observed).filtered("T_d") == {}
+    assert _ledger([], simulated=simulated).filtered("T_d") == {}

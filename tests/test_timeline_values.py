@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from hiltime.errors import AnalysisError, HiltimeWarning
-from hiltime.rig import parse_rig
+from hiltime.rig import load_rig, parse_rig
 from hiltime.timeline.layout import NO_CONSUMED, ROUND_CONSUMED, Layout, layout_of
 from hiltime.timeline.outliers import (
     JUMP_MAX_ROUNDS,
@@ -47,6 +47,7 @@ def test_jump_tolerance_is_ten_seconds_of_rounds_within_its_bounds() -> None:
     assert jump_tolerance(3_000_000) == 3333  # rounded: 3333.3
     assert jump_tolerance(2_999_000) == 3334  # 3334.4 rounded down, not up
     assert isinstance(jump_tolerance(TS), int)
+    assert jump_tolerance(1_049_373) == 9529  # 9529.4999989: exactly 1e9 ns per second
 
 
 def _mask(r: list[int], t_rounds: list[float], prefer: tuple[int, int] | None = None) -> list[bool]:
@@ -59,7 +60,7 @@ def test_a_counter_may_run_ahead_or_back_by_the_tolerance_and_no_more() -> None:
     assert _mask([0, 1, 2 + TOL, 3 + TOL], [0, 1, 2, 3]) == [True] * 4
     assert _mask([0, 1, 2, 3 + TOL + 1, 4 + TOL + 1], [0, 1, 2, 3, 4]) == [True, True, True, False, False]
     # back by exactly TOL: kept; by TOL + 1 rounds: set aside
-    assert _mask([5000, 5001, 5002, 5003 - TOL, 5004 - TOL], [0, 1, 2, 3, 4])[3:] == [True, True]
+    assert _mask([5000, 5001, 5002, 5002 - TOL, 5003 - TOL], [0, 1, 2, 3, 4]) == [True] * 5
     assert _mask([5000, 5001, 5002, 5002 - TOL - 1, 5003 - TOL - 1], [0, 1, 2, 3, 4]) == [True] * 3 + [False] * 2
     # the time running ahead of the counter (a sender that paused) is no break
     assert _mask([0, 1, 2, 3], [0, 1, 2, 3 + 50 * TOL]) == [True] * 4
@@ -73,7 +74,14 @@ def test_a_pause_longer_than_an_hour_breaks_unless_the_counter_followed_half_of_
     assert _mask([0, 1, 2, 3, 4], [0, 1, 2, 3, 3 + hour]) == [True] * 5
     # over an hour with the counter following more than half of it: one run
     assert _mask([0, 1, 2, 3, 4 + int(hour * 0.6)], [0, 1, 2, 3, 4 + hour + 1]) == [True] * 5
+    pause = int(hour) + 2  # rounds of time in the pause (even)
+    assert _mask([0, 1, 2, 3, 3 + pause // 2], [0, 1, 2, 3, 3 + pause]) == [True] * 5  # exactly half
+    assert _mask([0, 1, 2, 3, 3 + int(pause * 0.4)], [0, 1, 2, 3, 3 + pause]) == [True] * 4 + [False]
 
+
+def test_at_a_one_nanosecond_sample_time_the_counter_follows_the_time_round_for_ns() -> None:
+    t = np.array([0, 1, 2, 30_002, 30_003], np.int64)
+    assert consistent_mask(t.copy(), t, 1).tolist() == [True] * 5
 
 def test_the_longest_run_is_kept_and_runs_that_continue_it_rejoin() -> None:
     far = 10**9
@@ -86,7 +94,11 @@ def test_the_longest_run_is_kept_and_runs_that_continue_it_rejoin() -> None:
     # runs before the main one that continue it are taken back, one by one, backwards
     assert _mask([0, far, 2, far + 5, 4, 5, 6], [0, 1, 2, 3, 4, 5, 6]) == [True, False, True, False] + [True] * 3
     assert _mask([5], [0]) == [True] and _mask([], []) == []
-
+    assert _mask([0, far], [0, 1]) == [True, False]  # two packets are enough to tell
+    # the last run is no earlier run: it is not taken back by the backward pass
+    assert _mask([0, 1, 2, 2500, 1900], [0, 1, 2, 3, 4]) == [True, True, True, False, False]
+    got = consistent_mask(np.array([0, 1, far]), np.array([0, TS, 2 * TS]), TS)
+    assert got.dtype == np.bool_
 
 def test_prefer_keeps_the_run_with_the_rounds_another_direction_kept() -> None:
     far = 10**9
@@ -99,9 +111,13 @@ def test_prefer_keeps_the_run_with_the_rounds_another_direction_kept() -> None:
     assert _mask(r, t, prefer=(-TOL - 50, -TOL)) == [False, False, False, True, True]
     assert _mask(r, t, prefer=(-TOL - 50, -TOL - 1)) == [True, True, True, False, False]
     assert _mask(r, t, prefer=(far + 2 + TOL, far + 3 + TOL))[:3] == [True, True, True]
-    # equal hits: the longer run
+    # the lower end is widened by the tolerance too, and includes its bound
+    assert _mask(r, t, prefer=(TOL + 1, TOL + 50)) == [False, False, False, True, True]
+    # equal hits (round 2; round far): the longer run
     r2, t2 = [0, 1, 2, far, far + 1], [0, 1, 2, 3, 4]
-    assert _mask(r2, t2, prefer=(2, far)) == [True, True, True, False, False]
+    assert _mask(r2, t2, prefer=(2 + TOL, far - TOL)) == [True, True, True, False, False]
+    # a hit in the first run counts from the first packet
+    assert _mask([0, far, far + 1, far + 2], [0, 1, 2, 3], prefer=(-TOL, 0)) == [True, False, False, False]
 
 
 def _direction(rounds: list[int], ts: list[int], **kw: object) -> Direction:
@@ -137,6 +153,18 @@ def test_set_aside_outliers_names_how_many_and_the_farthest() -> None:
     assert str(w[0].message).endswith("; rounds 1000000..1000011 kept, e.g. round 3 set aside")
 
 
+def test_two_packets_and_a_preferred_range_are_used() -> None:
+    far = 10**9
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        assert set_aside_outliers(_direction([0, far], [0, TS]), TS, "p").round.tolist() == [0]
+        assert set_aside_outliers(_direction([0, far, -1], [0, TS, 2 * TS]), TS, "p").round.tolist() == [0, -1]
+        d = _direction([far, far + 1, far + 2, 0, 1], [k * TS for k in range(5)])
+        assert set_aside_outliers(d, TS, "p").round.tolist() == [far, far + 1, far + 2]
+        assert set_aside_outliers(d, TS, "p", prefer=(0, 50)).round.tolist() == [0, 1]
+    assert len(w) == 4
+
+
 def test_set_aside_outliers_keeps_a_clean_direction_itself() -> None:
     d = _direction([0, 1, 2, -1, 3], [0, TS, 2 * TS, 3 * TS, 4 * TS])
     with warnings.catch_warnings():
@@ -144,19 +172,25 @@ def test_set_aside_outliers_keeps_a_clean_direction_itself() -> None:
         assert set_aside_outliers(d, TS, "p") is d
         one = _direction([7], [0])
         assert set_aside_outliers(one, TS, "p") is one
+        none_yet = _direction([-1, -1, -1], [0, TS, 2 * TS])  # no rounds at all: nothing to judge by
+        assert set_aside_outliers(none_yet, TS, "p") is none_yet
 
 
 def test_packets_without_a_round_are_kept_within_an_hour_of_the_run() -> None:
-    ts = [k * TS for k in range(10)] + [9 * TS + H, 9 * TS + H + 1, -H, -H - 1]
-    d = _direction(list(range(10)) + [-1, -1, -1, -1], ts)
+    t0 = 1_700_000_000 * 10**9  # epoch-scale times
+    ts = [t0 + k * TS for k in range(10)] + [t0 + 9 * TS + H, t0 + 9 * TS + H + 1, t0 - H, t0 - H - 1]
+    rounds = list(range(10)) + [-1, -1, -1, -1]
+    rounds[5] = 10**9  # a stray round at an ordinary time: set aside, not taken back with the others
+    d = _direction(rounds, ts)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         kept = set_aside_outliers(d, TS, "c.pcap")
-    assert kept.ts_ns.tolist() == [k * TS for k in range(10)] + [9 * TS + H, -H]
-    assert kept.round.tolist() == list(range(10)) + [-1, -1]
+    ok = [0, 1, 2, 3, 4, 6, 7, 8, 9]
+    assert kept.ts_ns.tolist() == [t0 + k * TS for k in ok] + [t0 + 9 * TS + H, t0 - H]
+    assert kept.round.tolist() == ok + [-1, -1]
     msg = str(w[0].message)
-    assert msg.startswith("c.pcap: plant out: 2 of 14 datagram(s) set aside")
-    assert msg.endswith("(a bit flip, a stray packet or a counter that jumps)")  # 1 ns outside: nothing far
+    assert msg.startswith("c.pcap: plant out: 3 of 14 datagram(s) set aside")
+    assert msg.endswith("e.g. round 1000000000 set aside")  # 1 ns outside the kept span: nothing far
 
 
 def test_a_timestamp_days_outside_the_run_is_named_in_days() -> None:
@@ -175,6 +209,19 @@ def test_a_timestamp_days_outside_the_run_is_named_in_days() -> None:
         warnings.simplefilter("always")
         set_aside_outliers(d2, TS, "c.pcap")
     assert str(w[0].message).endswith(f"the farthest timestamped {(H + 1) / day:.4g} days outside the run")
+    # exactly an hour outside: not named (the limit is a pause of the run)
+    d3 = _direction([*range(10), 10**9], [k * TS for k in range(10)] + [9 * TS + H])
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        set_aside_outliers(d3, TS, "c.pcap")
+    assert str(w[0].message).endswith("e.g. round 1000000000 set aside")
+    # the days to four digits, at a rounding edge: 1.00050000005 days reads 1.001
+    off = 86_443_200_004_320
+    d4 = _direction([*range(10), 10**9], [k * TS for k in range(10)] + [9 * TS + off])
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        set_aside_outliers(d4, TS, "c.pcap")
+    assert str(w[0].message).endswith("the farthest timestamped 1.001 days outside the run")
 
 
 def test_a_counter_that_never_follows_the_time_is_refused() -> None:
@@ -240,3 +287,5 @@ def test_layout_of_a_profile_follows_its_seq_and_consumed_fields() -> None:
     assert layout(True, False) == Layout(has_seq=False, consumed="round")
     assert layout(False, True) == Layout(has_seq=True, consumed=None)
     assert layout(True, True) == Layout(has_seq=False, consumed=None)
+    # a protocol profile (MAVLink): the header's seq, no consumed field
+    assert layout_of(load_rig(ROOT / "rigs/px4-hil.toml")) == Layout(has_seq=True, consumed=None)
