@@ -68,7 +68,8 @@ GROUPS: dict[str, Group] = {
     ),
     "capture": Group(
         ("hiltime/io/capture/decode.py", "hiltime/io/capture/pcap.py", "hiltime/io/capture/pcapng.py"),
-        ("test_capture_formats.py", "test_capture_damage.py", "test_capture_decode.py", "test_capture_walk.py",
+        ("test_capture_pcap_header.py", "test_capture_formats.py", "test_capture_damage.py",
+         "test_capture_decode.py", "test_capture_walk.py",
          "test_capture_corpus.py"),
     ),
 }
@@ -101,7 +102,7 @@ def prepare(name: str, group: Group, only_tests: list[str] | None = None) -> Pat
     )
     (work / "pyproject.toml").write_text(text)
     links = {work / "src": ROOT / "src", work / "tests": ROOT / "tests",
-             work / "mutants" / "captures": ROOT / "captures"}
+             work / "mutants" / "captures": ROOT / "captures", work / "mutants" / "rigs": ROOT / "rigs"}
     shared = ROOT.parent / "shared"
     if shared.is_dir():  # tests look for ../shared a few levels above themselves
         links[work / "shared"] = shared
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             again = [] if args.mutants else survivors(name, GROUPS[name])
             for names_ in ([*args.mutants],) + ((again,) if again else ()):
                 rc = subprocess.call([*run, *names_], cwd=work, env=env)
-                if rc not in (0, 1):  # mutmut's own failure (the clean run failed ...)
+                if rc != 0:  # mutmut's own failure (the clean run failed ...)
                     print(f"mutmut failed in {work} (exit {rc})", file=sys.stderr)
                     return rc
     return report(names)
