@@ -10,12 +10,16 @@ result may still be meaningful.  The fingerprints (issue 8 §2):
 - plant and controller captures the other way round: every round's delivery time
   ``T_d = dt_P - dt_B`` -- the sum of the two one-way delays, which no clock offset can
   change -- is negative, since each packet is "received" before it is "sent";
-- captures of two different runs: ``T_d`` negative for many rounds, one-way delays
-  below zero, ``T_d`` spread over a sample time (it is then one run's dt_P minus the other's
-  dt_B), a delivery time beyond half the sample time, no overlap in time;
+- captures of two different runs: ``T_d`` negative for many rounds, ``T_d`` spread over a
+  sample time (it is then one run's dt_P minus the other's dt_B), a delivery time beyond
+  half the sample time, no overlap in time;
 - a payload layout that does not fit the datagrams (a field beyond the payload's end, a
   ``size`` other than the datagrams');
 - too few matched rounds for a clock fit or statistics.
+
+One-way delays below zero while ``T_d`` is plausible are no mistake of the user's: they are a
+clock fit that missed a step or drift change of the controller clock (anywhere in the run), so
+they warn, and never refuse the pair.
 
 No check fires on correct input: the thresholds sit far from every bundled capture
 (tests/test_user_mistakes.py runs them all).
@@ -187,14 +191,26 @@ def plausible_pair(cols: dict[str, npt.NDArray[Any]], sample_time_ns: int, drift
             f"{format_duration(med)}, whatever the clocks): the captures are given the other way round; "
             f"give the plant's capture first"
         )
-    d_f, d_r = cols["d_fwd"][known], cols["d_rev"][known]
-    impossible = float(np.mean((d_f < -NEGATIVE_TOLERANCE_NS) | (d_r < -NEGATIVE_TOLERANCE_NS) | (td < -NEGATIVE_TOLERANCE_NS)))
+    # Only T_d, which no clock changes, can prove two runs: one-way delays below zero while T_d holds
+    # are a clock fit that does not follow the controller clock (a step or drift change it missed,
+    # anywhere in the run), not captures that do not belong together -- they only warn (below).
+    impossible = float(np.mean(td < -NEGATIVE_TOLERANCE_NS))
     if med < 0 or impossible >= IMPOSSIBLE_FRACTION:
         raise AnalysisError(
             f"{both}: in {100 * impossible:.0f} % of the rounds a packet arrives before it is sent, whatever the "
             f"clocks' offset and drift (median delivery time {format_duration(med)}): the captures come from two "
             f"different runs (or, with a slow network, are given the other way round); give two captures of the "
             f"same run, the plant's first"
+        )
+    d_f, d_r = cols["d_fwd"][known], cols["d_rev"][known]
+    off_clock = float(np.mean((d_f < -NEGATIVE_TOLERANCE_NS) | (d_r < -NEGATIVE_TOLERANCE_NS)))
+    if off_clock >= IMPOSSIBLE_FRACTION:
+        warnings.warn(
+            f"{both}: a one-way delay is below zero in {100 * off_clock:.0f} % of the rounds while the delivery time "
+            f"T_d, which no clock changes, is plausible (median {format_duration(med)}): the clock fit does not follow "
+            f"the controller clock (a clock step or drift change it missed); T_d, dt_P, dt_B and T_r hold, the "
+            f"one-way delays and the controller clock's offset, drift and steps do not",
+            HiltimeWarning, stacklevel=2,
         )
     slow = med > sample_time_ns / 2
     if slow and iqr > sample_time_ns * RUNS_MIN_IQR:
