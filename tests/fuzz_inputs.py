@@ -8,8 +8,11 @@ address-space limit, a CPU-time limit and a (long) wall-clock timeout, and must
 
 - exit 0 or 2 (never a signal, never 1), with no traceback and every stderr line a
   ``hiltime: ...`` line;
-- keep its peak memory (``ru_maxrss``) within a bound set by the file size: that of a clean
-  input's run of the same command (imports, mostly), plus a multiple of the mutated file's size.
+- keep its peak memory (``ru_maxrss``) within a bound set by the file size: that of its clean
+  twin's run (the same command on the unmutated input: imports, mostly), plus a multiple of the
+  mutated file's size.  Damage may send a reader down its compiled path (numba) where the clean
+  file took the numpy one: the fixed cost of loading the compiler, measured at the start of the
+  run, is allowed on top of the clean twin, since it does not grow with the file or its values.
 
 The run lasts a fixed time budget; the seed is printed first and each case is derived from
 ``(seed, case)``, so a failure is reproduced with ``--seed S --case K``.
@@ -283,6 +286,15 @@ def run(cmd: list[str]) -> Outcome:
     return Outcome(code, usage.ru_maxrss / 1024.0, time.perf_counter() - t0, text)
 
 
+def compiler_cost_mb() -> float:
+    """Peak memory that loading numba and compiling one function adds to a numpy process."""
+    light = run([sys.executable, "-c", "import numpy"])
+    jit = run([sys.executable, "-c", "import numpy, numba; numba.njit(lambda x: x + 1)(1)"])
+    if light.code != 0 or jit.code != 0:
+        raise SystemExit(f"fuzz: cannot measure the compiler's memory: {light.stderr[-500:]}{jit.stderr[-500:]}")
+    return max(jit.rss_mb - light.rss_mb, 0.0)
+
+
 def problems(o: Outcome, bound_mb: float) -> list[str]:
     out = []
     if o.code == -24:
@@ -354,22 +366,26 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="hiltime-fuzz-") as tmp:
         work = Path(tmp)
         caps, scopes, dirs = prepare(work)
-        base: dict[str, float] = {}
+        base: dict[tuple[str, Path], float] = {}
+        compiler_mb = compiler_cost_mb()
+        print(f"fuzz: loading the compiled kernels' compiler costs {compiler_mb:.0f} MB here (allowed on top "
+              "of a clean twin)", flush=True)
         counts: dict[str, dict[str, int]] = {}
         cases = [args.case] if args.case is not None else range(10**9)
         for k in cases:
             if args.case is None and time.perf_counter() - t_start > args.budget:
                 break
             kind, src, dst, what = make_case(seed, k, caps, scopes, dirs, work)
-            if kind not in base:  # a clean input's run: the memory reference of the command
+            if (kind, src) not in base:  # the clean twin's run: the memory reference of this input
                 ref = run(command(kind, src, work / "ref.json"))
                 if ref.code not in (0, 2):
                     print(f"fuzz: the clean input fails: {kind} {src}: exit {ref.code}\n{ref.stderr[-2000:]}")
                     return 1
                 ref_size = sum(f.stat().st_size for f in src.iterdir()) if src.is_dir() else src.stat().st_size
-                base[kind] = ref.rss_mb - RSS_PER_BYTE * ref_size / 2**20 / 2  # the file's own share out
+                base[kind, src] = ref.rss_mb - RSS_PER_BYTE * ref_size / 2**20 / 2  # the file's own share out
             size = sum(f.stat().st_size for f in dst.iterdir()) if dst.is_dir() else dst.stat().st_size
-            bound = RSS_FACTOR * base[kind] + RSS_PER_BYTE * size / 2**20 + RSS_SLACK_MB
+            clean = base[kind, src]
+            bound = max(RSS_FACTOR * clean, clean + compiler_mb) + RSS_PER_BYTE * size / 2**20 + RSS_SLACK_MB
             o = run(command(kind, dst, work / f"out-{k}.json"))
             bad = problems(o, bound)
             c = counts.setdefault(kind, {"cases": 0, "exit 0": 0, "exit 2": 0})
