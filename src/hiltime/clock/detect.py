@@ -131,9 +131,13 @@ def find_step_candidates(t: F64, z: F64, k: int, min_step_us: float, n_sigma: fl
     bt, jump, ok = _side_fits(t, z, k)
     if not ok.any():
         return []
-    sigma = _robust_sigma(jump[ok])
-    thr = max(min_step_us, n_sigma * sigma)
     z_sigma = _robust_sigma(np.diff(z)) / np.sqrt(2.0) or 1e-3
+    # The jump's own noise.  In a short run most boundaries lie within k windows of a step, so
+    # their jumps all carry part of it and their spread is the step's, not the noise's (a 1 ms
+    # step in 4 s went unseen): the spread a line fit of k windows on each side gives the window
+    # minima's noise (sqrt(8 / k) of it, diff() of z carrying a step in one value only) bounds it.
+    sigma = min(_robust_sigma(jump[ok]), z_sigma * float(np.sqrt(8.0 / k)))
+    thr = max(min_step_us, n_sigma * sigma)
     a = np.where(ok, np.abs(jump), 0.0)
     out: list[tuple[float, float]] = []
     for j in (int(i) for i in np.flatnonzero(a > thr)):
