@@ -93,3 +93,32 @@ def tick_lateness_ns(tick_t: Any, period_ns: int, window: int = 200) -> I64:
     pad = np.concatenate([np.full(window, x.max()), x, np.full(window, x.max())])
     lows = np.lib.stride_tricks.sliding_window_view(pad, 2 * window + 1).min(axis=1)
     return np.maximum(x - lows, 0)
+
+
+def scope_steps_ns(run: Any) -> tuple[I64, I64]:
+    """The controller's step edges from the run's ``scope.csv``, in its local clock (start, end)."""
+    lines = (run.out / "scope.csv").read_text().splitlines()[2:]  # header, the zero row
+    t = np.array([round(float(line.split(",")[0]) * 1e9) for line in lines], dtype=np.int64)
+    t += int(run.manifest["scope"]["zero_local_ns"])
+    return t[0::2], t[1::2]
+
+
+def scope_matchable_fraction(run: Any, tol_ns: int = 50_000) -> float:
+    """The fraction of scope pulses that a pulse -> reply alignment with tolerance ``tol_ns``
+    can match: those whose own reply (the one the controller sent during that step, from its
+    capture) lies within ``tol_ns`` of the run's typical lag (the median ``reply - end``).
+
+    A step the OS held up between its send and its end has a reply too far from its end (a
+    wide pulse); a tick with no reply has none.  This is what the load did to the run.
+    """
+    starts, ends = scope_steps_ns(run)
+    sent = np.sort(np.array([t for t, _, _ in run.c_sent], dtype=np.int64))
+    k = np.searchsorted(starts, sent, side="right") - 1  # the step each reply left in
+    inside = (k >= 0) & (sent <= ends[np.clip(k, 0, None)])
+    own = np.full(starts.size, -1, dtype=np.int64)
+    own[k[inside][::-1]] = np.flatnonzero(inside)[::-1]  # the first reply of each step
+    has = own >= 0
+    if not has.any():
+        return 0.0
+    lag = sent[own[has]] - ends[has]
+    return float(np.count_nonzero(np.abs(lag - np.median(lag)) <= tol_ns) / starts.size)

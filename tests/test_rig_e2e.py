@@ -11,7 +11,7 @@ import pytest
 
 from hiltime.analysis import analyze
 from hiltime.cli import main
-from rig_noise import drift_resolution_ppm
+from rig_noise import drift_resolution_ppm, scope_matchable_fraction
 from test_rigrun_run import (  # the runs are shared with the rig's own tests
     DRIFT_RUN,
     SLIP_RUN,
@@ -82,8 +82,12 @@ def test_drift_and_conservation_on_the_real_rig(drift_run: Run, tmp_path: Path) 
     err = s["clock"]["drift_ppm"] - 300.0
     assert abs(err) <= 2 * resolution + 0.5, (s["clock"]["drift_ppm"], resolution, shifts)
     assert abs(s["clock"]["offset_s"] - (-1.5e-3)) < 50e-6
-    # pulses of ticks the OS held up may find no reply near them (0.944 seen with a core busy)
-    assert s["exec_s"]["median"] is not None and s["scope"]["matched_fraction"] > 0.9
+    # pulses of ticks the OS held up may find no reply near them (a fixed 0.9 was the OS's
+    # call): every pulse whose own reply is within the aligner's 50 us of the run's typical
+    # lag is matched (0.002: a pulse at the tolerance's edge may fall either side)
+    matchable = scope_matchable_fraction(drift_run, 50_000)
+    assert s["exec_s"]["median"] is not None
+    assert s["scope"]["matched_fraction"] >= matchable - 0.002, (s["scope"]["matched_fraction"], matchable)
     # and the report renders from it
     html, js = tmp_path / "r.html", tmp_path / "s.json"
     assert main(["analyze", str(drift_run.out), "--html", str(html), "--json", str(js), "--quiet"]) == 0

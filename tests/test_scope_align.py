@@ -146,3 +146,82 @@ def test_periodic_controller_ticks_resolved_by_execution_time_jitter(cover: slic
     assert al.offset_ns == 10**18 + 2_000 and al.residual_max_ns == 0
     assert np.array_equal(al.matched_reply, idx) and al.matched_fraction == 1.0
     assert al.ambiguity == 0.0
+
+
+def loaded_rig(seed: int, n: int = 6_000, period: int = 1_000_000) -> tuple[Pulses, np.ndarray, np.ndarray, np.ndarray]:
+    """A 1 kHz controller on a loaded machine, as the real rig records it (``captures/rig-mavlink-*``).
+
+    Each reply leaves during its step, 5-15 µs after the start; a step takes 40-60 µs, so the
+    typical lag (reply - end) is about -40 µs.  Now and then the OS holds the controller
+    (1-30 ms); it then runs the late steps back to back, 8-25 µs each, so a late step's
+    reply is ~30 µs later than the typical lag says, nearer the next pulse's prediction than
+    its own.  1 % of the other steps are held 60-300 µs after their reply (a wide pulse: not
+    matchable), 3 % of the other replies are lost.
+
+    Returns pulses (scope time), replies (controller clock, shuffled), each pulse's reply
+    index (-1: none) and each pulse's lag (reply - end, scope ns; 0 without a reply).
+    """
+    rng = np.random.default_rng(seed)
+    grid = 5_000_000 + np.arange(n, dtype=np.int64) * period
+    stall = np.zeros(n, np.int64)
+    at = rng.choice(n, n // 100, replace=False)
+    stall[at] = rng.integers(1_000_000, 30_000_000, at.size)
+    start = np.zeros(n, np.int64)
+    te = np.zeros(n, np.int64)
+    late = np.zeros(n, bool)
+    held = np.zeros(n, np.int64)
+    free = 0
+    for k in range(n):  # a step starts at its tick, or when the late previous one has ended
+        tick = int(grid[k]) + int(rng.integers(0, 3_000)) + int(stall[k])
+        late[k] = tick < free
+        start[k] = max(tick, free + int(rng.integers(500, 3_000)))
+        te[k] = rng.integers(8_000, 25_000) if late[k] else rng.integers(40_000, 60_000)
+        if not late[k] and rng.random() < 0.01:
+            held[k] = rng.integers(60_000, 300_000)
+        free = int(start[k] + te[k] + held[k])
+    sent_at = start + np.minimum(rng.integers(5_000, 15_000, n), te - 1_000)
+    end = start + te + held
+    lag = sent_at - end
+    # lost replies (3 %) only outside bursts: within one, a lost reply leaves as many
+    # pairings as pulses, all equally consistent with the timing (pulses closer than the lag)
+    in_burst = late | np.append(late[1:], False)
+    sent = in_burst | (rng.random(n) >= 0.03)
+    rate, off = 37e-6, EPOCH + 987_654_321
+    ctrl = off + sent_at + np.rint(sent_at * rate).astype(np.int64)
+    steps = np.flatnonzero(sent)
+    perm = rng.permutation(steps.size)
+    replies = ctrl[steps][perm]
+    reply_of = np.full(n, -1, np.int64)
+    reply_of[steps[perm]] = np.arange(steps.size)
+    return Pulses(start, end), replies, reply_of, np.where(sent, lag, 0)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_loaded_rig_every_matchable_pulse_matched_and_none_wrongly(seed: int) -> None:
+    # Nearest-reply matching lost ~3-5 % of such pulses (a bunched pulse's nearest reply is
+    # often its neighbour's, and one of the two was dropped): the truth is each step's reply.
+    pulses, replies, reply_of, lag = loaded_rig(seed)
+    bunched = np.diff(pulses.end_ns) < 100_000
+    assert bunched.mean() > 0.02  # the scenario does bunch
+    al = align_pulses(pulses, replies)
+    got = dict(zip(al.matched_pulse.tolist(), al.matched_reply.tolist(), strict=True))
+    # none wrongly: every match is the step's own reply
+    assert all(int(reply_of[p]) == r for p, r in got.items())
+    # every matchable pulse matched: its reply within the tolerance of the typical lag
+    typical = int(np.median(lag[reply_of >= 0]))
+    matchable = np.flatnonzero((reply_of >= 0) & (np.abs(lag - typical) <= 50_000 - 1_000))
+    assert set(matchable.tolist()) <= set(got)
+    assert al.matched_fraction >= matchable.size / len(pulses)
+    assert abs(al.rate_ppm - 37.0) < 0.5
+
+
+def test_pulses_closer_than_the_tolerance_over_a_long_run_are_paired_in_order() -> None:
+    # pulses every 20-40 µs for 6000 steps: one run of overlapping reply windows, assigned in
+    # chunks (6000 x 6000 cells would be 288 MB); each reply 3-6 µs after its step's end
+    rng = np.random.default_rng(12)
+    n = 6_000
+    end = 1_000_000_000 + np.cumsum(rng.integers(20_000, 40_000, n)).astype(np.int64)
+    replies = end + 10**15 + rng.integers(3_000, 6_000, n)
+    al = align_pulses(Pulses(end - 10_000, end), replies)
+    assert np.array_equal(al.matched_pulse, np.arange(n)) and np.array_equal(al.matched_reply, np.arange(n))
+    assert al.residual_max_ns <= 2_000  # half the lag spread, and the fitted rate

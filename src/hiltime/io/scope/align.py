@@ -131,6 +131,107 @@ def _match(e: I64, r: I64, idx: I64, off0: int, b: float, tc: int, tol: int) -> 
     return idx.astype(np.int64), kk.astype(np.int64), res.astype(np.int64)
 
 
+#: The exact assignment works on chunks of at most this many (pulse, reply) cells.
+ASSIGN_CELLS = 2_000_000
+
+
+def _assign_group(pred: I64, r: I64, lo: I64, hi: I64, tol: int) -> tuple[I64, I64]:
+    """Order-preserving one-to-one assignment of a run of pulses whose reply windows overlap.
+
+    Pulse ``i`` may take a reply ``j`` in ``[lo[i], hi[i])`` (within ``tol`` of ``pred[i]``).
+    Dynamic programming over (pulse, reply): the most matches, then the smallest sum of
+    ``|residual|``; replies keep the pulses' order (one controller step after another).
+    Returns local pulse positions and reply indices.
+    """
+    n = pred.size
+    j0, j1 = int(lo[0]), int(hi[-1])
+    m = j1 - j0
+    big = np.int64(n * (tol + 1) + 1)  # one more match beats any residual sum
+    f = np.zeros((n + 1, m + 1), dtype=np.int64)
+    neg = np.int64(-(2**62))
+    for i in range(n):
+        prev = f[i]
+        cand = prev.copy()
+        a, z = int(lo[i]) - j0, int(hi[i]) - j0
+        if z > a:
+            gain = big - np.abs(r[j0 + a: j0 + z] - pred[i])
+            take = np.full(m + 1, neg, dtype=np.int64)
+            take[a + 1: z + 1] = prev[a:z] + gain
+            cand = np.maximum(cand, take)
+        f[i + 1] = np.maximum.accumulate(cand)
+    ps: list[int] = []
+    rs: list[int] = []
+    i, j = n, m
+    while i > 0 and j > 0:
+        if f[i, j] == f[i, j - 1]:
+            j -= 1
+        elif f[i, j] == f[i - 1, j]:
+            i -= 1
+        else:  # pulse i-1 took reply j-1
+            ps.append(i - 1)
+            rs.append(j0 + j - 1)
+            i -= 1
+            j -= 1
+    return np.array(ps[::-1], dtype=np.int64), np.array(rs[::-1], dtype=np.int64)
+
+
+def _match_exact(e: I64, r: I64, idx: I64, off0: int, b: float, tc: int, tol: int) -> tuple[I64, I64, I64]:
+    """Like :func:`_match`, but every pulse with a reply within ``tol`` is matched where a
+    one-to-one pairing allows it.
+
+    Nearest-reply matching loses a pulse whenever two pulses' nearest reply is the same one:
+    after a stall the controller runs its late steps back to back, pulses and replies some
+    µs apart, and a pulse's nearest reply is often its neighbour's.  Pulses whose reply
+    windows (``prediction ± tol``) overlap no other are matched to their nearest reply;
+    each run of overlapping windows is assigned by :func:`_assign_group` (in chunks of at
+    most :data:`ASSIGN_CELLS` cells, each taking only replies after the previous chunk's).
+    """
+    if idx.size == 0 or r.size == 0:
+        z = np.zeros(0, np.int64)
+        return z, z.copy(), z.copy()
+    pred = _predict(e[idx], off0, b, tc)
+    lo = np.searchsorted(r, pred - tol, side="left").astype(np.int64)
+    hi = np.searchsorted(r, pred + tol, side="right").astype(np.int64)
+    # a run: consecutive pulses whose candidate ranges share a reply
+    link = lo[1:] < hi[:-1]
+    starts = np.flatnonzero(np.concatenate(([True], ~link)))
+    ends = np.append(starts[1:], idx.size)
+    single = (ends - starts) == 1
+    out_p: list[I64] = []
+    out_r: list[I64] = []
+    s1 = starts[single]
+    s1 = s1[hi[s1] > lo[s1]]
+    if s1.size:
+        k0 = np.clip(np.searchsorted(r, pred[s1]) - 1, 0, r.size - 1)
+        k1 = np.clip(k0 + 1, 0, r.size - 1)
+        kk = np.where(np.abs(r[k1] - pred[s1]) < np.abs(r[k0] - pred[s1]), k1, k0)
+        out_p.append(s1)
+        out_r.append(kk.astype(np.int64))
+    for a, z in zip(starts[~single].tolist(), ends[~single].tolist(), strict=True):
+        floor = 0  # replies before this are taken by the previous chunk
+        while a < z:
+            c = a + 1
+            while c < z and (c + 1 - a) * (int(hi[c]) - max(int(lo[a]), floor) + 1) <= ASSIGN_CELLS:
+                c += 1
+            lo_c = np.maximum(lo[a:c], floor)
+            hi_c = np.maximum(hi[a:c], lo_c)
+            if int(hi_c[-1]) > int(lo_c[0]):
+                gp, gr = _assign_group(pred[a:c], r, lo_c, hi_c, tol)
+                out_p.append(gp + a)
+                out_r.append(gr)
+                if gr.size:
+                    floor = int(gr[-1]) + 1
+            a = c
+    if not out_p:
+        z = np.zeros(0, np.int64)
+        return z, z.copy(), z.copy()
+    pos = np.concatenate(out_p)
+    kk = np.concatenate(out_r)
+    o = np.argsort(pos, kind="stable")
+    pos, kk = pos[o], kk[o]
+    return idx[pos].astype(np.int64), kk, (r[kk] - pred[pos]).astype(np.int64)
+
+
 def _fit(e: I64, r: I64, mp: I64, mr: I64, off0: int, b: float, tc: int, min_span: int) -> tuple[int, float]:
     """Least-squares offset and rate from the matches (offset only if they span too little time)."""
     x = (e[mp] - tc).astype(np.float64)
@@ -328,6 +429,9 @@ def align_pulses(
         )
     if e.size > COMPARE_PULSES:  # the winner, over the whole record
         best = _track(e, r, best.off0, best.tc, tol, span, b=best.b)
+    # the final pairing: every pulse with a reply within tol, one-to-one
+    mp_x, mr_x, res_x = _match_exact(e, r, np.arange(e.size, dtype=np.int64), best.off0, best.b, best.tc, tol)
+    best = _Track(best.off0, best.b, best.tc, mp_x, mr_x, res_x)
     offset = best.off0 - int(round(best.b * best.tc))
     absres = np.abs(best.res)
     mp = eo[best.mp].astype(np.int64)
