@@ -225,3 +225,13 @@ def test_pulses_closer_than_the_tolerance_over_a_long_run_are_paired_in_order() 
     al = align_pulses(Pulses(end - 10_000, end), replies)
     assert np.array_equal(al.matched_pulse, np.arange(n)) and np.array_equal(al.matched_reply, np.arange(n))
     assert al.residual_max_ns <= 2_000  # half the lag spread, and the fitted rate
+
+
+@pytest.mark.xfail(strict=True, reason="known: on a 20 s record of a 1 kHz controller with tick jitter of "
+                   "a few µs, every whole-period shift leaves residuals as tight as the true offset, and "
+                   "the seed windows' candidates miss it (the offset found is seconds off); left for a fix "
+                   "of the candidate search (issue 9 §6 report)")
+def test_long_loaded_record_finds_the_true_offset() -> None:
+    pulses, replies, reply_of, _ = loaded_rig(7, n=20_000)
+    al = align_pulses(pulses, replies)
+    assert al.matched_fraction > 0.9

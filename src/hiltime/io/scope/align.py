@@ -16,7 +16,10 @@ rate by least squares; (3) among the candidates matching at least 90 % as many
 pulses as the best, keep the one with the tightest residuals (a periodic
 controller makes every shift by whole periods match as often; only the true
 offset leaves nothing but the lag's spread), refine its offset by the median
-residual, and match once more.  The seed window is
+residual, and match once more -- (4) one-to-one in order: pulses whose reply windows
+overlap (a burst of late steps run back to back, pulses closer than the lag's spread)
+get the assignment with the most matches, then the smallest residuals
+(:func:`_match_exact`), not each its nearest reply.  The seed window is
 short enough that the rate cannot move a match by more than ``max_lag_ns``
 within it (``max_lag_ns / max_rate_ppm``).
 """
