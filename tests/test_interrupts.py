@@ -20,6 +20,7 @@ import pandas as pd
 import pytest
 
 from hiltime.cli import main
+from hiltime.model import ModelConfig, engine, generate_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = Path(sys.executable).with_name("hiltime")
@@ -93,6 +94,37 @@ def test_main_in_process_leaves_sigint_alone(tmp_path: Path) -> None:
     before = signal.getsignal(signal.SIGINT)
     assert main(["simulate", LOOPBACK, "--rounds", "50", "--out", str(tmp_path / "s"), "--quiet", "--no-scope"]) == 0
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def _ctrl_c_in_a_kernel_callback(*args: object, **kwargs: object) -> None:
+    """What numba's dispatcher raises when Ctrl-C lands in its ``_numba_unpickle`` callback
+    (seen in test_model_chunks under a busy machine): a SystemError chained to the interrupt."""
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as exc:
+        raise SystemError("<function _numba_unpickle> returned a result with an exception set") from exc
+
+
+def test_ctrl_c_inside_a_kernel_callback_is_an_interrupt(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """The library raises it as KeyboardInterrupt (a notebook's Ctrl-C), the CLI exits 130 with its line;
+    any other SystemError stays what it is."""
+    cfg = ModelConfig(5_000_000, 4_000_000)
+    tr = generate_trace(cfg, 100, 1)
+    monkeypatch.setattr(engine, "_core", _ctrl_c_in_a_kernel_callback)
+    with pytest.raises(KeyboardInterrupt):
+        engine.run_engine(tr, cfg)
+    rc = main(["simulate", LOOPBACK, "--rounds", "50", "--out", str(tmp_path / "s"), "--quiet", "--no-scope"])
+    assert rc == 130
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "hiltime: interrupted"
+    assert not (tmp_path / "s").exists() or not any((tmp_path / "s").iterdir())
+
+    def _other(*args: object, **kwargs: object) -> None:
+        raise SystemError("a real internal error")
+
+    monkeypatch.setattr(engine, "_core", _other)
+    with pytest.raises(SystemError, match="a real internal error"):
+        engine.run_engine(tr, cfg)
 
 
 # -- SIGINT at many moments of a large analyze ----------------------------------------------------

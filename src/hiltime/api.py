@@ -26,6 +26,7 @@ from .argtypes import SEED_MAX
 from .errors import ParameterError
 from .fitting import FittedModel, Ledger
 from .inputs import Inputs, resolve
+from .interrupts import interruptible
 from .io.capture import read_capture
 from .io.scope import read_scope
 from .model import ModelConfig
@@ -48,6 +49,7 @@ def inputs_of(dir_or_plant: PathLike | None, controller: PathLike | None = None,
     return resolve([dir_or_plant, controller], rig=rig, scope=scope, no_scope=no_scope)
 
 
+@interruptible
 def analyze(
     dir_or_plant: PathLike | None,
     controller: PathLike | None = None,
@@ -114,6 +116,7 @@ def analyze(
                         scope_hysteresis=scope_hysteresis, scope_min_glitch_ns=scope_min_glitch_ns)
 
 
+@interruptible
 def fit(dir_or_plant: PathLike | None, controller: PathLike | None = None, *, rig: PathLike | None = None,
         scope: PathLike | None = None, no_scope: bool = False, seed: int = 1) -> FittedModel:
     """Fit the latency model to a capture pair: what ``hiltime fit`` writes (``.save(path)`` writes it).
@@ -128,6 +131,7 @@ def fit(dir_or_plant: PathLike | None, controller: PathLike | None = None, *, ri
     return pipeline.fit(inputs_of(dir_or_plant, controller, rig=rig, scope=scope, no_scope=no_scope), seed=seed)
 
 
+@interruptible
 def diagnose(dir_or_plant: PathLike | None, controller: PathLike | None = None, *, rig: PathLike | None = None,
              scope: PathLike | None = None, no_scope: bool = False, base: str | PathLike | ModelConfig = "thesis",
              seed: int = 1) -> Ledger:

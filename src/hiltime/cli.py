@@ -20,6 +20,7 @@ from typing import NoReturn
 
 from . import __version__
 from .errors import HiltimeError, HiltimeWarning
+from .interrupts import interrupted
 from .outdir import abort_pending
 
 COMMANDS: tuple[str, ...] = (
@@ -145,6 +146,11 @@ def main(argv: Sequence[str] | None = None) -> int:
               "(fewer rounds, a shorter run or a smaller file)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        print("hiltime: interrupted", file=sys.stderr)
+        return 130
+    except SystemError as exc:  # a Ctrl-C inside a compiled kernel's callback (hiltime.interrupts)
+        if not interrupted(exc):
+            raise
         print("hiltime: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # `hiltime analyze ... | head`: the reader left; not an error of ours

@@ -30,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from ..interrupts import interruptible
 from .clock import ClockModel
 from .config import ModelConfig
 from .effects import CoreParams
@@ -319,6 +320,7 @@ def _params(config: ModelConfig | CoreParams) -> CoreParams:
     return config.core_params()
 
 
+@interruptible
 def run_engine(trace: Trace, config: ModelConfig | CoreParams) -> ModelResult:
     """Run the fast queue core on ``trace`` with the core parameters of ``config``.
 

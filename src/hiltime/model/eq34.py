@@ -52,6 +52,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from ..interrupts import interruptible
 from .trace import Trace
 
 I64 = npt.NDArray[np.int64]
@@ -225,6 +226,7 @@ def _terms_run(lo, hi, st, plant_tick, ctrl_tick, fwd_arr, fwd_lost, f_dropped, 
     st[7], st[8], st[9], st[10], st[11], st[12], st[13] = pc, c_pops, c_bad, p_lf, p_lr, p_bf, fwd_bad_before
 
 
+@interruptible
 def eq34_terms(
     tr: Trace,
     f_popped_by: I64,
