@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .impair import Impairment
+from .machine import realtime_minus_monotonic
 from .rt import set_realtime
 
 ETH_P_ALL = 0x0003
@@ -52,18 +53,6 @@ def _packet_socket(ifname: str) -> socket.socket:
     s.bind((ifname, 0))
     s.setblocking(False)
     return s
-
-
-def _realtime_minus_monotonic() -> int:
-    best = None
-    for _ in range(20):
-        a = time.monotonic_ns()
-        r = time.time_ns()
-        b = time.monotonic_ns()
-        if best is None or b - a < best[0]:
-            best = (b - a, r - (a + b) // 2)
-    assert best is not None
-    return best[1]
 
 
 def _is_ipv4_udp(frame: bytes) -> bool:
@@ -89,7 +78,7 @@ def run_bridge(cfg: dict[str, Any]) -> dict[str, Any]:
         n: {"received": 0, "forwarded": 0, "lost": 0, "held_at_stop": 0,
             "udp_received": 0, "udp_forwarded": 0, "udp_lost": 0} for n in names
     }
-    rt_off = _realtime_minus_monotonic()
+    rt_off = realtime_minus_monotonic()
     heap: list[tuple[int, int, int, bytes]] = []  # (release ns, tie-break, out socket, frame)
     lateness: list[int] = []
     counter = 0

@@ -46,7 +46,7 @@ from ..rig import load_rig
 from . import stream
 from .behave import Behaviour, EchoController, EchoPlant, QuadControllerSide, QuadPlantSide
 from .mavbehave import MavlinkController, MavlinkPlant
-from .rt import set_realtime, sleep_until, tick_stats
+from .rt import set_realtime, sleep_until, tick_stats, wait_draining
 from .stream import StreamBuffer
 
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux value; Python does not export it
@@ -86,15 +86,7 @@ class ReceiveBuffer:
 
     def wait_until(self, deadline_ns: int, spin_ns: int) -> None:
         """Drain while waiting for the absolute deadline; busy-wait the last ``spin_ns``."""
-        while (remaining := deadline_ns - spin_ns - time.monotonic_ns()) > 0:
-            try:
-                readable, _, _ = select.select([self.sock], [], [], remaining / 1e9)
-            except InterruptedError:
-                readable = [self.sock]
-            if readable:
-                self.drain()
-        while time.monotonic_ns() < deadline_ns:
-            pass
+        wait_draining(self.sock, self.drain, deadline_ns, spin_ns)
 
 
 def proc_udp_drops(port: int) -> int | None:

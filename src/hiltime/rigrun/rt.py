@@ -21,7 +21,10 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import select
+import socket
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -68,6 +71,20 @@ def sleep_until(deadline_ns: int) -> None:
 
 
 PR_SET_PDEATHSIG = 1
+
+
+def wait_draining(sock: socket.socket, drain: Callable[[], None], deadline_ns: int, spin_ns: int) -> None:
+    """Call ``drain`` whenever ``sock`` is readable until the absolute monotonic ``deadline_ns``;
+    busy-wait the last ``spin_ns`` (a receive buffer's wait for its next tick)."""
+    while (remaining := deadline_ns - spin_ns - time.monotonic_ns()) > 0:
+        try:
+            readable, _, _ = select.select([sock], [], [], remaining / 1e9)
+        except InterruptedError:
+            readable = [sock]
+        if readable:
+            drain()
+    while time.monotonic_ns() < deadline_ns:
+        pass
 
 
 def parent_death_signal(signum: int = 15) -> None:

@@ -13,13 +13,13 @@ datagram.  TCP itself loses nothing, so ``kernel_drops`` stays 0.
 from __future__ import annotations
 
 import collections
-import select
 import socket
 import time
 
 import numpy as np
 
 from ..io.mavlink import decode_bytes, frame_length, message_id
+from .rt import wait_draining
 
 CONNECT_TIMEOUT_S = 10.0
 
@@ -121,15 +121,7 @@ class StreamBuffer:
         return item
 
     def wait_until(self, deadline_ns: int, spin_ns: int) -> None:
-        while (remaining := deadline_ns - spin_ns - time.monotonic_ns()) > 0:
-            try:
-                readable, _, _ = select.select([self.sock], [], [], remaining / 1e9)
-            except InterruptedError:
-                readable = [self.sock]
-            if readable:
-                self.drain()
-        while time.monotonic_ns() < deadline_ns:
-            pass
+        wait_draining(self.sock, self.drain, deadline_ns, spin_ns)
 
 
 __all__ = ["StreamBuffer", "accept", "connect", "listen"]
