@@ -52,3 +52,56 @@ def test_a_catch_up_stall_of_whole_periods_is_not_a_skip() -> None:
     assert st.policy == "catch-up"
     assert [g for g, _ in st.events] == [100, 112]
     assert all(abs(length - 40_000_000) < 100_000 for _, length in st.events)
+
+
+#: plant rounds 796-831 of a rig run with a core busy (ms late per tick): an OS stall of 39.6 ms at
+#: 801, whose catch-up burst began 0.44 ms after the late tick (its step slowed by the load), a
+#: second OS stall at 810 right after the burst, then the rig's injected 40 ms stall at 824
+BURST_AFTER_SLOW_STEP_MS = [-0.006, -0.007, -0.004, -0.005, -0.005, 39.649, 35.087, 30.232, 25.393, 20.54,
+                            15.625, 10.639, 5.65, 0.667, 39.682, 34.737, 29.756, 24.773, 19.814, 14.829,
+                            9.844, 4.88, -0.022, -0.006, -0.007, -0.01, -0.01, 0.006, 40.191, 35.26, 30.28,
+                            25.297, 20.312, 15.332, 10.347, 5.362, *[0.0] * 30]
+
+
+def test_a_catch_up_burst_after_a_slow_step_is_not_a_skip() -> None:
+    """The burst's first tick sat on a whole period (35.087 ms late, 0.087 off) and came 0.44 ms
+    after the late one, more than the 5 % of a period once taken for "right after": read as a skip
+    of 5 ticks, which put every later stall 5 ticks late and 25 ms short (test_rig_stall failed)."""
+    late_ms = np.array(BURST_AFTER_SLOW_STEP_MS)
+    k = np.arange(796, 796 + late_ms.size)
+    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
+    st = find_stalls(k, t, T_S)
+    assert st.policy == "catch-up"
+    assert not st.grid_shift.any()
+    events = dict(st.events)
+    assert sorted(events) == [801, 810, 824]
+    assert abs(events[824] - 40_191_000) < 20_000
+
+
+#: plant rounds 696-721 of the same run: an OS stall of 44.6 ms whose burst's first tick came 0.3 ms
+#: after it (39.9 ms late: on a whole period) and whose second came 3.2 ms later (neither a burst's
+#: spacing nor a period), then two more short stalls inside the catch-up
+BURST_PAUSED_MS = [0.003, 0.011, -0.005, -0.015, -0.004, 44.602, 39.9, 38.102, 33.245, 28.334, 23.434, 18.507,
+                   13.592, 8.658, 3.78, 13.625, 8.814, 3.885, 9.08, 4.132, 0.022, 0.008, 0.232, 0.015, -0.003,
+                   0.003, *[0.0] * 30]
+
+
+def test_a_paused_catch_up_burst_is_not_a_skip() -> None:
+    late_ms = np.array(BURST_PAUSED_MS)
+    k = np.arange(696, 696 + late_ms.size)
+    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
+    st = find_stalls(k, t, T_S)
+    assert st.policy == "catch-up"
+    assert not st.grid_shift.any()
+    assert dict(st.events)[701] == 44_602_000 - int(np.median(late_ms[late_ms < 1]) * 1e6)
+
+
+def test_a_skip_whose_next_tick_comes_soon_is_still_a_skip() -> None:
+    """A skipping loop resumed 0.4 ms before a grid tick runs that tick soon after the late one;
+    the tick after it comes a whole period later (no burst), so it stays a skip."""
+    k = np.arange(80)
+    t = k * T_S + 60_000
+    t[30] += 39_600_000                       # late by 39.6 ms; 7 ticks due meanwhile are dropped
+    t[31:] += 7 * T_S                         # from then on 7 periods later on the grid
+    st = find_stalls(k, t, T_S)
+    assert st.policy == "skip" and [g for g, _ in st.events] == [30] and st.missed == 7

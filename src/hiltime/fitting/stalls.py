@@ -149,12 +149,15 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
         steady = later.size > 0 and int(on_jump.sum()) >= 0.7 * later.size
         # a skipping loop stalled again among those later ticks is still a skip: its next tick
         # sits on a whole period of its grid (a catch-up's runs off it, a stall again after its
-        # burst too)
         # burst too) -- unless it ran right after the late one: that is a catch-up burst, whose
         # first tick also sits on a whole period when the stall lasted whole periods (the rig
         # injects stalls of exactly 40 ms at 5 ms)
+        # "right after": within 5 % of a period, or followed by a tick earlier on the grid than it
+        # (a catch-up's next tick comes sooner than a period; a skipping loop's, on its grid, never
+        # does): under load the late tick's own step took 0.3-0.44 ms and the burst paused 3 ms
         nxt = float(r[j + 1] - shift) if j + 1 < n else 0.0
-        back_to_back = j + 1 < n and t[j + 1] - t[j] < 0.05 * tp
+        falls_back = j + 2 < n and idx[j + 2] == idx[j + 1] + 1 and r[j + 2] - r[j + 1] < -0.1 * tp
+        back_to_back = j + 1 < n and (t[j + 1] - t[j] < 0.05 * tp or falls_back)
         on_grid = nxt > thr and abs(nxt - round(nxt / tp) * tp) <= 0.05 * tp and not back_to_back
         if m >= 1 and k >= 1 and abs(jump - k * tp) < thr and (steady or on_grid):
             policy = "skip"
