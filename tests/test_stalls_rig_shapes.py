@@ -105,3 +105,37 @@ def test_a_skip_whose_next_tick_comes_soon_is_still_a_skip() -> None:
     t[31:] += 7 * T_S                         # from then on 7 periods later on the grid
     st = find_stalls(k, t, T_S)
     assert st.policy == "skip" and [g for g, _ in st.events] == [30] and st.missed == 7
+
+
+#: plant rounds 0-21 of another run with a core busy: the first ticks 2-7 ms late, and a 28 ms stall at
+#: 7 caught up by ticks 8-12 run back to back, after which the ticks are late by about a period
+START_UNDER_LOAD_MS = [0.22, 0.034, 12.466, 7.491, 2.503, 7.355, 2.376, 28.365, 24.118, 19.134, 14.147, 9.159,
+                       4.17, 2.739, 7.061, 3.223, 2.248, 2.507, 9.586, 4.978, -0.008, 3.456, *[0.0] * 100,
+                       *[40.05 - 5 * i for i in range(9)], *[0.0] * 30]
+
+
+def test_a_catch_up_burst_among_late_ticks_is_not_a_skip() -> None:
+    """The ticks after the burst sat about a period late (5 of 7 within half a period of it), which
+    once read as a steady skip of one tick; the burst itself (ticks a fraction of a period apart) says
+    catch-up, and the injected stall 100 ticks later stays at its own tick."""
+    late_ms = np.array(START_UNDER_LOAD_MS)
+    k = np.arange(late_ms.size)
+    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
+    st = find_stalls(k, t, T_S)
+    assert st.policy == "catch-up"
+    assert not st.grid_shift.any()
+    assert 7 in dict(st.events) and 122 in dict(st.events)
+
+
+#: controller ticks 1297-1310 of a run with a core busy: a 19.5 ms stall, the next tick 4.3 ms later
+#: (held again), the rest caught up, then ticks 0.5-8 ms late at random: no skip
+LOADED_AFTER_STALL_MS = [0.031, 0.031, 0.252, 19.476, 18.732, 13.734, 8.747, 3.759, 6.534, 7.917, 2.965, 4.226,
+                         5.442, 0.457, *[0.0] * 40]
+
+
+def test_late_ticks_near_a_period_after_a_stall_are_not_a_skip() -> None:
+    late_ms = np.array(LOADED_AFTER_STALL_MS)
+    k = np.arange(1297, 1297 + late_ms.size)
+    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
+    st = find_stalls(k, t, T_S)
+    assert not st.grid_shift.any() and st.policy == "catch-up"

@@ -145,7 +145,9 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
         # the rest): a catch-up loop stalled again right after its burst has later ticks late by
         # a median that may also be near k periods (seen on the real rig under load: 3, 17, 24,
         # 19, 14, 9, 4 ms late after a 29 ms stall, read as a skip of 3)
-        on_jump = np.abs(r[later] - shift - k * tp) < thr
+        # "sit there" within a fifth of a period: a loaded machine's ticks were 2-7 ms late for a
+        # while (5 of 7 within half a period of one period late) with no skip at all
+        on_jump = np.abs(r[later] - shift - k * tp) < 0.2 * tp
         steady = later.size > 0 and int(on_jump.sum()) >= 0.7 * later.size
         # a skipping loop stalled again among those later ticks is still a skip: its next tick
         # sits on a whole period of its grid (a catch-up's runs off it, a stall again after its
@@ -159,7 +161,12 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
         falls_back = j + 2 < n and idx[j + 2] == idx[j + 1] + 1 and r[j + 2] - r[j + 1] < -0.1 * tp
         back_to_back = j + 1 < n and (t[j + 1] - t[j] < 0.05 * tp or falls_back)
         on_grid = nxt > thr and abs(nxt - round(nxt / tp) * tp) <= 0.05 * tp and not back_to_back
-        if m >= 1 and k >= 1 and abs(jump - k * tp) < thr and (steady or on_grid):
+        # two ticks run less than half a period apart after the late one: a catch-up burst, which a
+        # skipping loop never runs, whatever the later ticks look like (at a run's start under load
+        # they were all 2-7 ms late: 'steady' at one period, read as a skip)
+        burst = (m >= 2 and j + 2 < n and idx[j + 2] == idx[j + 1] + 1 == idx[j] + 2
+                 and t[j + 1] - t[j] < thr and t[j + 2] - t[j + 1] < thr)
+        if m >= 1 and k >= 1 and abs(jump - k * tp) < thr and (steady or on_grid) and not burst:
             policy = "skip"
             shift += k * tp
             skipped += k
