@@ -107,8 +107,9 @@ def test_hidden_buffer_depth(tmp_path: Path, tmp_path_factory: pytest.TempPathFa
     rig = out / "rig.toml"
     rig.write_text(rig.read_text().replace("receive_buffer = 2", "receive_buffer = 8"))
     clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, "hidden buffer depth")
+    noise = _noise(clean, hidden, clean_out, out)  # the precondition first: it may skip with its figures
     assert "buffer-depth" in [s.effect for s in hidden.steps]
-    _assert_explained(hidden, _noise(clean, hidden, clean_out, out), 5)
+    _assert_explained(hidden, noise, 5)
 
 
 def test_hidden_delivery_tail(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
@@ -120,8 +121,9 @@ def test_hidden_delivery_tail(tmp_path: Path, tmp_path_factory: pytest.TempPathF
     out = _run(tmp_path, tmp_path_factory, "hidden", "--drift-ppm=-300", "--impair", base + ",spikes=2%@3ms",
                "--impair-engine", "bridge", duration="30")
     clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, "hidden delivery tail")
+    noise = _noise(clean, hidden, clean_out, out)  # the precondition first: it may skip with its figures
     assert "delivery-tail" in [s.effect for s in hidden.steps]
-    _assert_explained(hidden, _noise(clean, hidden, clean_out, out), 5)
+    _assert_explained(hidden, noise, 5)
 
 
 def test_hidden_clock_step(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
@@ -132,6 +134,7 @@ def test_hidden_clock_step(tmp_path: Path, tmp_path_factory: pytest.TempPathFact
     clean_out = _run(tmp_path, tmp_path_factory, "clean", "--drift-ppm", "120")
     out = _run(tmp_path, tmp_path_factory, "hidden", "--drift-ppm", "120", "--clock-step", "7s:+2ms")
     clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, "hidden clock step")
+    noise = _noise(clean, hidden, clean_out, out, snr_min=1.5)  # the precondition first: it may skip
     named = [s.effect for s in hidden.steps]
     assert "clock-step" in named, named
     step = hidden.steps[named.index("clock-step")]
@@ -139,4 +142,4 @@ def test_hidden_clock_step(tmp_path: Path, tmp_path_factory: pytest.TempPathFact
     floor = clean.terms_final.get(term, 0.0)
     assert step.terms_after.get(term, 0.0) - floor <= (step.terms_before[term] - floor) / 5, (
         floor, step.terms_before, step.terms_after)
-    _assert_explained(hidden, _noise(clean, hidden, clean_out, out, snr_min=1.5), 2)
+    _assert_explained(hidden, noise, 2)

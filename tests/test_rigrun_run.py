@@ -452,6 +452,10 @@ def test_impairment_loss_matches_counts(impaired_run: Run):
         assert bridge["directions"]["b_to_a"]["udp_forwarded"] == len(impaired_run.p_recv)
 
 
+def _time_then_payload(rec: tuple[int, str, int, bytes]) -> tuple[int, bytes]:
+    return rec[0], rec[3]
+
+
 def test_explicit_loopback_run(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory):
     pid = os.getpid()  # addresses of our own in 127/8, so parallel runs on lo never collide
     a, b = f"127.{(pid >> 8) & 255}.{pid & 255}.1", f"127.{(pid >> 8) & 255}.{pid & 255}.2"
@@ -476,11 +480,14 @@ def test_explicit_loopback_run(tmp_path: Path, tmp_path_factory: pytest.TempPath
     # both captures are on lo: the same frames with the same kernel timestamps, so the
     # controller's capture must be exactly the declared clock of the plant's -- whatever the
     # load did to the endpoints' ticks (the emulated clock is exact by construction)
-    assert len(run.plant) == len(run.ctrl) and [p for *_, p in run.plant] == [p for *_, p in run.ctrl]
+    # (in time order: the two tcpdumps may take a send and a reply of the same moment, made on two
+    # CPUs, in either order -- seen once with a core busy)
+    assert len(run.plant) == len(run.ctrl)
+    assert [p for *_, p in sorted(run.plant, key=_time_then_payload)] == [p for *_, p in sorted(run.ctrl, key=_time_then_payload)]
     cc = run.manifest["controller_clock"]
     clock = EmulatedClock(cc["offset_ns"], cc["drift_ppm"], cc["t_ref_ns"])
-    t_plant = pcap_timestamps((out / "plant.pcap").read_bytes())
-    t_ctrl = pcap_timestamps((out / "controller.pcap").read_bytes())
+    t_plant = np.sort(pcap_timestamps((out / "plant.pcap").read_bytes()))
+    t_ctrl = np.sort(pcap_timestamps((out / "controller.pcap").read_bytes()))
     assert np.abs(t_ctrl - clock.to_local(t_plant)).max() <= 1  # ns (rounding of the mapping)
     assert t_ctrl[-1] - t_ctrl[0] - (t_plant[-1] - t_plant[0]) == pytest.approx(300e-6 * (t_plant[-1] - t_plant[0]), abs=2)
     # and with a delivery time that does not move, the analyzer's clock fit is exact too
