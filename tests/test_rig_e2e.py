@@ -51,7 +51,12 @@ def _check_against_manifest(run: Run) -> dict:
     round_of_seq = {seq: r for _, r, seq in run.c_sent}
     last_round, last_consumed = run.p_sent[-1][1], run.p_sent[-1][2]
     pending = last_round - round_of_seq[last_consumed]
-    assert fates.get("in_flight", 0) + fates.get("outside_capture", 0) == pending, (fates, pending)
+    # ... less those of them a full buffer dropped (seen with a core busy: 1 of the last 8 rounds
+    # dropped at the controller, so 7 in flight)
+    after = a.rounds.loc[a.rounds["round"] > round_of_seq[last_consumed], "fate"].astype(str)
+    assert set(after) <= {"in_flight", "outside_capture", "dropped_controller", "dropped_plant"}, after.value_counts()
+    dropped_after = int(after.isin(["dropped_controller", "dropped_plant"]).sum())
+    assert fates.get("in_flight", 0) + fates.get("outside_capture", 0) == pending - dropped_after, (fates, pending)
     assert sum(fates.values()) == s["rounds"]
     # the analyzer's counts, from the captures alone, equal the endpoints' own counters
     assert c["controller_buffer_drops"] == m["controller"]["app_drops"]
