@@ -28,8 +28,6 @@ ALLOWED: dict[str, tuple[str, frozenset[str]]] = {
                                                     "hiltime.fitting.validate", "hiltime.model", "hiltime.quad.predict"})),
     "io/capture/__init__.py": ("the optional backends (scapy, pyshark) load only when asked for",
                                frozenset({"hiltime.io.capture.backends"})),
-    "io/capture/backends.py": ("debt: a circle with io/capture/__init__ (move sniff_format and regular_file_size "
-                               "into a leaf module)", frozenset({"hiltime.io.capture"})),
     "io/capture/decode.py": ("numba kernels compile on first use", frozenset({"hiltime.io.capture._kernels"})),
     "io/capture/pcap.py": ("numba kernels compile on first use", frozenset({"hiltime.io.capture._kernels"})),
     "io/capture/pcapng.py": ("numba kernels compile on first use", frozenset({"hiltime.io.capture._kernels"})),
@@ -40,8 +38,6 @@ ALLOWED: dict[str, tuple[str, frozenset[str]]] = {
                           frozenset({"hiltime.campaign.cluster", "hiltime.campaign.report", "hiltime.campaign._files",
                                      "hiltime.fitting.pieces", "hiltime.fitting.whatif"})),
     "campaign/cluster.py": ("runs on a Dask worker: imports what the worker has", frozenset({"hiltime", "hiltime.errors"})),
-    "campaign/report.py": ("debt: report <-> runs (the report's columns are the runs' counts)",
-                           frozenset({"hiltime.campaign.runs"})),
     "campaign/runs.py": ("a worker loads the analyzer and the fitting only for the runs it is given",
                          frozenset({"hiltime.analysis", "hiltime.fitting", "hiltime.fitting.diagnose", "hiltime.inputs"})),
     "fitting/whatif.py": ("the quadcopter's SIL curves load only for --trajectory",

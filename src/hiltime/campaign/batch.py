@@ -35,7 +35,8 @@ from ..errors import OutputError, ParameterError
 from ..inputs import CAPTURE_NAMES
 from ..outdir import remove_stale_temps
 from ._files import check_target, write_atomic, write_text_atomic
-from .runs import COLUMNS, COUNTS, DIAGNOSE_COLUMNS, RunResult, empty_row, process_run
+from .columns import COLUMNS, COUNTS, DIAGNOSE_COLUMNS
+from .runs import RunResult, empty_row, process_run
 
 MARKER = "campaign.json"
 #: A run is given this many extra tries when the task itself fails (not counting worker losses,

@@ -21,6 +21,7 @@ import pandas as pd
 
 from .. import __version__
 from ._files import write_atomic
+from .columns import COUNTS
 
 if TYPE_CHECKING:
     from .batch import Campaign
@@ -215,8 +216,6 @@ def fig_boxes(camp: Campaign) -> Any | None:
 
 
 def fig_counts(camp: Campaign) -> Any | None:
-    from .runs import COUNTS
-
     runs = _drawn(camp)
     if not runs:
         return None

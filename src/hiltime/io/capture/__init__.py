@@ -16,15 +16,14 @@ import io
 import os
 import stat
 import warnings
-from collections.abc import Callable
-from typing import BinaryIO, NamedTuple
+from typing import BinaryIO
 
 import numpy as np
 import numpy.typing as npt
 
 from ...errors import CaptureFormatError, HiltimeWarning, InputFileError, ParameterError
-from . import pcap, pcapng
 from .decode import decode, link_type_name
+from .formats import FORMATS, Format, regular_file_size, sniff_format
 from .records import Records
 from .table import CaptureTable, Damage, bytes16_to_ip, ip_to_bytes16
 
@@ -32,6 +31,7 @@ __all__ = [
     "BACKENDS",
     "FORMATS",
     "CaptureTable",
+    "Format",
     "Damage",
     "bytes16_to_ip",
     "ip_to_bytes16",
@@ -43,57 +43,12 @@ __all__ = [
 ]
 
 
-class Format(NamedTuple):
-    """A registered capture format."""
-
-    is_format: Callable[[bytes], bool]
-    parse: Callable[[npt.NDArray[np.uint8], str], Records]
-
-
-FORMATS: dict[str, Format] = {
-    pcap.NAME: Format(pcap.is_format, pcap.parse),
-    pcapng.NAME: Format(pcapng.is_format, pcapng.parse),
-}
-
 BACKENDS = ("native", "scapy", "pyshark")
 
 Source = str | os.PathLike[str] | BinaryIO
 
 
-#: What a path that is not a regular file is, for the error line.
-_KINDS = (
-    (stat.S_ISDIR, "a directory"),
-    (stat.S_ISFIFO, "a FIFO (named pipe)"),
-    (stat.S_ISCHR, "a character device"),
-    (stat.S_ISBLK, "a block device"),
-    (stat.S_ISSOCK, "a socket"),
-)
-
 _READ_CHUNK = 1 << 24
-
-
-def regular_file_size(name: str, what: str = "a capture file") -> int:
-    """Size of the regular file ``name``; a one-line error for anything else.
-
-    A FIFO or a device is named as what it is (reading one would block or never end), a
-    missing or unreadable file as such.
-
-    Examples
-    --------
-    >>> regular_file_size("/dev/null")
-    Traceback (most recent call last):
-    ...
-    hiltime.errors.InputFileError: /dev/null: is a character device, not a capture file
-    """
-    try:
-        st = os.stat(name)
-    except OSError as exc:
-        raise InputFileError(f"{name}: cannot read: {exc.strerror or exc}") from None
-    for test, kind in _KINDS:
-        if test(st.st_mode):
-            hint = ": save it to a regular file first" if kind.startswith("a FIFO") else ""
-            raise InputFileError(f"{name}: is {kind}, not {what}{hint}")
-    return int(st.st_size)
 
 
 def _read_whole(name: str) -> npt.NDArray[np.uint8]:
@@ -162,28 +117,6 @@ def load_buffer(source: Source) -> tuple[npt.NDArray[np.uint8], str]:
     if not data:
         raise CaptureFormatError(f"{name}: offset 0: empty file (0 bytes), not a capture")
     return np.frombuffer(bytes(data), dtype=np.uint8), name
-
-
-def sniff_format(head: bytes, name: str = "<input>") -> str:
-    """Name of the format whose sniffer accepts ``head``.
-
-    Raises
-    ------
-    CaptureFormatError
-        No format matches; the message lists the supported ones.
-
-    Examples
-    --------
-    >>> sniff_format(bytes.fromhex("4d3cb2a1"))
-    'pcap'
-    """
-    for fmt, entry in FORMATS.items():
-        if entry.is_format(head):
-            return fmt
-    raise CaptureFormatError(
-        f"{name}: offset 0: not a capture file in a supported format "
-        f"(supported: {', '.join(FORMATS)}; first bytes {head[:8].hex() or 'none'})"
-    )
 
 
 def table_from_records(rec: Records, buf: npt.NDArray[np.uint8], name: str,

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from ...errors import CaptureFormatError, InputFileError, ParameterError
+from .formats import regular_file_size, sniff_format
 from .table import CaptureTable, Damage, ip_to_bytes16
 
 
@@ -69,8 +70,6 @@ class _Rows:
 
 
 def _sniff(path: str) -> str:
-    from . import regular_file_size, sniff_format
-
     regular_file_size(path)
     try:
         with open(path, "rb") as fh:
