@@ -450,6 +450,7 @@ def _analyze(
         from .timeline.protocol import (
             ProtocolFindings,
             board_clock,
+            origin_delays,
             renumber_header_seq,
             replies_without_lockstep,
             timesync_clock,
@@ -459,7 +460,10 @@ def _analyze(
         if bo.lockstep is False or bd.lockstep is False:
             replies_without_lockstep(pd_, bo, bd, c.receive_buffer, notes)
         lockstep = bo.lockstep if bo.lockstep is not None else bd.lockstep
-        protocol_summary: ProtocolFindings | None = ProtocolFindings(profile.protocol, lockstep, board_clock(bd), {})
+        board: dict[str, object] = (board_clock(bd) if profile.protocol == "mavlink" else
+                 {"drift_ppm": None, "pairs": 0, "unknown": "VILLAS replies forward the plant's samples: their "
+                  "origin timestamps are the plant's, the controller's clock is in no packet"})
+        protocol_summary: ProtocolFindings | None = ProtocolFindings(profile.protocol, lockstep, board, {})
     else:
         protocol_summary = None
         fwd_bits = wrap_bits(profile.plant_to_controller["round"])
@@ -486,10 +490,14 @@ def _analyze(
 
     with _step(progress, "fitting the controller clock"):
         fit = _fit_clock(po, pd_, bo, bd, ts, profile, notes if single is None else [])
-        if protocol_summary is not None:  # the flight stack's TIMESYNC answers travel plant -> controller
+        to_ref = fit.to_ref if fit is not None else None
+        if protocol_summary is not None and profile.protocol == "villas":
+            protocol_summary = dataclasses.replace(protocol_summary, origin=origin_delays(po, pd_, bd, to_ref),
+                                                   timesync={"exchanges": 0, "drift_ppm": None,
+                                                             "unknown": "VILLASnode has no clock exchange"})
+        elif protocol_summary is not None:  # the flight stack's TIMESYNC answers travel plant -> controller
             protocol_summary = dataclasses.replace(protocol_summary, timesync=timesync_clock(
                 pd_, bo, capture_drift_ppm=float(fit.drift_ppm) if fit is not None else None))
-        to_ref = fit.to_ref if fit is not None else None
 
     alignment = None
     exec_ns: I64 | None = None

@@ -249,8 +249,6 @@ def simulate(
     check_run(rounds, seed)
     o = ModelOptions.of(**effects)
     profile = rig if isinstance(rig, RigProfile) else load_rig(Path(rig))
-    if profile.protocol == "villas" or (profile.messages is not None and profile.messages.transport == "tcp"):
-        profile.require_raw("simulate (raw or MAVLink over UDP: VILLAS pairs and TCP streams are not simulated)")
     profile, cfg = build_config(o, profile)
     if model is not None:
         base = model if isinstance(model, ModelConfig) else load_model(Path(model))

@@ -31,6 +31,7 @@ from .frames import FrameBatch, MergedFrames, merge_batches, set_ipv4_ids, udp_b
 from .mavlink import hil_actuator_payloads, hil_sensor_payloads
 from .payload import build_payloads
 from .scope import pulse_transitions
+from .villas import samples as villas_samples
 
 KIND_P = 1  # plant -> controller rig packet
 KIND_R = 2  # controller -> plant rig packet
@@ -190,7 +191,11 @@ def build_capture_pair(rig: RigProfile, result: Any, seed: int, options: SynthOp
             used = _col(ticks, "round_used").astype(np.int64)
             cons = np.where((cons >= 0) & (cons < used.size), used[np.clip(cons, 0, max(used.size - 1, 0))], -1)
         counters_p["consumed"] = cons
-    if rig.messages is not None:
+    villas = rig.protocol == "villas"
+    if villas:  # the origin timestamp: the plant's clock (true time) at its tick, on the capture's epoch
+        origin = _col(rounds, "t_PI").astype(np.int64) + opt.start_ns
+        pay_p = villas_samples(k, origin, rng)
+    elif rig.messages is not None:
         pay_p = hil_sensor_payloads(k, rig.sample_time_ns, rig.messages.plant_to_controller, rng)
     else:
         pay_p = build_payloads(rig.plant_to_controller, counters_p, t_po, 0, rng)
@@ -202,7 +207,14 @@ def build_capture_pair(rig: RigProfile, result: Any, seed: int, options: SynthOp
     arrival = _col(ticks, "arrival_true").astype(np.int64)
     send_true = _col(ticks, "t_BO_true").astype(np.int64)
     used = _col(ticks, "round_used").astype(np.int64)
-    if rig.messages is not None:
+    if villas:
+        # a looped-back VILLASnode path forwards the sample it used (sequence and origin kept);
+        # before its first sample it has nothing to send
+        sent = used >= 0
+        seq, t_bo, rev_lost, arrival, send_true, used = (a[sent] for a in (seq, t_bo, rev_lost, arrival, send_true, used))
+        pos = np.searchsorted(k, used)
+        pay_r = villas_samples(used, origin[np.clip(pos, 0, max(k.size - 1, 0))], rng)
+    elif rig.messages is not None:
         tick_local = _col(ticks, "t_BI").astype(np.int64)  # the board's time at each control step
         pay_r = hil_actuator_payloads(used, seq, tick_local, opt.lockstep, rig.sample_time_ns, rig.messages.controller_to_plant, rng)
     else:
@@ -252,11 +264,12 @@ def build_capture_pair(rig: RigProfile, result: Any, seed: int, options: SynthOp
     scope_t = np.zeros(0, np.int64)
     scope_lv = np.zeros(0, np.uint8)
     zero_local = 0
-    if opt.scope and seq.shape[0]:
-        # the crystal: the controller clock without the reading's steps
-        tick_true = _col(ticks, "t_BI_true").astype(np.int64)
+    tick_true = _col(ticks, "t_BI_true").astype(np.int64)
+    if opt.scope and tick_true.shape[0]:
+        # the crystal: the controller clock without the reading's steps (every step, a
+        # VILLAS path's silent ones before its first sample too)
         s = np.asarray(clock.oscillator(tick_true), np.int64)
-        e = np.asarray(clock.oscillator(send_true), np.int64)
+        e = np.asarray(clock.oscillator(_col(ticks, "t_BO_true").astype(np.int64)), np.int64)
         e[:-1] = np.minimum(e[:-1], s[1:])  # an overrunning step: the pin drops as the next one starts
         pre = opt.scope_pretrigger_ns if opt.scope_pretrigger_ns is not None else int(rng.integers(200_000, 2_000_000))
         if pre <= 0:

@@ -29,13 +29,12 @@ from ..errors import AnalysisError
 from ..io.mavlink import FrameTable, decode_bytes, decode_capture, decode_tcp, fields
 from ..io.tcp import tcp_streams
 from ..rig import ROUND_UNITS, Host, MessageSpec, RigProfile
-from .select import NONE, Direction, _unwrap, payload_digest, rig_records
+from .select import NONE, Direction, _unwrap, dedupe_datagrams, rig_records
+from .villas import origin_delays, select_villas
 
 I64 = npt.NDArray[np.int64]
 #: HIL_ACTUATOR_CONTROLS.flags bit 0: the flight stack runs in lockstep with the simulator.
 LOCKSTEP_FLAG = 1
-#: Bytes of each datagram compared to tell a datagram seen twice from a new one.
-DIGEST_BYTES = 512
 
 
 
@@ -50,16 +49,22 @@ class ProtocolFindings:
     board_clock : the board clock's drift from the replies' own time stamps
         (:func:`board_clock`): ``drift_ppm`` (None with ``unknown``: why), ``pairs``, ``method``.
     timesync : the flight stack's own two-way clock exchange (:func:`timesync_clock`).
+    origin : VILLAS: the delays the samples' origin timestamps give
+        (:func:`hiltime.timeline.villas.origin_delays`); None for MAVLink.
     """
 
     name: str
     lockstep: bool | None
     board_clock: dict[str, object]
     timesync: dict[str, object]
+    origin: dict[str, object] | None = None
 
     def to_dict(self) -> dict[str, object]:
-        return {"name": self.name, "lockstep": self.lockstep, "board_clock": dict(self.board_clock),
-                "timesync": dict(self.timesync)}
+        out: dict[str, object] = {"name": self.name, "lockstep": self.lockstep, "board_clock": dict(self.board_clock),
+                                  "timesync": dict(self.timesync)}
+        if self.origin is not None:
+            out["origin"] = dict(self.origin)
+        return out
 
 def key_to_round(values: I64, spec: MessageSpec, sample_time_ns: int) -> I64:
     """Round per key value: nearest whole sample time for a time field, the value for a counter.
@@ -83,16 +88,6 @@ def key_to_ns(values: I64, spec: MessageSpec) -> I64 | None:
     """A time key in ns (None for a counter)."""
     scale = ROUND_UNITS[spec.round.unit]
     return None if scale is None else np.asarray(values, np.int64) * np.int64(scale)
-
-
-def _dedupe(cap: Any, index: I64, ts: I64, window_ns: int) -> npt.NDArray[np.bool_]:
-    """Records to keep: a datagram whose bytes equal the one before it within the window is a copy."""
-    keep = np.ones(index.size, dtype=bool)
-    if index.size > 1:
-        size = int(min(DIGEST_BYTES, int(np.asarray(cap.payload_len)[index].max())))
-        digest = payload_digest(cap, index, size)
-        keep[1:] = ~((digest[1:] == digest[:-1]) & ((ts[1:] - ts[:-1]) <= window_ns))
-    return keep
 
 
 def _mavlink_notes(name: str, frames: FrameTable, chosen: npt.NDArray[np.bool_], spec: MessageSpec) -> list[str]:
@@ -136,7 +131,7 @@ def select_mavlink(
         frames, index, ts, notes = _tcp_frames(cap, name, src, dst)
     else:
         index, ts, notes = rig_records(cap, name, src, dst)
-        keep = _dedupe(cap, index, ts, dedupe_window_ns)
+        keep = dedupe_datagrams(cap, index, ts, dedupe_window_ns)
         dups = int((~keep).sum())
         if dups:
             notes.append(f"{name}: {dups} duplicate datagram(s) removed")
@@ -220,17 +215,19 @@ def _positions(index: I64, records: I64) -> I64:
 def select_protocol(cap: Any, role: str, profile: RigProfile, *, dedupe_window_ns: int) -> tuple[Direction, Direction]:
     """Both directions of a protocol rig in one host's capture: (plant -> controller, controller -> plant)."""
     assert profile.messages is not None
-    if profile.messages.protocol != "mavlink":
-        raise AnalysisError(f"{profile.source}: payload.protocol: the analyzer reads {profile.messages.protocol!r} "
-                            "captures only through capinfo so far (no round timeline)")
     p, c = profile.plant, profile.controller
     out_, in_ = ("plant out", "plant in") if role == "plant" else ("controller in", "controller out")
     ts = profile.sample_time_ns
-    tr = profile.messages.transport
-    fwd = select_mavlink(cap, out_, p, c, profile.messages.plant_to_controller, ts,
-                         dedupe_window_ns=dedupe_window_ns, replies=False, transport=tr)
-    rev = select_mavlink(cap, in_, c, p, profile.messages.controller_to_plant, ts,
-                         dedupe_window_ns=dedupe_window_ns, replies=True, transport=tr)
+    m = profile.messages
+    if m.protocol == "villas":
+        return (select_villas(cap, out_, p, c, m.plant_to_controller, ts, dedupe_window_ns=dedupe_window_ns),
+                select_villas(cap, in_, c, p, m.controller_to_plant, ts, dedupe_window_ns=dedupe_window_ns))
+    if m.protocol != "mavlink":
+        raise AnalysisError(f"{profile.source}: payload.protocol: the analyzer has no round timeline for {m.protocol!r}")
+    fwd = select_mavlink(cap, out_, p, c, m.plant_to_controller, ts,
+                         dedupe_window_ns=dedupe_window_ns, replies=False, transport=m.transport)
+    rev = select_mavlink(cap, in_, c, p, m.controller_to_plant, ts,
+                         dedupe_window_ns=dedupe_window_ns, replies=True, transport=m.transport)
     return fwd, rev
 
 
@@ -400,4 +397,4 @@ def timesync_clock(answers: Direction, requests: Direction, *, capture_drift_ppm
             "method": "TIMESYNC midpoints (tc1 against ts1 + round trip / 2) of the exchanges with at most the "
                       "median round trip, a straight line"}
 
-__all__ = ["LOCKSTEP_FLAG", "ProtocolFindings", "board_clock", "renumber_header_seq", "timesync_clock", "key_to_ns", "key_to_round", "replies_without_lockstep", "select_mavlink", "select_protocol"]
+__all__ = ["LOCKSTEP_FLAG", "ProtocolFindings", "board_clock", "origin_delays", "select_villas", "renumber_header_seq", "timesync_clock", "key_to_ns", "key_to_round", "replies_without_lockstep", "select_mavlink", "select_protocol"]

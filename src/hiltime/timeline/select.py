@@ -19,6 +19,8 @@ from ..rig import FieldSpec, Host, PayloadLayout
 
 I64 = npt.NDArray[np.int64]
 NONE = np.int64(-1)
+#: Bytes of each datagram compared to tell a datagram seen twice from a new one (protocol rigs).
+DIGEST_BYTES = 512
 
 
 @dataclass
@@ -113,6 +115,16 @@ def payload_digest(cap: Any, index: I64, size: int) -> npt.NDArray[np.uint64]:
             w = np.where(np.asarray(ok, bool), np.asarray(vals).astype(np.uint64), np.uint64(0))
             h = (h ^ w) * np.uint64(0x100000001B3) + np.uint64(off + 1)
     return h if n else np.zeros(0, np.uint64)
+
+
+def dedupe_datagrams(cap: Any, index: I64, ts: I64, window_ns: int) -> npt.NDArray[np.bool_]:
+    """Records to keep: a datagram whose bytes equal the one before it within the window is a copy."""
+    keep = np.ones(index.size, dtype=bool)
+    if index.size > 1:
+        size = int(min(DIGEST_BYTES, int(np.asarray(cap.payload_len)[index].max())))
+        digest = payload_digest(cap, index, size)
+        keep[1:] = ~((digest[1:] == digest[:-1]) & ((ts[1:] - ts[:-1]) <= window_ns))
+    return keep
 
 
 def wrap_bits(spec: FieldSpec) -> int | None:
