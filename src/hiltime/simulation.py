@@ -253,6 +253,9 @@ def simulate(
     if model is not None:
         base = model if isinstance(model, ModelConfig) else load_model(Path(model))
         cfg = apply_to_model(base, o, str(model) if not isinstance(model, ModelConfig) else "(a ModelConfig)")
+    if profile.messages is not None and profile.messages.transport == "tcp" and (cfg.loss_fwd > 0 or cfg.loss_rev > 0):
+        raise ParameterError(f"--loss: {profile.source} sends over TCP, which loses no message (a lost segment is "
+                             "retransmitted, later): give no wire loss, or a UDP profile")
     options = SynthOptions(start_ns=parse_start_ns(start), background=background, scope=scope,
                            precision=precision, fmt=format, lockstep=lockstep)
     out_dir = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="hiltime-sim-"))

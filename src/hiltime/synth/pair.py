@@ -31,6 +31,7 @@ from .frames import FrameBatch, MergedFrames, merge_batches, set_ipv4_ids, udp_b
 from .mavlink import hil_actuator_payloads, hil_sensor_payloads
 from .payload import build_payloads
 from .scope import pulse_transitions
+from .tcpstream import Messages, tcp_connection
 from .villas import samples as villas_samples
 
 KIND_P = 1  # plant -> controller rig packet
@@ -239,10 +240,20 @@ def build_capture_pair(rig: RigProfile, result: Any, seed: int, options: SynthOp
     frames_p = udp_batch(t_po, pay_p, macs["plant"], macs["controller"], p.address, c.address, p.port, c.port, ip_id=rig_ids["plant"], kind=KIND_P)
     frames_r = udp_batch(send_true, pay_r, macs["controller"], macs["plant"], c.address, p.address, c.port, p.port, ip_id=rig_ids["controller"], kind=KIND_R)
 
-    plant_batches = [frames_p, FrameBatch(arrival[~rev_lost], frames_r.rows[~rev_lost], KIND_R)]
-    ctrl_batches = [FrameBatch(t_pd[~fwd_lost], frames_p.rows[~fwd_lost], KIND_P), FrameBatch(t_bo, frames_r.rows, KIND_R)]
-    plant_idx_parts = [k, seq[~rev_lost]]
-    ctrl_idx_parts = [k[~fwd_lost], seq]
+    if rig.messages is not None and rig.messages.transport == "tcp":
+        # one connection, a byte stream each way (nothing lost: simulate refuses wire loss over TCP)
+        fwd = Messages(pay_p[~fwd_lost], k[~fwd_lost], t_po[~fwd_lost], np.asarray(clock.to_true(t_pd[~fwd_lost]), np.int64),
+                       t_po[~fwd_lost], t_pd[~fwd_lost], KIND_P)
+        rev = Messages(pay_r[~rev_lost], seq[~rev_lost], send_true[~rev_lost], arrival[~rev_lost], t_bo[~rev_lost],
+                       arrival[~rev_lost], KIND_R)
+        hosts = {"plant": (macs["plant"], p.address, p.port), "controller": (macs["controller"], c.address, c.port)}
+        plant_batches, plant_idx_parts, ctrl_batches, ctrl_idx_parts = tcp_connection(
+            fwd, rev, hosts, clock.to_local, np.random.default_rng([int(seed), 0x7C9]))
+    else:
+        plant_batches = [frames_p, FrameBatch(arrival[~rev_lost], frames_r.rows[~rev_lost], KIND_R)]
+        ctrl_batches = [FrameBatch(t_pd[~fwd_lost], frames_p.rows[~fwd_lost], KIND_P), FrameBatch(t_bo, frames_r.rows, KIND_R)]
+        plant_idx_parts = [k, seq[~rev_lost]]
+        ctrl_idx_parts = [k[~fwd_lost], seq]
     for f in bg:
         if "plant" in f.seen_by:
             plant_batches.append(f.batch)
