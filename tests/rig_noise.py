@@ -103,13 +103,16 @@ def scope_steps_ns(run: Any) -> tuple[I64, I64]:
     return t[0::2], t[1::2]
 
 
-def scope_matchable_fraction(run: Any, tol_ns: int = 50_000) -> float:
+def scope_matchable_fraction(run: Any, tol_ns: int = 50_000, band_ns: int = 0) -> float:
     """The fraction of scope pulses that a pulse -> reply alignment with tolerance ``tol_ns``
     can match: those whose own reply (the one the controller sent during that step, from its
     capture) lies within ``tol_ns`` of the run's typical lag (the median ``reply - end``).
 
     A step the OS held up between its send and its end has a reply too far from its end (a
     wide pulse); a tick with no reply has none.  This is what the load did to the run.
+    With ``band_ns``: the fraction of pulses whose reply lies within ``band_ns`` of the
+    tolerance's edge instead (an aligner whose typical lag is a few us from the median may
+    count those either side).
     """
     starts, ends = scope_steps_ns(run)
     sent = np.sort(np.array([t for t, _, _ in run.c_sent], dtype=np.int64))
@@ -120,5 +123,7 @@ def scope_matchable_fraction(run: Any, tol_ns: int = 50_000) -> float:
     has = own >= 0
     if not has.any():
         return 0.0
-    lag = sent[own[has]] - ends[has]
-    return float(np.count_nonzero(np.abs(lag - np.median(lag)) <= tol_ns) / starts.size)
+    dist = np.abs(sent[own[has]] - ends[has] - np.median(sent[own[has]] - ends[has]))
+    if band_ns:
+        return float(np.count_nonzero(np.abs(dist - tol_ns) <= band_ns) / starts.size)
+    return float(np.count_nonzero(dist <= tol_ns) / starts.size)

@@ -8,12 +8,14 @@ regimes -- which no bound fixed in advance can know.  So each test measures it: 
 (same length, options, engine) without the hidden effect, diagnosed the same way, leaves a
 gap: the rig's noise.  The hidden effect must be named, and the part of the gap above that
 noise must shrink at least fivefold.  Where the noise itself is above ``NOISE_GAP_MAX`` the
-machine is too loaded for the test to mean anything: it skips with the figures (and the
-session fails if more than one rig test skips, see conftest.py)."""
+machine is too loaded for the test to mean anything, the pair of runs is repeated (the load
+comes and goes); after three such pairs it skips with the figures (and the session fails if
+more than one rig test skips, see conftest.py)."""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -75,18 +77,35 @@ def _lateness_ms(out: Path) -> str:
     return "/".join(f"{v:.1f}" for v in _stalls_ms(out).values())
 
 
-def _noise(clean: Ledger, hidden: Ledger, clean_out: Path, hidden_out: Path,
-           snr_min: float = SIGNAL_TO_NOISE_MIN) -> float:
-    """The rig's own noise (the clean twin's remaining gap); skip where it swamps the test."""
-    noise, before = clean.gap_final, hidden.gap_initial
-    figures = (f"clean twin gap {noise:.3f}, hidden-effect gap {before:.3f}; max tick lateness "
-               f"plant/controller[/bridge] {_lateness_ms(clean_out)} ms and {_lateness_ms(hidden_out)} ms")
-    if noise > NOISE_GAP_MAX:
-        pytest.skip(f"machine too loaded: the rig's own noise is above {NOISE_GAP_MAX} ({figures})")
-    if before < snr_min * noise:
-        pytest.skip(f"machine too loaded: the hidden effect stands less than {snr_min}x "
-                    f"above the rig's own noise ({figures})")
-    return noise
+#: Attempts at a clean twin and its hidden-effect run before a test skips for the noise: the
+#: machine's stalls come and go (on the CI machine one twin's gap was 0.159 against 0.15).
+TWIN_ATTEMPTS = 3
+
+
+def _twins(tmp: Path, factory: pytest.TempPathFactory, clean_args: tuple[str, ...], hidden_args: tuple[str, ...],
+           what: str, *, rig: Path = LOOPBACK, duration: str = "15", snr_min: float = SIGNAL_TO_NOISE_MIN,
+           prepare: Callable[[Path], None] | None = None) -> tuple[Ledger, Ledger, float, Path]:
+    """The clean twin and the hidden-effect run, diagnosed: ``(clean, hidden, noise, hidden_out)``.
+
+    The precondition is measured first: the rig's own noise (the clean twin's remaining gap) must
+    stay under ``NOISE_GAP_MAX`` and the hidden effect's gap stand ``snr_min`` times above it.
+    Where it does not, the pair is run again (the load may have moved); after ``TWIN_ATTEMPTS``
+    pairs the test skips with every pair's figures.  ``prepare`` edits the hidden run's outputs
+    before its diagnosis (e.g. the profile as the user wrote it)."""
+    seen = []
+    for attempt in range(TWIN_ATTEMPTS):
+        clean_out = _run(tmp, factory, f"clean{attempt}-", *clean_args, rig=rig, duration=duration)
+        out = _run(tmp, factory, f"hidden{attempt}-", *hidden_args, rig=rig, duration=duration)
+        if prepare is not None:
+            prepare(out)
+        clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, what)
+        noise, before = clean.gap_final, hidden.gap_initial
+        if noise <= NOISE_GAP_MAX and before >= snr_min * noise:
+            return clean, hidden, noise, out
+        seen.append(f"clean twin gap {noise:.3f}, hidden-effect gap {before:.3f}; max tick lateness "
+                    f"plant/controller[/bridge] {_lateness_ms(clean_out)} ms and {_lateness_ms(out)} ms")
+    pytest.skip(f"machine too loaded in {TWIN_ATTEMPTS} pairs of runs: the rig's own noise above {NOISE_GAP_MAX} "
+                f"or the hidden effect less than {snr_min}x above it ({'; '.join(seen)})")
 
 
 def _assert_explained(hidden: Ledger, noise: float, factor: float) -> None:
@@ -102,12 +121,14 @@ def test_hidden_buffer_depth(tmp_path: Path, tmp_path_factory: pytest.TempPathFa
     # twin: the same rig with its profile telling the truth.
     real = tmp_path / "real.toml"
     real.write_text(LOOPBACK.read_text().replace("receive_buffer = 8", "receive_buffer = 2"))
-    clean_out = _run(tmp_path, tmp_path_factory, "clean", "--drift-ppm", "5000", rig=real)
-    out = _run(tmp_path, tmp_path_factory, "hidden", "--drift-ppm", "5000", rig=real)
-    rig = out / "rig.toml"
-    rig.write_text(rig.read_text().replace("receive_buffer = 2", "receive_buffer = 8"))
-    clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, "hidden buffer depth")
-    noise = _noise(clean, hidden, clean_out, out)  # the precondition first: it may skip with its figures
+
+    def as_the_user_wrote_it(out: Path) -> None:
+        rig = out / "rig.toml"
+        rig.write_text(rig.read_text().replace("receive_buffer = 2", "receive_buffer = 8"))
+
+    # the precondition first: it may skip with its figures
+    _, hidden, noise, _ = _twins(tmp_path, tmp_path_factory, ("--drift-ppm", "5000"), ("--drift-ppm", "5000"),
+                                 "hidden buffer depth", rig=real, prepare=as_the_user_wrote_it)
     assert "buffer-depth" in [s.effect for s in hidden.steps]
     _assert_explained(hidden, noise, 5)
 
@@ -116,12 +137,10 @@ def test_hidden_delivery_tail(tmp_path: Path, tmp_path_factory: pytest.TempPathF
     # 30 s: the rig's own scheduling noise weighs less against 6,000 rounds than 3,000.  The
     # clean twin goes through the same userspace bridge, with the same delay and jitter.
     base = "delay=0.1ms,jitter=0.02ms,seed=4"
-    clean_out = _run(tmp_path, tmp_path_factory, "clean", "--drift-ppm=-300", "--impair", base,
-                     "--impair-engine", "bridge", duration="30")
-    out = _run(tmp_path, tmp_path_factory, "hidden", "--drift-ppm=-300", "--impair", base + ",spikes=2%@3ms",
-               "--impair-engine", "bridge", duration="30")
-    clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, "hidden delivery tail")
-    noise = _noise(clean, hidden, clean_out, out)  # the precondition first: it may skip with its figures
+    bridge = ("--impair-engine", "bridge")
+    _, hidden, noise, _ = _twins(tmp_path, tmp_path_factory, ("--drift-ppm=-300", "--impair", base, *bridge),
+                                 ("--drift-ppm=-300", "--impair", base + ",spikes=2%@3ms", *bridge),
+                                 "hidden delivery tail", duration="30")
     assert "delivery-tail" in [s.effect for s in hidden.steps]
     _assert_explained(hidden, noise, 5)
 
@@ -131,10 +150,9 @@ def test_hidden_clock_step(tmp_path: Path, tmp_path_factory: pytest.TempPathFact
     it shows in the offset series alone, and the whole gap it leaves is small beside the rig's
     own noise.  So: the step is named, the offset term's excess over the clean twin's shrinks
     fivefold, and the whole gap's excess over the twin's at least halves."""
-    clean_out = _run(tmp_path, tmp_path_factory, "clean", "--drift-ppm", "120")
-    out = _run(tmp_path, tmp_path_factory, "hidden", "--drift-ppm", "120", "--clock-step", "7s:+2ms")
-    clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, "hidden clock step")
-    noise = _noise(clean, hidden, clean_out, out, snr_min=1.5)  # the precondition first: it may skip
+    clean, hidden, noise, _ = _twins(tmp_path, tmp_path_factory, ("--drift-ppm", "120"),
+                                     ("--drift-ppm", "120", "--clock-step", "7s:+2ms"), "hidden clock step",
+                                     snr_min=1.5)
     named = [s.effect for s in hidden.steps]
     assert "clock-step" in named, named
     step = hidden.steps[named.index("clock-step")]

@@ -17,6 +17,8 @@ import pytest
 
 from hiltime.analysis import analyze
 from hiltime.cli import main
+from hiltime.timeline.protocol import board_clock
+from hiltime.timeline.select import Direction
 from test_layouts import Truth
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -158,3 +160,19 @@ def test_shipped_rig_capture_against_its_manifest(name: str, drift_tol: float) -
     requests = -(-ep["controller"]["ticks"] // TIMESYNC_EVERY)  # ticks 0, 250, ... that had a reply
     other = [n for n in s["notes"] if n.startswith("controller out:") and "other MAVLink" in n]
     assert other and f"TIMESYNC 1/1 x{requests}" in other[0] and f"HEARTBEAT 1/1 x{requests}" in other[0]
+
+
+def test_board_clock_holds_under_stalls() -> None:
+    """A real rig run (``rig run --mode mavlink``, no lockstep, emulated board clock +150 ppm,
+    exact by construction) made while both cores were stalled 60-150 ms at random by a
+    SCHED_FIFO 99 spinner, as the CI machine stalls: the replies' ``time_usec`` against their
+    arrival in the plant's capture.  Whole quarter-seconds of replies never reach the delay
+    floor (the first one, and those a stall covers, sit 90-190 us above it): a regression of
+    window minima read 176.5 ppm; the lower envelope is the floor's line."""
+    data = np.load(Path(__file__).parent / "data" / "board-clock-under-stalls.npz")
+    arrival, board = data["arrival_plant_ns"], data["board_time_ns"]
+    bd = Direction(name="controller->plant", ts_ns=arrival, round=np.arange(arrival.size, dtype=np.int64),
+                   stamp_ns=board, lockstep=False)
+    got = board_clock(bd)
+    assert got["pairs"] == 1000
+    assert abs(float(got["drift_ppm"]) - 150.0) < 0.5, got  # type: ignore[arg-type]

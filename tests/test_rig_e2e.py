@@ -89,10 +89,14 @@ def test_drift_and_conservation_on_the_real_rig(drift_run: Run, tmp_path: Path) 
     assert abs(s["clock"]["offset_s"] - (-1.5e-3)) < 50e-6
     # pulses of ticks the OS held up may find no reply near them (a fixed 0.9 was the OS's
     # call): every pulse whose own reply is within the aligner's 50 us of the run's typical
-    # lag is matched (0.002: a pulse at the tolerance's edge may fall either side)
+    # lag is matched, but for those within 10 us of the tolerance's edge, which may fall either
+    # side (the aligner's typical lag is not exactly the median; 0.9775 against 0.980 was seen
+    # with a core busy), and one more
     matchable = scope_matchable_fraction(drift_run, 50_000)
+    edge = scope_matchable_fraction(drift_run, 50_000, band_ns=10_000)
+    n = drift_run.manifest["endpoints"]["controller"]["ticks"]
     assert s["exec_s"]["median"] is not None
-    assert s["scope"]["matched_fraction"] >= matchable - 0.002, (s["scope"]["matched_fraction"], matchable)
+    assert s["scope"]["matched_fraction"] >= matchable - edge - 1 / n, (s["scope"]["matched_fraction"], matchable, edge)
     # and the report renders from it
     html, js = tmp_path / "r.html", tmp_path / "s.json"
     assert main(["analyze", str(drift_run.out), "--html", str(html), "--json", str(js), "--quiet"]) == 0

@@ -109,9 +109,9 @@ def test_mavlink_udp_without_lockstep(tmp_path_factory: pytest.TempPathFactory) 
     assert abs(s["protocol"]["board_clock"]["drift_ppm"] - DRIFT) <= 4 * resolution + 10.0, s["protocol"]
 
 
-@pytest.mark.xfail(strict=False, reason="seen once with a core busy, before the TCP snap length was raised: 96 "
-                   "controller buffer drops in the captures against the endpoint's 122 (26 = one ~100 ms stall's "
-                   "frames in one segment, which a 2 KiB snap length cut); not seen since, kept until it is shown gone")
+# (once an xfail: 96 controller buffer drops in the captures against the endpoint's 122, when a
+# 2 KiB snap length cut one ~100 ms stall's frames in one segment; since the 16 KiB snap length
+# it passed in every run, CI's and ~100 ms stalls included)
 def test_mavlink_tcp_lockstep(tmp_path_factory: pytest.TempPathFactory) -> None:
     out = _run(tmp_path_factory, "tcp", "--transport", "tcp", "--lockstep")
     notes = analyze(out / "plant.pcap", out / "controller.pcap", out / "rig.toml").summary["notes"]

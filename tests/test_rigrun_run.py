@@ -280,29 +280,38 @@ def _check_agreement(observed: list[int | None], expect: list[int | None], tick_
                      ambiguous: npt.NDArray[np.bool_]) -> None:
     """``min_agree`` of the ticks agree, not counting a disagreement by one datagram at a tick
     with an arrival during its execution (:func:`ambiguous_ticks`: the OS's holding of the
-    endpoint in this run, measured, not a fixed allowance); none is off by more than two
-    outside the ticks an OS stall disturbed; the drops are the endpoint's."""
+    endpoint in this run, measured, not a fixed allowance), and counting a run of ticks off by
+    the same amount once; none is off by more than two outside the ticks an OS stall
+    disturbed; the drops are the endpoint's.  (Another depth or latest-wins is off by more
+    than two, or drops tens more or fewer.)"""
     disturbed = disturbed_ticks(tick_t)
     ks = [k for k, (o, e) in enumerate(zip(observed, expect, strict=True)) if e is not None and o is not None]
     off = {k: observed[k] - expect[k] for k in ks if observed[k] != expect[k]}  # type: ignore[operator]
-    explained = [k for k, d in off.items() if ambiguous[k] and abs(d) == 1]
-    unexplained = len(off) - len(explained)
-    assert ks and 1 - unexplained / len(ks) >= min_agree, (who, unexplained, len(explained), len(ks),
-                                                           [kd for kd in off.items() if kd[0] not in set(explained)][:20])
+    explained = {k for k, d in off.items() if ambiguous[k] and abs(d) == 1}
+    # one datagram the endpoint saw at the other tick shifts every later pop by one while a
+    # queue stands (the replay is put back in step only where the captures allow it): a run of
+    # ticks off by the same amount is one disagreement (seen with the CI machine's ~100 ms
+    # stalls: one such shift at a tick outside the ambiguous windows lasted 30 ticks)
+    unexplained = [k for k in sorted(set(off) - explained) if off.get(k - 1) != off[k]]
+    assert ks and 1 - len(unexplained) / len(ks) >= min_agree, (
+        who, len(unexplained), len(explained), len(ks), [(k, off[k]) for k in unexplained][:20])
     far = {k: d for k, d in off.items() if abs(d) > 2 and not disturbed[k]}
     assert not far, (who, far)
     # and the declared depth drops what the endpoint dropped: each disagreement (a datagram
     # counted at the other tick) may move one drop; another depth drops tens more or fewer
-    assert abs(replay_drops - app_drops) <= len(off) + 2, (who, replay_drops, app_drops, len(off))
+    shifts = [k for k in sorted(off) if off.get(k - 1) != off[k]]
+    assert abs(replay_drops - app_drops) <= len(shifts) + 2, (who, replay_drops, app_drops, len(shifts))
 
 
 def test_echo_follows_the_declared_receive_buffers(drift_run: Run):
     # >= 98%: on a loaded machine a process can be descheduled between its wake-up and its
     # drain, so a datagram captured just after the tick started may still be popped at it.
     # After an OS stall the replay is put back in step (a standing full FIFO after a catch-up
-    # burst turned one such datagram into 200 ticks off by one, with a core busy); checked on
-    # 8 real runs, busy and not: the declared depths pass, depths 16/4 (plant) and 2
-    # (controller) fail wherever anything was dropped.
+    # burst turned one such datagram into 200 ticks off by one, with a core busy), and a run of
+    # ticks off by the same amount counts once (the CI machine: 30 ticks after one shift).
+    # Checked on 14 saved real runs (idle, one core busy, ~100 ms stalls): the declared depths
+    # pass all; on the 7 slipping runs depth 4 (plant) fails all 7, depth 16 fails 5 and depth
+    # 2 (controller) 1; on the drift runs, where little is dropped, they fail 5, 5 and 1.
     check_fifo_replay(drift_run, 0.98)
 
 

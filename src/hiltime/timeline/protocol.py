@@ -350,7 +350,11 @@ def board_clock(bd: Direction) -> dict[str, object]:
     if int(ok.sum()) < 3:
         return {"drift_ppm": None, "pairs": int(ok.sum()), "unknown": "fewer than 3 replies with a board time"}
     empty = np.empty(0, np.int64)
-    fit = fit_clock(empty, empty, bd.stamp_ns[ok], bd.ts_ns[ok], steps="none", segments="none")
+    # the lower-envelope LP alone: the window-minima refinement regresses each window's
+    # minimum, and on a loaded board whole windows of replies leave late (a stall, a slow
+    # control step after it) -- 176.5 ppm for a true 150 on a rig run with ~100 ms stalls,
+    # where the LP's supporting line through the floor gave 149.94
+    fit = fit_clock(empty, empty, bd.stamp_ns[ok], bd.ts_ns[ok], steps="none", segments="none", method="lp")
     return {"drift_ppm": float(fit.drift_ppm), "pairs": int(ok.sum()),
             "method": "lower envelope of the replies' time_usec (board clock) against their arrival in the plant's capture"}
 
