@@ -96,6 +96,45 @@ def _flatten(prefix: str, value: Any, seconds: bool = False) -> list[tuple[str, 
     return [(prefix, _fmt(value))]
 
 
+#: Caption of the TIMESYNC comparison (a MAVLink run whose flight stack exchanged TIMESYNC).
+TIMESYNC_CAPTION = "Clock: the flight stack's TIMESYNC against hiltime"
+
+
+def _signed(value: Any, scale: float = 1.0, digits: int = 4) -> str:
+    text = _fmt(value, scale, digits)
+    return text if text == UNKNOWN or text.startswith("-") else "+" + text
+
+
+def timesync_table(s: Mapping[str, Any]) -> Table | None:
+    """TIMESYNC's drift and offset beside hiltime's, with TIMESYNC's bounds (None: no exchanges).
+
+    The drift is compared (TIMESYNC's minus hiltime's, against the bound its round trips
+    allow); TIMESYNC's offset is between the two applications' clocks, not the captures',
+    so its difference from hiltime's is not taken.
+    """
+    sync = ((s.get("protocol") or {}).get("timesync")) or {}
+    if not sync.get("exchanges"):
+        return None
+    clock = s.get("clock") or {}
+    ounit, oscale = _unit_for([sync.get("offset_s")])
+    bunit, bscale = _unit_for([sync.get("offset_bound_s")])
+    cunit, cscale = _unit_for([clock.get("offset_s")])
+    runit, rscale = _unit_for([sync.get("round_trip_median_s")])
+    rows = [
+        ("exchanges (used)", f"{_fmt(sync.get('exchanges'))} ({_fmt(sync.get('used'))})", "", "", ""),
+        ("round trip, median", _with_unit(_fmt(sync.get("round_trip_median_s"), rscale), runit), "", "", ""),
+        ("drift", _with_unit(_fmt(sync.get("drift_ppm"), digits=6), "ppm"),
+         _with_unit(_fmt(clock.get("drift_ppm"), digits=6), "ppm"),
+         _with_unit(_signed(sync.get("minus_capture_drift_ppm")), "ppm"),
+         _with_unit("±" + _fmt(sync.get("resolution_ppm")), "ppm") if sync.get("resolution_ppm") is not None else UNKNOWN),
+        ("offset", _with_unit(_fmt(sync.get("offset_s"), oscale), ounit),
+         _with_unit(_fmt(clock.get("offset_s"), cscale, digits=8), cunit),
+         "other clocks",
+         _with_unit("±" + _fmt(sync.get("offset_bound_s"), bscale), bunit) if sync.get("offset_bound_s") is not None else UNKNOWN),
+    ]
+    return Table(TIMESYNC_CAPTION, ("quantity", "TIMESYNC", "hiltime", "difference", "TIMESYNC bound"), rows)
+
+
 def summary_tables(data: ReportData) -> list[Table]:
     """The report's tables: run, clock, latency statistics, counts (and any other summary keys).
 
@@ -124,6 +163,9 @@ def summary_tables(data: ReportData) -> list[Table]:
     if len(steps) > MAX_STEPS:
         clock_rows.append((f"  … and {len(steps) - MAX_STEPS} more steps", ""))
     tables = [run, Table("Clock (controller against plant)", ("quantity", "value"), clock_rows)]
+    sync = timesync_table(s)
+    if sync is not None:
+        tables.append(sync)
     stats = [_stats_row(*_TIME_GROUPS[k], s.get(k)) for k in ("delivery_s", "roundtrip_s")]
     queue = s.get("queue_s") or {}
     stats += [_stats_row(*_QUEUES[k], queue.get(k)) for k in ("controller", "plant")]
@@ -138,7 +180,10 @@ def summary_tables(data: ReportData) -> list[Table]:
     count_rows = [(label, _fmt(counts.get(k))) for k, label in _COUNTS.items()]
     count_rows += [(k, _fmt(v)) for k, v in counts.items() if k not in _COUNTS]
     tables.append(Table("Counts", ("event", "count"), count_rows))
-    other = [row for k, v in s.items() if k not in _KNOWN for row in _flatten(k, v, k.endswith("_s"))]
+    shown = dict(s)
+    if sync is not None:  # its table shows TIMESYNC
+        shown["protocol"] = {k: v for k, v in s["protocol"].items() if k != "timesync"}
+    other = [row for k, v in shown.items() if k not in _KNOWN for row in _flatten(k, v, k.endswith("_s"))]
     if other:
         tables.append(Table("Other summary values", ("key", "value"), other))
     return tables

@@ -372,6 +372,10 @@ def timesync_clock(answers: Direction, requests: Direction, *, capture_drift_ppm
     them is the board's drift against the simulator, beside hiltime's (``capture_drift_ppm``);
     ``resolution_ppm`` bounds its error (a simulator that answers at its next tick makes
     round trips of a sample time or more, so this estimate is far coarser than the captures').
+    ``offset_s`` is the board's clock minus the simulator's at the first exchange kept, as the
+    flight stack estimates it (``offset_bound_s``: half the longest round trip kept); it is
+    between the two applications' clocks (PX4's board clock counts from boot), which are not the
+    captures' clocks, so it is no estimate of hiltime's ``clock.offset_s``.
     """
     ans = answers.timesync if answers.timesync is not None else np.empty((0, 3), np.int64)
     req = requests.timesync if requests.timesync is not None else np.empty((0, 3), np.int64)
@@ -395,8 +399,11 @@ def timesync_clock(answers: Direction, requests: Direction, *, capture_drift_ppm
     # at most the longest round trip kept over the span
     span = float(mid[-1] - mid[0])
     resolution = float(rtt[fast].max()) / span * 1e6 if span > 0 else None
+    # the offset as the flight stack takes it (board minus simulator at the first exchange kept, on
+    # the line): in the two applications' clocks, which need not be the captures' (PX4: boot time)
+    offset = -float(np.polyval(np.polyfit((mid - mid[0]).astype(np.float64), (tc1[fast] - mid).astype(np.float64), 1), 0.0))
     return {"exchanges": n, "used": int(fast.sum()), "round_trip_median_s": float(np.median(rtt)) / 1e9,
-            "resolution_ppm": resolution,
+            "resolution_ppm": resolution, "offset_s": offset / 1e9, "offset_bound_s": float(rtt[fast].max()) / 2e9,
             "drift_ppm": drift, "minus_capture_drift_ppm": None if capture_drift_ppm is None else drift - capture_drift_ppm,
             "method": "TIMESYNC midpoints (tc1 against ts1 + round trip / 2) of the exchanges with at most the "
                       "median round trip, a straight line"}
