@@ -15,12 +15,20 @@ import sys
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
 import hiltime
 from hiltime.cli import main
-from hiltime.errors import HiltimeError, HiltimeWarning, InputFileError, OutputError, ParameterError
+from hiltime.errors import (
+    HiltimeError,
+    HiltimeWarning,
+    InputFileError,
+    OptionError,
+    OutputError,
+    ParameterError,
+)
 
 pytestmark = pytest.mark.xdist_group("api")
 
@@ -193,6 +201,32 @@ def test_diagnose_ledger_equals_diagnose_json(pair: Path, tmp_path: Path) -> Non
     assert [s.effect for s in led.steps][:1] == ["clock-drift"]
 
 
+@pytest.mark.slow  # two diagnoses, an HTML and a PDF report
+def test_analyze_diagnose_fills_the_summary_and_page_one_quotes_it(pair: Path, tmp_path: Path) -> None:
+    if shutil.which("pdftotext") is None:
+        pytest.skip("pdftotext not installed (poppler-utils)")
+    js, html, pdf = tmp_path / "s.json", tmp_path / "r.html", tmp_path / "r.pdf"
+    assert main(["analyze", str(pair), "--diagnose", "--base", "no-drift", "--no-validate", "--json", str(js),
+                 "--html", str(html), "--pdf", str(pdf), "--quiet"]) == 0
+    a = hiltime.analyze(str(pair), diagnose=True, base="no-drift", validate=False)
+    written = json.loads(js.read_text())
+    assert a.summary == written and a.diagnosis is not None
+    dg = written["diagnosis"]
+    assert dg == a.diagnosis.summary() and dg["base"] == "no-drift"
+    # the pair's controller clock drifts: the no-drift base misses it first, and says by how much
+    assert dg["effects"][:1] == ["clock-drift"] and f"{DRIFT_PPM:.1f} ppm" in dg["steps"][0]["explanation"]
+    words = [st["explanation"] for st in dg["steps"]]
+    assert all(words)
+    top = html.read_text().split('id="appendix"', 1)[0].replace("&#x27;", "'")
+    page1 = " ".join(subprocess.run(["pdftotext", "-f", "1", "-l", "1", str(pdf), "-"], capture_output=True,
+                                    text=True, check=True).stdout.split())
+    for w in words:  # each effect's finding, in its words, on the first page
+        assert w[1:60] in top and w[1:40] in page1, w
+    assert "Diagnosis (from the no-drift model)" in top and "Diagnosis (from the no-drift model)" in page1
+    with pytest.raises(ParameterError, match="--diagnose: .*both captures"):
+        hiltime.analyze(str(pair / "plant.pcap"), None, rig=str(pair / "rig.toml"), diagnose=True)
+
+
 def test_simulate_writes_what_the_command_writes(tmp_path: Path) -> None:
     rig = str(ROOT / "rigs/loopback.toml")
     opts = ["--drift-ppm=-55", "--clock-step", "5:1ms", "--loss", "0.01", "--delivery", "gamma:min=80us,mean=120us,shape=2"]
@@ -210,12 +244,97 @@ def test_simulate_writes_what_the_command_writes(tmp_path: Path) -> None:
     s = hiltime.analyze(sim.out_dir, validate=False).summary
     assert abs(s["clock"]["drift_ppm"] - (-55)) < 0.3
     assert [(st["round"], st["size_s"]) for st in s["clock"]["steps"]] == [(1000, pytest.approx(1e-3, abs=5e-6))]
-    with pytest.raises(ParameterError, match="not a simulation option"):
+    with pytest.raises(OptionError, match="unknown keyword 'drift' .did you mean 'drift_ppm'.."):
         hiltime.simulate(rig, rounds=10, drift=1.0)
     with pytest.raises(ParameterError, match="--rounds"):
         hiltime.simulate(rig, rounds=0)
     with pytest.raises(OutputError):
         hiltime.simulate(rig, rounds=10, out=sim.out_dir)  # files there: refused without force
+
+
+def test_whatif_equals_the_json_hiltime_whatif_writes(pair: Path, tmp_path: Path) -> None:
+    out = tmp_path / "w"
+    assert main(["whatif", str(pair), "--plant-sample-time", "4.9ms", "--out", str(out), "--quiet"]) == 0
+    w = hiltime.whatif(str(pair), plant_sample_time="4.9ms")
+    assert json.loads(json.dumps(w.to_dict())) == json.loads((out / "whatif.json").read_text())
+    assert (out / "whatif.png").stat().st_size > 1000
+    # the values can be wrong: a plant 2 % faster than a controller reading one packet per tick
+    # into a 1-packet buffer loses the surplus, 1500 x (1 - 4.9 / 5) = 30 packets; now ~none
+    assert w.changes == {"plant_period_ns": 4_900_000} and w.n_rounds == 1500
+    assert abs(w.predicted["ctrl_dropped"] - 30) <= 3 and w.current["ctrl_dropped"] <= 2
+    assert w.measured is not None and w.measured["ctrl_dropped"] == w.current["ctrl_dropped"]  # the model, as measured
+    df = w.to_pandas()
+    assert list(df["quantity"]) == [r["quantity"] for r in w.to_dict()["rows"]]
+    assert df.set_index("quantity").loc["ctrl_dropped", "predicted"] == w.predicted["ctrl_dropped"]
+    shown = w._repr_html_()
+    assert "plant sample time 5.000 ms -&gt; 4.900 ms" in shown
+    assert f"<td>{w.predicted['ctrl_dropped']:.0f}</td>" in shown
+    assert w.warnings == []  # a clean simulated pair the fitted model explains
+    with pytest.raises(ParameterError, match="nothing to change"):
+        hiltime.whatif(str(pair))
+    with pytest.raises(ParameterError, match="--plant-sample-time"):
+        hiltime.whatif(str(pair), plant_sample_time="-1ms")
+
+
+@pytest.mark.slow  # a real 60 s quadcopter run, analysed twice, with a SIL curve each
+def test_predict_control_equals_hiltime_control_predict(tmp_path: Path) -> None:
+    run = ROOT / "captures" / "rig-quadcopter"
+    out = tmp_path / "p"
+    assert main(["control", "predict", str(run), "--latency", "1..3", "--out", str(out)]) == 0
+    p = hiltime.predict_control(run, latencies=[1, 2, 3])
+    assert p.to_dict() == json.loads((out / "predict.json").read_text())
+    pd.testing.assert_frame_equal(p.to_pandas(), pd.read_csv(out / "predict.csv"), check_dtype=False)
+    # each pulse under the latency the captures show during it (the analyzer's T_r / T_s)
+    assert p.to_pandas()["latency_samples"].between(0.5, 3.5).all() and p.to_dict()["pulses"] > 0
+    assert f"{len(p.to_pandas())} roll pulses" in p._repr_html_()
+    with pytest.raises(ParameterError, match="--latency"):
+        hiltime.predict_control(run, latencies="3..1")
+
+
+def test_an_unknown_keyword_is_named_with_its_close_match(pair: Path) -> None:
+    for call, wrong, right in ((hiltime.analyze, "scope_chanel", "scope_channel"), (hiltime.fit, "sede", "seed"),
+                               (hiltime.diagnose, "bsae", "base"), (hiltime.whatif, "plant_bufer", "plant_buffer"),
+                               (hiltime.predict_control, "trajectroy", "trajectory"),
+                               (hiltime.read_capture, "engin", "engine"), (hiltime.read_scope, "fromat", "format"),
+                               (hiltime.batch, "diagnsoe", "diagnose"), (hiltime.sweep, "replicatons", "replications")):
+        with pytest.raises(OptionError) as e:
+            call(str(pair), **{wrong: 1})
+        msg = str(e.value)
+        assert isinstance(e.value, TypeError) and isinstance(e.value, HiltimeError) and "\n" not in msg
+        assert msg.startswith(f"{call.__name__}(): unknown keyword {wrong!r} (did you mean {right!r}?); allowed: ")
+        assert right in msg.split("allowed: ")[1].split(", ")
+    with pytest.raises(OptionError, match="allowed: dir_or_plant, controller, rig, scope"):
+        hiltime.analyze(str(pair), zzz=1)  # nothing close: the allowed ones alone
+    with pytest.raises(OptionError, match="missing a required argument"):
+        hiltime.analyze()  # type: ignore[call-arg]
+    assert main(["analyze", str(pair), "--scope-chanel", "x"]) == 2  # argparse names it the same way
+
+
+def test_a_campaign_run_is_the_public_api(pair: Path) -> None:
+    """``hiltime batch``'s worker calls :func:`hiltime.analyze`: its summary and row are the API's."""
+    from hiltime.campaign import process_run
+
+    r = process_run(pair)
+    a = hiltime.analyze(str(pair), validate=False, control=False)
+    assert r.status == "ok" and r.summary == a.summary and "diagnosis" not in a.summary
+    t_r = a.rounds["T_r"].dropna().to_numpy("int64")
+    assert r.row["roundtrip_median_s"] == pytest.approx(float(np.median(t_r)) / 1e9, rel=1e-12)
+    assert r.row["roundtrip_p99_s"] == pytest.approx(float(np.percentile(t_r, 99)) / 1e9, rel=1e-12)
+    assert r.row["drift_ppm"] == a.summary["clock"]["drift_ppm"] and abs(r.row["drift_ppm"] - DRIFT_PPM) < 0.2
+
+
+@pytest.mark.slow  # a local Dask cluster
+def test_sweep_equals_the_parquet_hiltime_sweep_writes(tmp_path: Path) -> None:
+    rig, grid = str(ROOT / "rigs/loopback.toml"), "plant_sample_time=4.9ms,5ms"
+    assert main(["sweep", rig, "--grid", grid, "--rounds", "1000", "--replications", "1", "--workers", "1",
+                 "--out", str(tmp_path / "cli"), "--quiet"]) == 0
+    sw = hiltime.sweep(rig, grid=grid, rounds=1000, replications=1, workers=1, out=tmp_path / "api")
+    df = sw.to_pandas()
+    pd.testing.assert_frame_equal(df, pd.read_parquet(tmp_path / "cli" / "sweep.parquet"))
+    assert sorted(p.name for p in sw.written) == ["sweep.html", "sweep.json", "sweep.parquet", "sweep.pdf"]
+    # a plant 2 % faster than the controller's one read per tick into its 1-packet buffer: ~20 drops per 1000
+    by = df.set_index("plant_sample_time_s")["ctrl_dropped_per_1000"]
+    assert abs(by[0.0049] - 20) <= 3 and by[0.005] <= 2
 
 
 def test_import_hiltime_stays_light() -> None:
@@ -224,7 +343,8 @@ def test_import_hiltime_stays_light() -> None:
             f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert r.stdout.strip() == ""
-    assert {"analyze", "read_capture", "read_scope", "simulate", "fit", "diagnose", "Analysis"} <= set(dir(hiltime))
+    assert {"analyze", "read_capture", "read_scope", "simulate", "fit", "diagnose", "whatif", "predict_control",
+            "Analysis", "WhatIf", "ControlPrediction"} <= set(dir(hiltime))
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = hiltime.nope  # type: ignore[attr-defined]
 

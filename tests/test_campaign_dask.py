@@ -242,10 +242,9 @@ def test_sweep_on_a_real_cluster_equals_the_local_cluster_and_a_point_alone(clus
     assert len(remote) == 8 and (remote["status"] == "ok").all()
     assert list(remote["seed"]) == [1, 2] * 4
     # a row is reproducible alone from its recorded parameters and seed
-    from hiltime.campaign.sweep import apply_point
-    from hiltime.commands.sweep import base_config
+    from hiltime.campaign.sweep import apply_point, base_model
 
-    base = base_config(rig, None)
+    base = base_model(rig, None)
     row = remote.iloc[5]
     cfg = apply_point(base, {"plant_sample_time": round(row["plant_sample_time_s"] * 1e9),
                              "controller_buffer": int(row["controller_buffer"])})

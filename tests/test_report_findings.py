@@ -105,7 +105,7 @@ def test_model_and_control_sentences_from_the_summary() -> None:
     m = by["model"].text
     assert "does not fully explain" in m and "gap 0.073" in m and "98.7 %" in m
     assert "ks:d_fwd 0.310, tail:T_e 0.120, ks:T_r 0.020" in m
-    assert "a delivery spike of 3.1 ms every 4 s on eth1." in m and "Nothing else remains." in m
+    assert "Diagnosis: A delivery spike of 3.1 ms every 4 s on eth1." in m and "Nothing else remains." in m
     c = by["control"].text
     assert "7 roll pulses" in c and "1.23 ms" in c and "2.3 %" in c and "1.00 to 2.50 samples" in c
     assert "plant.pcap: 3 records truncated" in by["warnings"].text

@@ -8,6 +8,9 @@ The public API (imported on first use, so that ``import hiltime`` stays light):
   (``.to_pandas()``: one row per record); :func:`read_scope` a scope CSV;
 - :func:`simulate` a synthetic capture pair with known truth; :func:`fit` the latency model;
   :func:`diagnose` the effects the model misses -> :class:`~hiltime.fitting.Ledger`;
+- :func:`whatif` the latency under another buffer or sample time -> :class:`WhatIf`;
+  :func:`predict_control` a quadcopter run's pulse responses from its latency -> :class:`ControlPrediction`;
+- :func:`batch` many runs on Dask -> :class:`Campaign`; :func:`sweep` the model over a grid -> :class:`Sweep`;
 - rig profiles (:func:`load_rig`) and the error family (:class:`HiltimeError` ...).
 
 The layers below: the latency model (:mod:`hiltime.model`), synthetic pairs
@@ -35,6 +38,7 @@ from .errors import (
     HiltimeError,
     HiltimeWarning,
     InputFileError,
+    OptionError,
     OutputError,
     ParameterError,
     RigError,
@@ -45,8 +49,21 @@ from .rig import FieldSpec, Host, PayloadLayout, RigProfile, load_rig, parse_rig
 
 if TYPE_CHECKING:
     from .analysis import Analysis
-    from .api import analyze, diagnose, fit, read_capture, read_scope
+    from .api import (
+        analyze,
+        batch,
+        diagnose,
+        fit,
+        predict_control,
+        read_capture,
+        read_scope,
+        sweep,
+        whatif,
+    )
+    from .campaign import Campaign, Sweep
     from .fitting import Ledger
+    from .fitting.whatif import WhatIf
+    from .quad.predict import ControlPrediction
     from .simulation import simulate
 
 #: Public name -> the module that defines it (imported on first use: pandas, numba ... load then).
@@ -56,6 +73,14 @@ _LAZY = {
     "fit": ".api",
     "read_capture": ".api",
     "read_scope": ".api",
+    "whatif": ".api",
+    "batch": ".api",
+    "sweep": ".api",
+    "Campaign": ".campaign",
+    "Sweep": ".campaign",
+    "predict_control": ".api",
+    "WhatIf": ".fitting.whatif",
+    "ControlPrediction": ".quad.predict",
     "simulate": ".simulation",
     "Analysis": ".analysis",
     "Ledger": ".fitting",
@@ -64,13 +89,16 @@ _LAZY = {
 __all__ = [
     "Analysis",
     "AnalysisError",
+    "Campaign",
     "CaptureFormatError",
+    "ControlPrediction",
     "FieldSpec",
     "HiltimeError",
     "HiltimeWarning",
     "Host",
     "InputFileError",
     "Ledger",
+    "OptionError",
     "OutputError",
     "ParameterError",
     "PayloadLayout",
@@ -78,15 +106,21 @@ __all__ = [
     "RigProfile",
     "RigProfileError",
     "ScopeFormatError",
+    "Sweep",
+    "WhatIf",
     "__version__",
     "analyze",
+    "batch",
     "diagnose",
     "fit",
     "load_rig",
     "parse_rig",
+    "predict_control",
     "read_capture",
     "read_scope",
     "simulate",
+    "sweep",
+    "whatif",
 ]
 
 

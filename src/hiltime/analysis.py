@@ -53,6 +53,7 @@ if TYPE_CHECKING:  # types only: these modules need the analyzer, not the other 
     import pandas as pd  # loads in ~0.3 s and ~100 MB: only for the tables, not for --json
 
     from .clock import ClockFit
+    from .fitting.diagnose import Ledger
     from .fitting.validate import Validation
     from .io.capture import CaptureTable
     from .io.scope import Alignment
@@ -106,6 +107,9 @@ class Analysis:
     validation : Validation or None
         The latency model fitted to these captures and validated against them
         (:func:`hiltime.pipeline.validate`).
+    diagnosis : Ledger or None
+        When asked for (``diagnose=True``): the effects the base model misses, named one by one
+        (:func:`hiltime.pipeline.diagnose`); the summary's ``diagnosis`` holds their words.
     warnings : list of str
         Every :class:`~hiltime.errors.HiltimeWarning` raised while analysing (and while
         validating / predicting for the same summary), once each: the JSON's ``warnings``.
@@ -121,6 +125,7 @@ class Analysis:
     warnings: list[str] = field(default_factory=list)
     control: ControlPrediction | None = None
     validation: Validation | None = None
+    diagnosis: Ledger | None = None
     #: Protocol rigs (MAVLink): lockstep, the board clock's own estimate (the summary's ``protocol``).
     protocol: ProtocolFindings | None = None
 
@@ -142,6 +147,8 @@ class Analysis:
             later["control"] = self.control.summary()
         if self.validation is not None:
             later["validation"] = self.validation.to_dict()
+        if self.diagnosis is not None:
+            later["diagnosis"] = self.diagnosis.summary()
         if self.protocol is not None:
             later["protocol"] = self.protocol.to_dict()
         return {

@@ -45,5 +45,9 @@ class RigError(HiltimeError, RuntimeError):
     """The real-time rig could not be set up or run."""
 
 
+class OptionError(HiltimeError, TypeError):
+    """A function of the Python API was called with a keyword it does not take (or a missing argument)."""
+
+
 class HiltimeWarning(UserWarning):
     """Something was read but is not right (damage, undecoded link type, ...)."""

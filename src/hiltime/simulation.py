@@ -23,6 +23,7 @@ from pathlib import Path
 from .argtypes import SEED_MAX
 from .errors import ParameterError
 from .fitting.fit import load_model
+from .keywords import check_keywords
 from .model import ClockModel, Distribution, Effect, ModelConfig
 from .model.effects import DeliveryTail
 from .rig import RigProfile, load_rig
@@ -199,6 +200,7 @@ def check_run(rounds: int, seed: int) -> None:
         raise ParameterError(f"--seed: must be within 0..{SEED_MAX}, got {seed}")
 
 
+@check_keywords(*ModelOptions.names())
 def simulate(
     rig: PathLike | RigProfile,
     rounds: int = 12_000,

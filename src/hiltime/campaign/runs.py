@@ -1,7 +1,7 @@
 """One run of a campaign: analyze a capture directory (and diagnose it) into a small summary.
 
 :func:`process_run` is what a Dask worker executes for each run directory.  It calls
-the library (:func:`hiltime.analysis.analyze`, :func:`hiltime.fitting.diagnose`), never
+the public API (:func:`hiltime.analyze`, with ``diagnose=True`` for the ledger), never
 the CLI, keeps the run's data on the worker and returns only a
 :class:`RunResult` of plain values (the row of ``runs.parquet``, the JSON summary and the
 ledger), a few kB.  A broken run is a result with ``status == "error"`` and the one-line
@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import HiltimeError, HiltimeWarning, InputFileError
+from ..inputs import resolve
 from .columns import COLUMNS, COUNTS, DIAGNOSE_COLUMNS, QUANTILES, QUANTITIES
 
 if TYPE_CHECKING:
@@ -107,22 +108,20 @@ def _quantiles(values: Any) -> list[float] | None:
 
 
 def _fill_analysis(row: dict[str, Any], a: Analysis, summary: dict[str, Any]) -> dict[str, list[float] | None]:
-    # the analyzer's own statistics: unknown (-1) left out the same way
-    from ..analysis import _stats
-
     c = a.timeline.cols
     clock = summary["clock"]
     row.update(rounds=int(summary["rounds"]), sample_time_s=summary["sample_time_s"],
                drift_ppm=clock["drift_ppm"], offset_s=clock["offset_s"],
                clock_steps=len(clock["steps"]) if a.clock is not None else None)
+    ex = a.exec_ns if a.exec_ns is not None else np.empty(0, np.int64)
     for prefix, col in QUANTITIES:
-        values = c[col] if col is not None else (a.exec_ns if a.exec_ns is not None else np.empty(0, np.int64))
-        st = _stats(np.asarray(values), ("median", "p99"))
-        row[f"{prefix}_median_s"], row[f"{prefix}_p99_s"] = st["median"], st["p99"]
+        v = np.asarray(c[col] if col is not None else ex)
+        v = v[v != -1]  # the analyzer's "unknown", left out as its own statistics leave it out
+        row[f"{prefix}_median_s"] = float(np.median(v)) / 1e9 if v.size else None
+        row[f"{prefix}_p99_s"] = float(np.percentile(v, 99.0)) / 1e9 if v.size else None
     for k in COUNTS:
         v = summary["counts"].get(k)
         row[k] = None if v is None else int(v)
-    ex = a.exec_ns if a.exec_ns is not None else np.empty(0, np.int64)
     return {q: _quantiles(c[q] if q != "T_e" else ex) for q in ("T_d", "T_r", "D_q1", "D_q2", "T_e")}
 
 
@@ -150,8 +149,7 @@ def process_run(path: str | Path, name: str | None = None, diagnose: bool = Fals
     >>> process_run("captures/sim-fast").row["drift_ppm"]     # doctest: +SKIP
     250.0...
     """
-    from ..analysis import analyze
-    from ..inputs import find_capture_dir
+    from .. import analyze  # the public API (what a user calls; the CLI's analyze is thin over it)
 
     p = Path(path)
     name = name or p.name
@@ -166,21 +164,16 @@ def process_run(path: str | Path, name: str | None = None, diagnose: bool = Fals
         try:
             if not p.exists():
                 raise InputFileError(f"{p}: no such directory")
-            f = find_capture_dir(p)
-            assert f["rig"] is not None  # find_capture_dir requires it
-            a = analyze(f["plant"], f["controller"], f["rig"], f["scope"])
-            summary = a.summary
-            quantiles = _fill_analysis(row, a, summary)
-            missing = [r for r in ("plant", "controller") if f[r] is None]
+            f = resolve([p])
+            missing = [r for r, c in (("plant", f.plant), ("controller", f.controller)) if c is None]
             if diagnose and missing:  # the analysis stands; the diagnosis is unknown, and says why
                 warnings.warn(f"{p}: diagnosis needs both captures (plant and controller); the "
                               f"{' and '.join(missing)} capture is missing", HiltimeWarning, stacklevel=1)
-            elif diagnose:
-                from ..fitting import diagnose as run_diagnose
-                from ..fitting import measurement_from_analysis
-
-                led = run_diagnose(measurement_from_analysis(a, source=str(p)), base="thesis", seed=seed)
-                led.base = "thesis"
+            a = analyze(p, validate=False, control=False, diagnose=diagnose and not missing, seed=seed)
+            summary = a.summary
+            quantiles = _fill_analysis(row, a, summary)
+            if a.diagnosis is not None:
+                led = a.diagnosis
                 ledger = led.to_dict()
                 row.update(gap_initial=float(led.gap_initial), gap_final=float(led.gap_final),
                            effects=", ".join(led.named), unexplained=bool(led.unexplained))

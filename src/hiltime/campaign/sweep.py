@@ -31,6 +31,8 @@ import pandas as pd
 from .. import __version__
 from ..errors import HiltimeError, ParameterError
 from ..model import ModelConfig
+from ..rig import load_rig
+from ..simoptions import ModelOptions
 from ..units import parse_duration_ns
 
 #: Most tasks one sweep may ask for (points x replications).
@@ -157,6 +159,21 @@ def parse_grid(text: str) -> list[Axis]:
     return axes
 
 
+def base_model(rig: str | Path | None = None, model: str | Path | ModelConfig | None = None) -> ModelConfig:
+    """A sweep's base model: a model file (or config), or the one ``hiltime simulate RIG`` runs by default."""
+    from ..fitting.fit import load_model
+    from ..simulation import build_config
+
+    if (rig is None) == (model is None):
+        raise ParameterError("give either RIG.toml or --model FILE")
+    if isinstance(model, ModelConfig):
+        return model
+    if model is not None:
+        return load_model(model)
+    assert rig is not None
+    return build_config(ModelOptions(), load_rig(rig))[1]  # simulate's defaults
+
+
 def apply_point(cfg: ModelConfig, point: dict[str, Any]) -> ModelConfig:
     """``cfg`` with a grid point's values (buffer and sample-time changes as ``hiltime whatif`` makes them).
 
@@ -236,6 +253,8 @@ class Sweep:
     interrupted: bool = False
     total: int = 0
     meta: dict[str, Any] = field(default_factory=dict)
+    #: the files :func:`hiltime.sweep` wrote (with ``out``)
+    written: list[Path] = field(default_factory=list)
 
     def to_pandas(self) -> pd.DataFrame:
         cols = ["point", "replication", "seed", *(a.column for a in self.axes), *METRICS, "status", "error"]

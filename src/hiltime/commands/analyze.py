@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..argtypes import seed
 from ..errors import ParameterError
 from ..inputs import VALIDATE_AUTO_MAX_ROUNDS
 from ..outdir import Outputs
@@ -49,6 +50,14 @@ def register(sub: Any) -> None:
                      help="fit the latency model to the captures and add the validation section "
                           f"(default: on for captures of up to {VALIDATE_AUTO_MAX_ROUNDS:,} rounds with both sides)")
     val.add_argument("--no-validate", dest="validate", action="store_false", help="no model fit and validation")
+    p.add_argument("--no-control", dest="control", action="store_false", default=None,
+                   help="no control prediction (default: predicted when DIR has a quadcopter trajectory)")
+    p.add_argument("--diagnose", action="store_true",
+                   help="also name the effects the base model misses (as `hiltime diagnose`): the summary's "
+                        "'diagnosis' and the report's first page give their words")
+    p.add_argument("--base", default="thesis", metavar="MODEL",
+                   help="with --diagnose: the base model, thesis (default), no-drift, or a model file")
+    p.add_argument("--seed", type=seed, default=1, metavar="K", help="with --diagnose: seed of the model simulations (default: 1)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress and no summary on stdout")
     p.set_defaults(func=run)
@@ -59,7 +68,9 @@ def run(args: argparse.Namespace) -> int:
     from ..progress import Steps
 
     inp = resolve_inputs(args)
-    pipeline.check_validate(inp, args.validate)
+    pipeline.check_validate(inp, args.validate, args.diagnose)
+    if args.base != "thesis" and not args.diagnose:
+        raise ParameterError("--base: give --diagnose too (the base model is the diagnosis's)")
     scope_kw = analyze_scope_kwargs(args)
     if args.rounds_out and Path(args.rounds_out).suffix not in (".parquet", ".csv"):
         raise ParameterError(f"{args.rounds_out}: --rounds-out must end in .parquet or .csv")
@@ -70,9 +81,10 @@ def run(args: argparse.Namespace) -> int:
            for opt, path in (("json", args.json), ("rounds_out", args.rounds_out), ("html", args.html), ("pdf", args.pdf))
            if path}
     outputs = [str(p) for p in outs.paths]
-    steps = Steps(total=4 + bool(args.html) + bool(args.pdf), quiet=args.quiet)
+    steps = Steps(total=4 + args.diagnose + bool(args.html) + bool(args.pdf), quiet=args.quiet)
     with outs, steps:
-        a = pipeline.run(inp, validate=args.validate, backend=args.backend, progress=steps.step, **scope_kw)
+        a = pipeline.run(inp, validate=args.validate, control=args.control, diagnose=args.diagnose, base=args.base, seed=args.seed,
+                         backend=args.backend, progress=steps.step, **scope_kw)
         if args.json:
             a.write_json(tmp["json"])
         if args.rounds_out:
@@ -130,6 +142,14 @@ def format_summary(s: dict[str, Any]) -> str:
         if ks is not None:
             lines.append(f"  simulation       a fresh simulation's T_r distribution is at KS distance {ks:.2f} from the "
                          f"measured one (0 = same, 1 = disjoint; the timing model as a whole)")
+    dg = s.get("diagnosis")
+    if dg:
+        named = ", ".join(dg["effects"]) or "none"
+        lines.append(f"diagnosis         from the {dg['base']} model: {named} (gap {dg['gap_initial']:.3f} -> "
+                     f"{dg['gap_final']:.3f}{'; an unknown effect remains' if dg['unexplained'] else ''})")
+        lines += [f"  {st['effect']}: {st['explanation']}" for st in dg["steps"] if st["explanation"]]
+        if dg["where"].get("sentence"):
+            lines.append(f"  {dg['where']['sentence']}")
     ctl = s.get("control")
     if ctl:
         r, o = ctl.get("mae_rise_time_s"), ctl.get("mae_overshoot_pct")

@@ -33,8 +33,9 @@ run directories must be readable by its workers under the same paths).  A broken
 is a row with status 'error' and the campaign goes on.  Giving the same command again
 skips the runs already done (resume after Ctrl-C or a lost cluster) unless --force;
 failed runs are tried again.  Each run's summary is that of `hiltime analyze DIR --json
---no-validate` (without the quadcopter's control prediction; the model side is --diagnose);
-a run's warnings are in its row, in C/campaign.json and on stderr.
+--no-validate --no-control` (with --diagnose, `--diagnose`: the ledger's words in its
+'diagnosis'; the full ledger beside it); a run's warnings are in its row, in
+C/campaign.json and on stderr.
 """
 
 
@@ -63,7 +64,7 @@ def progress_bar(total: int, quiet: bool, unit: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..campaign import run_batch
+    from ..api import batch
 
     state: dict[str, Any] = {"bar": None, "failed": 0}
 
@@ -82,8 +83,8 @@ def run(args: argparse.Namespace) -> int:
             bar.refresh()  # each run shown (runs are far apart next to tqdm's redraw interval)
 
     try:
-        camp = run_batch(args.dirs, args.out, scheduler=args.scheduler, workers=args.workers, diagnose=args.diagnose,
-                         seed=args.seed, force=args.force, progress=progress)
+        camp = batch(args.dirs, args.out, scheduler=args.scheduler, workers=args.workers, diagnose=args.diagnose,
+                     seed=args.seed, force=args.force, progress=progress)
     finally:
         if state["bar"]:
             state["bar"].close()

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..argtypes import seed
-from ..errors import ParameterError
+from ..errors import InputFileError, ParameterError
 from ..outdir import Outputs, prepare_output_dir
 from ..rig import load_rig
 from ..units import NS_PER_S, parse_duration_ns
@@ -144,41 +144,30 @@ PREDICT_FILES = ("predict.csv", "predict.json", "predict_responses.png", "predic
 def run_predict_command(args: argparse.Namespace) -> int:
     import json
 
-    from ..analysis import analyze
-    from ..errors import InputFileError
+    from .. import pipeline
     from ..quad.plots import plot_prediction
-    from ..quad.predict import predict_control
     from ..quad.sil import parse_latencies
-    from ..warnlog import collect_warnings
 
-    if args.trajectory:
-        traj = Path(args.trajectory)
-    elif len(args.inputs) == 1:
-        traj = Path(args.inputs[0]) / "trajectory.parquet"
-    else:
-        raise ParameterError("with two captures, give the run's trajectory with --trajectory FILE")
-    if not traj.is_file():  # before the captures: a run without one is not a quadcopter run
-        raise InputFileError(f"{traj}: no such file (a quadcopter run of `hiltime rig run --mode quadcopter` has one)")
+    if args.trajectory is None and len(args.inputs) == 1:  # before the captures: not a quadcopter run
+        named = Path(args.inputs[0]) / "trajectory.parquet"
+        if Path(args.inputs[0]).is_dir() and not named.is_file():
+            raise InputFileError(f"{named}: no such file (a quadcopter run of `hiltime rig run --mode quadcopter` has one)")
     inp = resolve_inputs(args)
+    traj = pipeline.trajectory_of(inp, args.trajectory, required=True)
+    assert traj is not None  # required
     if args.out:
         out_dir = Path(args.out)
     else:
         default_output(Inputs(inp.plant, inp.controller, inp.rig, None, traj.parent), PREDICT_FILES[0])
         out_dir = Path(".")
-    try:
-        lats = tuple(parse_latencies(args.latency))
-    except ValueError as exc:
-        raise ParameterError(str(exc) if str(exc).startswith("--latency") else f"--latency: {exc}") from None
+    parse_latencies(args.latency)  # refused before the work
     out = prepare_output_dir(out_dir, PREDICT_FILES, args.force)
     outs = Outputs(force=args.force)  # all files appear together, when complete, or none
     tmp = {name: outs.add(out / name, name) for name in PREDICT_FILES}
-    caught: list[str] = []
-    with collect_warnings(caught):
-        a = analyze(inp.plant, inp.controller, inp.rig, None)
-        pred = predict_control(inp.directory, a, trajectory=traj, latencies=lats)
+    pred = pipeline.control_prediction(inp, trajectory=traj, latencies=args.latency)
     with outs:
         pred.to_pandas().to_csv(tmp["predict.csv"], index=False)
-        tmp["predict.json"].write_text(json.dumps({**pred.summary(), "warnings": caught}, indent=2) + "\n")
+        tmp["predict.json"].write_text(json.dumps(pred.to_dict(), indent=2) + "\n")
         plot_prediction(pred, tmp["predict_responses.png"], tmp["predict_vs_measured.png"])
     print(format_prediction(pred))
     for f in PREDICT_FILES:

@@ -47,44 +47,10 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def base_config(rig: str | None, model: str | None) -> Any:
-    """The base :class:`~hiltime.model.ModelConfig`: a model file, or `hiltime simulate RIG`'s defaults."""
-    from ..errors import ParameterError
-    from ..rig import load_rig
-
-    if (rig is None) == (model is None):
-        raise ParameterError("give either RIG.toml or --model FILE")
-    if model is not None:
-        from ..fitting import load_model
-
-        return load_model(model)
-    assert rig is not None
-    from ..simoptions import ModelOptions
-    from ..simulation import build_config
-
-    return build_config(ModelOptions(), load_rig(rig))[1]  # simulate's defaults
-
-
 def run(args: argparse.Namespace) -> int:
-    from ..campaign.sweep import (
-        check_sweep,
-        choose_heat_axes,
-        grid_configs,
-        parse_grid,
-        run_sweep,
-        write_sweep,
-    )
-    from ..outdir import prepare_output_dir
+    from ..api import sweep
     from .batch import progress_bar
 
-    axes = parse_grid(args.grid)
-    check_sweep(axes, args.replications, args.rounds)
-    wanted = args.axes.split(",") if args.axes else None
-    choose_heat_axes(axes, wanted)  # refuse a wrong --axes before the work
-    cfg = base_config(args.rig, args.model)
-    grid_configs(cfg, axes, args.rounds)  # every point's model checked before anything is written
-    names = ("sweep.parquet", "sweep.json", "sweep.html", "sweep.pdf")
-    out = prepare_output_dir(args.out, names, args.force)  # also refuses symlinks (without --force)
     state: dict[str, Any] = {"bar": None}
 
     def progress(done: int, total: int, failed: int) -> None:
@@ -98,14 +64,14 @@ def run(args: argparse.Namespace) -> int:
                 bar.refresh()  # the last state shown, whatever tqdm's redraw interval
 
     try:
-        sw = run_sweep(cfg, axes, replications=args.replications, rounds=args.rounds, seed=args.seed, heat_axes=wanted,
-                       scheduler=args.scheduler, workers=args.workers, progress=progress)
+        sw = sweep(args.rig, grid=args.grid, model=args.model, replications=args.replications, rounds=args.rounds,
+                   seed=args.seed, axes=args.axes.split(",") if args.axes else None, out=args.out, force=args.force,
+                   scheduler=args.scheduler, workers=args.workers, progress=progress)
     finally:
         if state["bar"]:
             state["bar"].close()
-    written = write_sweep(sw, out, force=True)
     if sw.interrupted:
-        print(f"hiltime: interrupted: {len(sw.rows)} of {sw.total} simulations done, kept in {out / 'sweep.parquet'}",
+        print(f"hiltime: interrupted: {len(sw.rows)} of {sw.total} simulations done, kept in {args.out}/sweep.parquet",
               file=sys.stderr)
         return 130
     if not args.quiet:
@@ -113,6 +79,6 @@ def run(args: argparse.Namespace) -> int:
         n_fail = int((df["status"] != "ok").sum())
         print(f"{len(df)} simulations ({len(df) // max(args.replications, 1)} points x {args.replications} replications, "
               f"{args.rounds} rounds): {len(df) - n_fail} ok, {n_fail} failed")
-        for p in written:
+        for p in sw.written:
             print(f"wrote {p}")
     return 0

@@ -4,15 +4,13 @@ shorter process stalls, or another policy after a stall."""
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 from ..argtypes import int_in, seed
-from ..errors import InputFileError, ParameterError
 from ..outdir import prepare_output_dir
-from ..units import parse_duration_ns
-from ..warnlog import collect_warnings
-from ._inputs import add_input_args, measure, resolve_inputs
+from ._inputs import add_input_args, resolve_inputs
+
+FILES = ("whatif.json", "whatif.png")
 
 HELP = """\
 With the model fitted to the captures (a capture directory DIR, or PLANT CONTROLLER
@@ -56,74 +54,28 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _dur(text: str | None, option: str) -> int | None:
-    if text is None:
-        return None
-    try:
-        v = parse_duration_ns(text)
-    except ValueError as exc:
-        raise ParameterError(f"{option}: {exc}") from None
-    if v <= 0:
-        raise ParameterError(f"{option}: sample time must be > 0, got {text!r}")
-    return v
-
-
 def run(args: argparse.Namespace) -> int:
-    from ..fitting import fit_model, load_model
-    from ..fitting.whatif import predict_control_change, whatif
+    import json
+
+    from .. import pipeline
+    from ..outdir import Outputs
 
     inp = resolve_inputs(args)
-    traj = Path(args.trajectory) if args.trajectory else (
-        inp.directory / "trajectory.parquet" if inp.directory is not None else None)
-    if args.trajectory and not Path(args.trajectory).is_file():
-        raise InputFileError(f"{args.trajectory}: no such file (--trajectory)")
-    stall_max = None
-    if args.stall_max is not None:
-        try:
-            stall_max = parse_duration_ns(args.stall_max)
-        except ValueError:
-            raise ParameterError(f"--stall-max: not a duration: {args.stall_max!r}") from None
-        if stall_max < 0:
-            raise ParameterError(f"--stall-max: must be >= 0, got {args.stall_max!r}")
-    changes = {
-        "controller_buffer": args.controller_buffer,
-        "plant_buffer": args.plant_buffer,
-        "plant_period_ns": _dur(args.plant_sample_time, "--plant-sample-time"),
-        "controller_period_ns": _dur(args.controller_sample_time, "--controller-sample-time"),
-        "stall_max_ns": stall_max,
-        "stall_policy": args.stall_policy,
-    }
-    if all(v is None for v in changes.values()):
-        raise ParameterError("nothing to change: give --controller-buffer, --plant-buffer, --plant-sample-time, "
-                             "--controller-sample-time, --stall-max or --stall-policy")
-    if args.stall_host is not None:
-        if stall_max is None and args.stall_policy is None:
-            raise ParameterError("--stall-host: give --stall-max or --stall-policy too")
-        changes["stall_host"] = args.stall_host
-    for option, v in (("--controller-buffer", args.controller_buffer), ("--plant-buffer", args.plant_buffer)):
-        if v is not None and v < 1:  # refuse before fitting
-            raise ParameterError(f"{option}: buffer capacity must be >= 1, got {v}")
-    if args.rounds is not None and args.rounds < 10:
-        raise ParameterError(f"--rounds: need at least 10, got {args.rounds}")
-    out = prepare_output_dir(args.out, ("whatif.json", "whatif.png"), args.force) if args.out else None
-    caught: list[str] = []
-    with collect_warnings(caught):  # every doubt of the analysis, the fit and the prediction: into whatif.json
-        m = measure(inp, "what-if")
-        if args.model:
-            from ..fitting import evaluate
-
-            cfg = load_model(args.model)
-            gap = evaluate(cfg, m, args.seed + 1000).value
-        else:
-            fm = fit_model(m, seed=args.seed)
-            cfg, gap = fm.config, fm.gap
-        n = args.rounds or m.n_rounds
-        w = whatif(cfg, n, args.seed, measured=m.obs if n == m.n_rounds else None, model_gap=gap, **changes)
-        if traj is not None and traj.exists():
-            w.control = predict_control_change(w, traj, cfg.plant_period_ns, changes["plant_period_ns"])
-    w.warnings = caught
+    pipeline.trajectory_of(inp, args.trajectory)  # refused before the work
+    changes = pipeline.whatif_changes(
+        controller_buffer=args.controller_buffer, plant_buffer=args.plant_buffer,
+        plant_sample_time=args.plant_sample_time, controller_sample_time=args.controller_sample_time,
+        stall_max=args.stall_max, stall_policy=args.stall_policy, stall_host=args.stall_host)
+    out = prepare_output_dir(args.out, FILES, args.force) if args.out else None
+    w = pipeline.whatif(inp, changes, model=args.model, rounds=args.rounds, seed=args.seed, trajectory=args.trajectory)
     if out is not None:
-        w.write(out)
+        from ..report.fitfigures import whatif_figure  # matplotlib: only for --out
+
+        outs = Outputs(force=True)  # checked above; both files appear together or neither
+        tmp = {name: outs.add(out / name, name) for name in FILES}
+        with outs:
+            tmp["whatif.json"].write_text(json.dumps(w.to_dict(), indent=2) + "\n")
+            whatif_figure(w).savefig(tmp["whatif.png"], dpi=100, format="png")
     if not args.quiet:
         print(w.text())
         if out is not None:

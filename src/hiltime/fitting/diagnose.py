@@ -174,6 +174,24 @@ class Ledger:
             "warnings": list(self.warnings),
         }
 
+    def summary(self) -> dict[str, Any]:
+        """The diagnosis in a JSON summary (``hiltime analyze --diagnose``): the effects named, each
+        with its finding in words and its remedy, the gaps, and where an unknown effect shows."""
+        return {
+            "base": self.base,
+            "effects": self.named,
+            "steps": [{"effect": s.effect, "explanation": s.explanation, "remedy": s.remedy,
+                       "gap_before": round(s.gap_before, 6), "gap_after": round(s.gap_after, 6),
+                       "named_on_evidence": s.on_evidence} for s in self.steps],
+            "gap_initial": round(self.gap_initial, 6),
+            "gap_final": round(self.gap_final, 6),
+            "unexplained": self.unexplained,
+            # what remains when unexplained: in words, and the largest terms of the gap
+            "where": {"sentence": self.where["sentence"],
+                      "terms": {k: round(float(v), 6) for k, v in self.where.get("terms", {}).items()}}
+                     if self.where.get("sentence") else {},
+        }
+
     def to_pandas(self) -> pd.DataFrame:
         """One row per ledger step."""
         return pd.DataFrame([{"effect": s.effect, "gap_before": s.gap_before, "gap_after": s.gap_after,

@@ -16,7 +16,7 @@ True
 from __future__ import annotations
 
 import dataclasses
-import json
+import html
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +28,6 @@ import pandas as pd
 from ..errors import AnalysisError, HiltimeWarning, InputFileError, ParameterError
 from ..model import Distribution, ModelConfig
 from ..model.effects import STALL_POLICIES, BufferDepth, Stall
-from ..outdir import Outputs
 from .observe import Observables
 from .pieces import simulate_observables
 
@@ -250,33 +249,18 @@ class WhatIf:
                 lines += [f"note: control ({label}): {n}" for n in d.get("notes", [])]
         return "\n".join(lines)
 
-    def write(self, out_dir: Path) -> list[Path]:
-        """Write ``whatif.json`` and ``whatif.png`` (T_r CDFs) into ``out_dir``."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        j, png = out_dir / "whatif.json", out_dir / "whatif.png"
-        outs = Outputs(force=True)  # the caller checked; both files appear together or neither
-        j_tmp, png_tmp = outs.add(j, "whatif.json"), outs.add(png, "whatif.png")
-        with outs:
-            j_tmp.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
-            self._plot(plt, png_tmp)
-        return [j, png]
-
-    def _plot(self, plt: Any, png: Path) -> None:
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for y, label in ((self.current_T_r, "current"), (self.predicted_T_r, "predicted")):
-            x = np.sort(y[np.isfinite(y)]) / 1e6
-            ax.step(x, np.arange(1, x.size + 1) / max(x.size, 1), where="post", label=label)
-        ax.set_xlabel("round-trip time T_r (ms)")
-        ax.set_ylabel("fraction of rounds")
-        ax.set_title("what-if: " + ", ".join(f"{k}={v}" for k, v in self.changes.items()), fontsize=9)
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(png, dpi=100, format="png")
-        plt.close(fig)
+    def _repr_html_(self) -> str:
+        """A notebook's view: the changes, the model's gap, and the table of :meth:`text`."""
+        rows = []
+        for r in self.to_dict()["rows"]:
+            cells = "".join(f"<td>{'n/a' if r[k] is None else (f'{r[k]:.3f}' if r['unit'] == 'ms' else f'{r[k]:.0f}')}</td>"
+                            for k in ("measured", "model", "predicted"))
+            rows.append(f"<tr><td>{html.escape(r['label'])} ({r['unit']})</td>{cells}</tr>")
+        desc = "; ".join(self.described or describe_changes(self.changes))
+        gap = "" if self.model_gap is None else f"<p>model: gap {self.model_gap:.3f} against the captures</p>"
+        warned = "".join(f"<p>warning: {html.escape(x)}</p>" for x in self.warnings)
+        return (f"<p>what-if: {html.escape(desc)}</p>{gap}<table><tr><th></th><th>measured</th><th>model</th>"
+                f"<th>predicted</th></tr>{''.join(rows)}</table>{warned}")
 
 
 def _nulls(d: dict[str, float] | None) -> dict[str, float | None] | None:

@@ -15,7 +15,8 @@ sensors of tick j is applied at tick j + n, and T_r is exactly that, in time.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import html
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +53,8 @@ class ControlPrediction:
     trajectory: pd.DataFrame
     #: What the prediction had to assume (latencies read at the grid's end, ...).
     notes: tuple[str, ...] = ()
+    #: HiltimeWarnings raised while analysing and predicting (:func:`hiltime.predict_control` fills it).
+    warnings: list[str] = field(default_factory=list)
 
     def to_pandas(self) -> pd.DataFrame:
         return self.pulses.copy()
@@ -72,6 +75,32 @@ class ControlPrediction:
             **self.errors(),
             "notes": list(self.notes),
         }
+
+    def to_dict(self) -> dict[str, Any]:
+        """``predict.json`` as ``hiltime control predict`` writes it: :meth:`summary` and the warnings."""
+        return {**self.summary(), "warnings": list(self.warnings)}
+
+    def _repr_html_(self) -> str:
+        """A notebook's view: the pulse table (latency, predicted and measured response) and the errors."""
+        df = self.pulses
+        t0 = int(self.trajectory["t_ns"].iloc[0]) if len(self.trajectory) else 0
+
+        def cell(v: float) -> str:
+            return "unknown" if not np.isfinite(v) else f"{v:.2f}"
+
+        cols = [(df["start_ns"].to_numpy(np.float64) - t0) / 1e9, df["latency_samples"].to_numpy(np.float64),
+                df["predicted_rise_time_s"].to_numpy(np.float64) * 1e3, df["measured_rise_time_s"].to_numpy(np.float64) * 1e3,
+                df["predicted_overshoot_pct"].to_numpy(np.float64), df["measured_overshoot_pct"].to_numpy(np.float64)]
+        rows = "".join("<tr>" + "".join(f"<td>{cell(float(c[i]))}</td>" for c in cols) + "</tr>" for i in range(len(df)))
+        e = self.errors()
+        rise, over = e["mae_rise_time_s"], e["mae_overshoot_pct"]
+        head = (f"<p>{len(df)} roll pulses, each predicted from the SIL curve at its measured latency; mean abs "
+                f"error: rise time {'unknown' if rise is None else f'{rise * 1e3:.2f} ms'}, overshoot "
+                f"{'unknown' if over is None else f'{over:.1f} %'}</p>")
+        notes = "".join(f"<p>note: {html.escape(n)}</p>" for n in (*self.notes, *self.warnings))
+        return (head + "<table><tr><th>start [s]</th><th>latency [samples]</th><th>pred. rise [ms]</th>"
+                "<th>meas. rise [ms]</th><th>pred. overshoot [%]</th><th>meas. overshoot [%]</th></tr>"
+                + rows + "</table>" + notes)
 
 
 def pulse_latencies(traj_t_ns: npt.NDArray[np.int64], reference: npt.NDArray[np.float64],

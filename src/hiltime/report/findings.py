@@ -213,6 +213,12 @@ def _events(s: Mapping[str, Any]) -> Finding:
     return Finding("events", text, {k: v for k, v in known.items()})
 
 
+def _sentence(words: str) -> str:
+    """``words`` as a sentence: capital first, full stop last (a ledger's finding is a clause)."""
+    w = words.strip()
+    return (w[:1].upper() + w[1:] + ("" if w.endswith((".", "!", "?")) else ".")) if w else w
+
+
 def _model(s: Mapping[str, Any]) -> Finding | None:
     v = s.get("validation")
     diag = s.get("diagnosis")
@@ -245,12 +251,17 @@ def _model(s: Mapping[str, Any]) -> Finding | None:
             if worst:
                 text += " What remains is largest in " + ", ".join(f"{k} {t:.3f}" for k, t in worst) + "."
     if isinstance(diag, Mapping):
-        words = [str(st.get("explanation")) for st in diag.get("steps") or [] if st.get("explanation")]
+        words = [_sentence(str(st.get("explanation"))) for st in diag.get("steps") or [] if st.get("explanation")]
         sentence = (diag.get("where") or {}).get("sentence")
+        frm = f" (from the {diag['base']} model)" if diag.get("base") else ""
         if words:
-            text += " Diagnosis: " + " ".join(words)
+            text += f" Diagnosis{frm}: " + " ".join(words)
+        elif not diag.get("steps") and not diag.get("unexplained") and "steps" in diag:
+            text += f" Diagnosis{frm}: no effect is missing; the base model explains the captures."
         if sentence:
             text += " " + str(sentence)
+        if diag.get("effects"):
+            nums["diagnosis_effects"] = list(diag["effects"])
     elif gap is not None and gap > UNEXPLAINED_GAP:
         text += " `hiltime diagnose` names the effect behind it."
     return Finding("model", text.strip(), nums) if text else None

@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 if TYPE_CHECKING:  # only the types: drawing a report does not load the fitting machinery
     from ..fitting.diagnose import Ledger
     from ..fitting.validate import Validation
+    from ..fitting.whatif import WhatIf
 
 #: Quantities whose distributions the validation figure shows, in order.
 CDF_QUANTITIES = ("T_r", "D_q1", "D_q2", "d_fwd", "d_rev", "dt_P")
@@ -101,4 +102,19 @@ def ledger_figure(ledger: Ledger) -> Figure:
     return fig
 
 
-__all__ = ["draw_validation_cdfs", "draw_validation_series", "ledger_figure", "validation_figures"]
+def whatif_figure(w: WhatIf) -> Figure:
+    """``whatif.png``: the CDFs of the round-trip time T_r simulated with the current and the changed model."""
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    for y, label in ((w.current_T_r, "current"), (w.predicted_T_r, "predicted")):
+        x = np.sort(y[np.isfinite(y)]) / 1e6
+        ax.step(x, np.arange(1, x.size + 1) / max(x.size, 1), where="post", label=label)
+    ax.set_xlabel("round-trip time T_r (ms)")
+    ax.set_ylabel("fraction of rounds")
+    ax.set_title("what-if: " + ", ".join(f"{k}={v}" for k, v in w.changes.items()), fontsize=9)
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+__all__ = ["draw_validation_cdfs", "draw_validation_series", "ledger_figure", "validation_figures", "whatif_figure"]
