@@ -274,6 +274,8 @@ def test_whatif_equals_the_json_hiltime_whatif_writes(pair: Path, tmp_path: Path
         hiltime.whatif(str(pair))
     with pytest.raises(ParameterError, match="--plant-sample-time"):
         hiltime.whatif(str(pair), plant_sample_time="-1ms")
+    with pytest.raises(ParameterError, match="--stall-policy: must be one of catch-up, skip"):
+        hiltime.whatif(str(pair), stall_policy="catchup")  # before the fit, not a minute later
 
 
 @pytest.mark.slow  # a real 60 s quadcopter run, analysed twice, with a SIL curve each

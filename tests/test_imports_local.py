@@ -25,7 +25,7 @@ ALLOWED: dict[str, tuple[str, frozenset[str]]] = {
                                "hiltime.report.html", "hiltime.timeline.protocol"})),
     "pipeline.py": ("each later stage (fit, validation, control prediction) loads scipy, SimPy or the quadcopter "
                     "only when it runs", frozenset({"hiltime.fitting", "hiltime.fitting.basics", "hiltime.fitting.diagnose", "hiltime.fitting.observe",
-                                                    "hiltime.fitting.validate", "hiltime.fitting.whatif", "hiltime.model",
+                                                    "hiltime.fitting.validate", "hiltime.fitting.whatif", "hiltime.model", "hiltime.model.effects",
                                                     "hiltime.quad.predict", "hiltime.quad.sil"})),
     "io/capture/__init__.py": ("the optional backends (scapy, pyshark) load only when asked for",
                                frozenset({"hiltime.io.capture.backends"})),

@@ -268,7 +268,14 @@ def whatif_changes(*, controller_buffer: int | None = None, plant_buffer: int | 
     if all(v is None for v in changes.values()):
         raise ParameterError("nothing to change: give --controller-buffer, --plant-buffer, --plant-sample-time, "
                              "--controller-sample-time, --stall-max or --stall-policy")
+    from .fitting.whatif import STALL_HOSTS
+    from .model.effects import STALL_POLICIES
+
+    if stall_policy is not None and stall_policy not in STALL_POLICIES:  # refused before the fit, not after
+        raise ParameterError(f"--stall-policy: must be one of {', '.join(STALL_POLICIES)}, got {stall_policy!r}")
     if stall_host is not None:
+        if stall_host not in STALL_HOSTS:
+            raise ParameterError(f"--stall-host: must be one of {', '.join(STALL_HOSTS)}, got {stall_host!r}")
         if stall_max is None and stall_policy is None:
             raise ParameterError("--stall-host: give --stall-max or --stall-policy too")
         changes["stall_host"] = stall_host

@@ -11,15 +11,12 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from ..errors import OutputError
 from ..inputs import Inputs, resolve
 
-if TYPE_CHECKING:
-    from ..fitting.observe import Measurement
-
-__all__ = ["Inputs", "add_input_args", "default_output", "measure", "resolve_inputs"]
+__all__ = ["Inputs", "add_input_args", "default_output", "resolve_inputs"]
 
 
 def add_input_args(p: Any, scope: bool = True) -> None:
@@ -48,10 +45,3 @@ def default_output(inputs: Inputs, name: str, option: str = "--out") -> Path:
         if d.resolve() == here:
             raise OutputError(f"{out}: the default output would land in the input directory {d}: give {option}")
     return out
-
-
-def measure(inputs: Inputs, purpose: str, **scope: Any) -> Measurement:
-    """Analyse the inputs and prepare them for fitting (:func:`hiltime.pipeline.measure`)."""
-    from ..pipeline import measure as measure_inputs
-
-    return measure_inputs(inputs, purpose, **scope)
