@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+import hiltime
 from hiltime.cli import main
 from hiltime.errors import ParameterError
 from hiltime.fitting.whatif import change_config, whatif
@@ -76,3 +77,6 @@ def test_whatif_with_a_quadcopter_run_predicts_control(tmp_path: Path, capsys: p
     assert ctl["predicted"]["latency_samples"] > ctl["current"]["latency_samples"] + 1.5
     assert ctl["predicted"]["overshoot_pct"] > ctl["current"]["overshoot_pct"]
     assert abs(ctl["amplitude_rad"] - 0.1) < 1e-12
+    w = hiltime.whatif(cap, controller_buffer=3)  # the API: the same document, the same control section
+    assert json.loads(json.dumps(w.to_dict())) == json.loads((out / "whatif.json").read_text())
+    assert w.control == ctl and f"{ctl['predicted']['overshoot_pct']:.3f} %" in w._repr_html_()

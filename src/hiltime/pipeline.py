@@ -148,6 +148,8 @@ def run(
         warnings in ``warnings``.
     """
     check_validate(inputs, validate, diagnose)
+    if control and inputs.directory is None:
+        raise ParameterError("control prediction: give the quadcopter run's directory (its trajectory.parquet)")
     traj = trajectory_of(inputs, required=bool(control)) if control is not False else None
     cfg, name = _base(base) if diagnose else ("thesis", "thesis")
     a = analyze(inputs.plant, inputs.controller, inputs.rig, inputs.scope, backend=backend,

@@ -258,6 +258,16 @@ class WhatIf:
             rows.append(f"<tr><td>{html.escape(r['label'])} ({r['unit']})</td>{cells}</tr>")
         desc = "; ".join(self.described or describe_changes(self.changes))
         gap = "" if self.model_gap is None else f"<p>model: gap {self.model_gap:.3f} against the captures</p>"
+        if self.control is not None:
+            c, p = self.control["current"], self.control["predicted"]
+
+            def v(x: float | None, unit: str) -> str:
+                return "n/a" if x is None else f"{x:.3f} {unit}"
+
+            for label, key, unit in (("median latency (sample times)", "latency_samples", "Ts"),
+                                     ("roll pulse rise time", "rise_time_s", "s"),
+                                     ("roll pulse overshoot", "overshoot_pct", "%")):
+                rows.append(f"<tr><td>{label}</td><td></td><td>{v(c[key], unit)}</td><td>{v(p[key], unit)}</td></tr>")
         warned = "".join(f"<p>warning: {html.escape(x)}</p>" for x in self.warnings)
         return (f"<p>what-if: {html.escape(desc)}</p>{gap}<table><tr><th></th><th>measured</th><th>model</th>"
                 f"<th>predicted</th></tr>{''.join(rows)}</table>{warned}")
