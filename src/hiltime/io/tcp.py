@@ -15,8 +15,12 @@ size, never papered over; the stream is split into :attr:`TcpStream.regions` at 
 that no frame is decoded across one.
 
 Supported below TCP: what :mod:`hiltime.io.capture.decode` decodes (Ethernet with VLAN
-tags, Linux SLL/SLL2, raw IP, BSD NULL/LOOP; IPv4 with options; IPv6 without extension
-headers before TCP).  Segments inside IP fragments are not reassembled (counted).
+tags, Linux SLL/SLL2, raw IP, BSD NULL/LOOP; IPv4 with options; IPv6 with extension
+headers (hop-by-hop, routing, destination options ... as :func:`hiltime.io.capture.decode.ipv6_walk`
+walks them for UDP) before TCP).  TCP inside IP fragments is not reassembled: counted per
+host pair (:attr:`TcpStream.fragments`), and the analyzer warns that frames in them are missing.
+A new SYN (another initial sequence number) on a port pair starts a new stream: a reconnection
+from the same port (PX4 retrying its connect) is read as its own connection.
 
 Examples
 --------
@@ -33,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .capture import FORMATS
+from .capture.decode import ipv6_upper_layer
 from .capture.table import CaptureTable, _group_flows, bytes16_to_ip
 
 I64 = npt.NDArray[np.int64]
@@ -67,7 +72,8 @@ class TcpStream:
     gaps : list of Gap
     segments, retransmitted, out_of_order, fragments : int
         Segments with payload; those that brought no new byte; those that came before
-        bytes ahead of them; TCP in IP fragments (not read).
+        bytes ahead of them; TCP records inside IP fragments from this direction's source
+        to its destination address (not read: their ports are in the first fragment only).
     syn_seen : bool
         The handshake was captured (else the stream starts at the first captured byte).
     """
@@ -106,7 +112,7 @@ class _Segments:
     flags: I64
     data_off: I64  # in the capture buffer
     data_len: I64  # captured payload bytes
-    fragments: I64  # per direction key: TCP records inside IP fragments
+    fragments: dict[tuple[bytes, bytes], int]  # (src, dst) address -> TCP records inside IP fragments
 
 
 def _be16(buf: npt.NDArray[np.uint8], o: I64) -> I64:
@@ -157,12 +163,16 @@ def _segments(cap: CaptureTable) -> tuple[_Segments, list[tuple[bytes, int, byte
     starts = rstart[rows]
     end = starts + cap.caplen[rows]
     v4 = cap.ip_version[rows] == 4
-    ihl = np.where(v4, (buf[l3] & 0x0F).astype(np.int64) * 4, 40)
-    total = np.where(v4, _be16(buf, l3 + 2), _be16(buf, l3 + 4) + 40)
-    nh_ok = v4 | (buf[np.minimum(l3 + 6, buf.size - 1)] == 6)
+    total = np.where(v4, _be16(buf, l3 + 2), _be16(buf, np.minimum(l3 + 4, buf.size - 2)) + 40)
+    l4 = np.where(v4, l3 + (buf[l3] & 0x0F).astype(np.int64) * 4, -1)
+    nh_ok = v4.copy()
+    v6 = np.flatnonzero(~v4 & (end >= l3 + 40))
+    if v6.size:  # extension headers before TCP: walked as the UDP decoder walks them
+        nh, upper = ipv6_upper_layer(buf, l3[v6], end[v6])
+        l4[v6] = upper
+        nh_ok[v6] = nh == 6
     frag = cap.fragment[rows]
-    l4 = l3 + ihl
-    good = nh_ok & ~frag & (end >= l4 + 20)
+    good = nh_ok & ~frag & (l4 >= 0) & (end >= l4 + 20)
     th = np.where(good, l4, 0)
     doff = (buf[th + 12] >> 4).astype(np.int64) * 4
     good &= (doff >= 20) & (end >= l4 + doff)
@@ -173,15 +183,17 @@ def _segments(cap: CaptureTable) -> tuple[_Segments, list[tuple[bytes, int, byte
     data_off = l4 + doff
     data_len = np.clip(np.minimum(l3 + total, end) - data_off, 0, None)
     src, dst = cap.src_ip[rows], cap.dst_ip[rows]
-    if rows.size:
-        key, first_of = _group_flows(src, sport, dst, dport)
+    nfrag: dict[tuple[bytes, bytes], int] = {}
+    for i in np.flatnonzero(frag).tolist():
+        pair = (bytes(src[i]), bytes(dst[i]))
+        nfrag[pair] = nfrag.get(pair, 0) + 1
+    g = np.flatnonzero(good)
+    if g.size:
+        key, first_of = _group_flows(src[g], sport[g], dst[g], dport[g])
     else:
         key, first_of = np.zeros(0, np.int64), np.zeros(0, np.int64)
-    keys = [(bytes(src[i]), int(sport[i]), bytes(dst[i]), int(dport[i])) for i in first_of]
-    nfrag = np.bincount(key[frag], minlength=len(keys)) if rows.size else np.zeros(0, np.int64)
-    sel = good
-    segs = _Segments(rows[sel], key[sel], seq[sel], flags[sel], data_off[sel], data_len[sel],
-                     nfrag.astype(np.int64))
+    keys = [(bytes(src[g[i]]), int(sport[g[i]]), bytes(dst[g[i]]), int(dport[g[i]])) for i in first_of]
+    segs = _Segments(rows[g], key, seq[g], flags[g], data_off[g], data_len[g], nfrag)
     return segs, list(keys)
 
 
@@ -251,8 +263,20 @@ def _receive(rel: I64, dlen: I64, doff: I64, row: I64, gap_start: dict[int, int]
     return arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy(), arr[:, 3].copy(), retrans, ooo
 
 
-def _reassemble(cap: CaptureTable, s: _Segments, k: int, names: tuple[bytes, int, bytes, int]) -> TcpStream:
-    m = s.key == k
+def _connections(s: _Segments, idx: I64) -> list[I64]:
+    """The segments ``idx`` of one direction split into connections: a SYN with another sequence
+    number than the SYN before it starts a new one (a retransmitted SYN has the same)."""
+    syn = idx[(s.flags[idx] & SYN) != 0]
+    if syn.size == 0:
+        return [idx]
+    seqs = s.seq[syn]
+    new = syn[np.concatenate(([True], seqs[1:] != seqs[:-1]))]
+    cuts = np.searchsorted(idx, new)
+    parts = np.split(idx, cuts)
+    return [p for p in parts if p.size]
+
+
+def _reassemble(cap: CaptureTable, s: _Segments, m: I64, names: tuple[bytes, int, bytes, int]) -> TcpStream:
     row, seq, flags = s.row[m], s.seq[m], s.flags[m]
     doff, dlen = s.data_off[m], s.data_len[m]
     syn = np.flatnonzero(flags & SYN)
@@ -286,7 +310,7 @@ def _reassemble(cap: CaptureTable, s: _Segments, k: int, names: tuple[bytes, int
     src, sport, dst, dport = names
     return TcpStream(bytes16_to_ip(src), sport, bytes16_to_ip(dst), dport, data, piece_data,
                      prow, regions, gaps,
-                     int(carry.size), retrans, ooo, int(s.fragments[k]), bool(syn_seen))
+                     int(carry.size), retrans, ooo, s.fragments.get((src, dst), 0), bool(syn_seen))
 
 
 def tcp_streams(cap: CaptureTable) -> list[TcpStream]:
@@ -298,4 +322,5 @@ def tcp_streams(cap: CaptureTable) -> list[TcpStream]:
     [(4560, 50312, 10240, 0), (50312, 4560, 2048, 0)]
     """
     segs, names = _segments(cap)
-    return [_reassemble(cap, segs, k, names[k]) for k in range(len(names))]
+    return [_reassemble(cap, segs, part, names[k]) for k in range(len(names))
+            for part in _connections(segs, np.flatnonzero(segs.key == k))]

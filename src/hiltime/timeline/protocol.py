@@ -16,6 +16,7 @@ that replies anyway has no simulator time to give).  The MAVLink header ``seq``
 
 from __future__ import annotations
 
+import warnings
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any
@@ -25,7 +26,7 @@ import numpy.typing as npt
 from numba import njit
 
 from ..clock import fit_clock
-from ..errors import AnalysisError
+from ..errors import AnalysisError, HiltimeWarning
 from ..io.mavlink import FrameTable, decode_bytes, decode_capture, decode_tcp, fields
 from ..io.tcp import tcp_streams
 from ..rig import ROUND_UNITS, Host, MessageSpec, RigProfile
@@ -181,6 +182,10 @@ def _tcp_frames(cap: Any, name: str, src: Host, dst: Host) -> tuple[FrameTable, 
         return decode_bytes(b""), empty, empty, notes
     if len(chosen) > 1:
         notes.append(f"{name}: {len(chosen)} TCP connections on these ports (reconnections); each read on its own")
+    frags = max(s.fragments for s in chosen)
+    if frags:  # not reassembled (counted and warned): TCP over a path that fragments is rare and lossy
+        warnings.warn(f"{name}: {frags} TCP record(s) inside IP fragments from {src.address} to {dst.address} were "
+                      "not reassembled: the frames they carry are missing from the timeline", HiltimeWarning, stacklevel=2)
     tables = [decode_tcp(s) for s in chosen]
     for s in chosen:
         lost = sum(g.size for g in s.gaps)

@@ -255,6 +255,58 @@ def _plain_udp4(B: _Bytes, base: I64) -> tuple[npt.NDArray[np.bool_], npt.NDArra
     return ok, udp
 
 
+def ipv6_walk(B: _Bytes, hdr: I64, end: I64) -> tuple[I64, I64, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """Walk IPv6 extension headers: (upper-layer protocol, its buffer offset, fragment, first fragment).
+
+    ``hdr``: buffer offsets of IPv6 headers (40 bytes captured), ``end``: where each record's
+    captured bytes end.  Hop-by-hop, routing, destination options, mobility, HIP, shim6, AH and
+    fragment headers are skipped (at most 16); protocol -2 where a header is cut by the capture.
+    The UDP decoder and the TCP reassembly (:mod:`hiltime.io.tcp`) both use it.
+    """
+    n = hdr.shape[0]
+    frag = np.zeros(n, dtype=np.bool_)
+    first = np.ones(n, dtype=np.bool_)
+    nh = B.u8(hdr + 6)
+    p = hdr + 40
+    for _ in range(16):
+        gen = np.isin(nh, (0, 43, 60, 135, 139, 140))
+        fr = nh == 44
+        ah = nh == 51
+        active = gen | fr | ah
+        if not active.any():
+            break
+        need = np.where(fr, 8, 2)
+        cut = active & (end < p + need)
+        nh = np.where(cut, -2, nh)
+        a = np.flatnonzero(active & ~cut)
+        pa = p[a]
+        nxt = B.u8(pa)
+        hl = B.u8(pa + 1)
+        is_fr = fr[a]
+        is_ah = ah[a]
+        step = np.where(is_fr, 8, np.where(is_ah, (hl + 2) * 4, (hl + 1) * 8))
+        fa = a[is_fr]
+        if fa.size:
+            frag[fa] = True
+            first[fa] = (B.u16(p[fa] + 2) & 0xFFF8) == 0
+        nh[a] = nxt
+        p[a] += step
+    return nh, p, frag, first
+
+
+def ipv6_upper_layer(buf: npt.NDArray[np.uint8], hdr: I64, end: I64) -> tuple[I64, I64]:
+    """(upper-layer protocol, its offset in ``buf``) of the IPv6 headers at ``hdr``: :func:`ipv6_walk`.
+
+    Examples
+    --------
+    >>> hdr = bytes([0x60, 0, 0, 0, 0, 28, 0, 64]) + bytes(32) + bytes([6, 0]) + bytes(6)  # hop-by-hop, then TCP
+    >>> ipv6_upper_layer(np.frombuffer(hdr + bytes(20), np.uint8), np.array([0]), np.array([68]))
+    (array([6]), array([48]))
+    """
+    nh, upper, _, _ = ipv6_walk(_Bytes(buf), np.asarray(hdr, np.int64), np.asarray(end, np.int64))
+    return nh, upper
+
+
 def _decode_general(B: _Bytes, base: I64, cl: I64, lt: I64) -> tuple[np.ndarray, ...]:
     """The decoding rules for every link type and IP header, on the records given."""
     n = base.shape[0]
@@ -348,33 +400,11 @@ def _decode_general(B: _Bytes, base: I64, cl: I64, lt: I64) -> tuple[np.ndarray,
         src64[v6, 1] = B.raw64(o + 16)
         dst64[v6, 0] = B.raw64(o + 24)
         dst64[v6, 1] = B.raw64(o + 32)
-        nh = B.u8(o + 6)
-        p = l3[v6] + 40
-        for _ in range(16):
-            gen = np.isin(nh, (0, 43, 60, 135, 139, 140))
-            fr = nh == 44
-            ah = nh == 51
-            active = gen | fr | ah
-            if not active.any():
-                break
-            need = np.where(fr, 8, 2)
-            cut = active & (cl[v6] < p + need)
-            nh = np.where(cut, -2, nh)
-            a = np.flatnonzero(active & ~cut)
-            pa = base[v6[a]] + p[a]
-            nxt = B.u8(pa)
-            hl = B.u8(pa + 1)
-            is_fr = fr[a]
-            is_ah = ah[a]
-            step = np.where(is_fr, 8, np.where(is_ah, (hl + 2) * 4, (hl + 1) * 8))
-            fa = a[is_fr]
-            if fa.size:
-                frag[v6[fa]] = True
-                first[v6[fa]] = (B.u16(base[v6[fa]] + p[fa] + 2) & 0xFFF8) == 0
-            nh[a] = nxt
-            p[a] += step
+        nh, pabs, isfrag, isfirst = ipv6_walk(B, o, base[v6] + cl[v6])
+        frag[v6] = isfrag
+        first[v6] = isfirst
         good = nh != -2
-        v6, nh, p = v6[good], nh[good], p[good]
+        v6, nh, p = v6[good], nh[good], (pabs - base[v6])[good]
         proto_out[v6] = nh
         l4[v6] = p
 
