@@ -13,6 +13,7 @@ import shutil
 import subprocess
 import sys
 import warnings
+from html import escape as html_escape
 from pathlib import Path
 
 import numpy as np
@@ -223,6 +224,11 @@ def test_analyze_diagnose_fills_the_summary_and_page_one_quotes_it(pair: Path, t
     for w in words:  # each effect's finding, in its words, on the first page
         assert w[1:60] in top and w[1:40] in page1, w
     assert "Diagnosis (from the no-drift model)" in top and "Diagnosis (from the no-drift model)" in page1
+    shown = a.diagnosis._repr_html_()  # a notebook shows each step's words too
+    assert "diagnosis from the no-drift model" in shown and all(html_escape(w) in shown for w in words)
+    with pytest.raises(ParameterError, match="--base: give --diagnose too"):
+        hiltime.analyze(str(pair), base="no-drift")  # a base without a diagnosis: said, not ignored
+    assert main(["analyze", str(pair), "--base", "no-drift", "--quiet"]) == 2
     with pytest.raises(ParameterError, match="--diagnose: .*both captures"):
         hiltime.analyze(str(pair / "plant.pcap"), None, rig=str(pair / "rig.toml"), diagnose=True)
 

@@ -148,6 +148,8 @@ def run(
         warnings in ``warnings``.
     """
     check_validate(inputs, validate, diagnose)
+    if not diagnose and not (isinstance(base, str) and base == "thesis"):
+        raise ParameterError("--base: give --diagnose too (the base model is the diagnosis's)")
     if control and inputs.directory is None:
         raise ParameterError("control prediction: give the quadcopter run's directory (its trajectory.parquet)")
     traj = trajectory_of(inputs, required=bool(control)) if control is not False else None

@@ -69,8 +69,6 @@ def run(args: argparse.Namespace) -> int:
 
     inp = resolve_inputs(args)
     pipeline.check_validate(inp, args.validate, args.diagnose)
-    if args.base != "thesis" and not args.diagnose:
-        raise ParameterError("--base: give --diagnose too (the base model is the diagnosis's)")
     scope_kw = analyze_scope_kwargs(args)
     if args.rounds_out and Path(args.rounds_out).suffix not in (".parquet", ".csv"):
         raise ParameterError(f"{args.rounds_out}: --rounds-out must end in .parquet or .csv")

@@ -22,6 +22,7 @@ Examples
 
 from __future__ import annotations
 
+import html
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -191,6 +192,20 @@ class Ledger:
                       "terms": {k: round(float(v), 6) for k, v in self.where.get("terms", {}).items()}}
                      if self.where.get("sentence") else {},
         }
+
+    def _repr_html_(self) -> str:
+        """A notebook's view: each effect named with the gap it closes, its finding and its remedy."""
+        rows = "".join(f"<tr><td>{i}</td><td>{html.escape(s.effect)}</td><td>{s.gap_before:.3f} &rarr; {s.gap_after:.3f}</td>"
+                       f"<td>{html.escape(s.explanation)}</td><td>{html.escape(s.remedy)}</td></tr>"
+                       for i, s in enumerate(self.steps, 1))
+        verdict = (f"an unknown effect remains (gap {self.gap_final:.3f})" if self.unexplained
+                   else "nothing is missing: the base model explains the captures" if not self.steps
+                   else f"explained: final gap {self.gap_final:.3f}")
+        remains = f"<p>{html.escape(str(self.where['sentence']))}</p>" if self.where.get("sentence") else ""
+        table = ("<table><tr><th>step</th><th>effect</th><th>gap</th><th>finding</th><th>remedy</th></tr>"
+                 + rows + "</table>") if self.steps else ""
+        return (f"<p>diagnosis from the {html.escape(self.base)} model (gap {self.gap_initial:.3f}): "
+                f"{verdict}</p>{table}{remains}")
 
     def to_pandas(self) -> pd.DataFrame:
         """One row per ledger step."""
