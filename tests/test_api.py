@@ -214,6 +214,10 @@ def test_analyze_diagnose_fills_the_summary_and_page_one_quotes_it(pair: Path, t
     assert a.summary == written and a.diagnosis is not None
     dg = written["diagnosis"]
     assert dg == a.diagnosis.summary() and dg["base"] == "no-drift"
+    # the same diagnosis `hiltime diagnose` makes (its own analysis of the same captures)
+    assert hiltime.diagnose(str(pair), base="no-drift").summary() == dg
+    plain = hiltime.analyze(str(pair), validate=False).summary
+    assert {k: v for k, v in written.items() if k != "diagnosis"} == plain  # the rest: analyze's own
     # the pair's controller clock drifts: the no-drift base misses it first, and says by how much
     assert dg["effects"][:1] == ["clock-drift"] and f"{DRIFT_PPM:.1f} ppm" in dg["steps"][0]["explanation"]
     words = [st["explanation"] for st in dg["steps"]]
