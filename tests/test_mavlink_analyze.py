@@ -124,9 +124,10 @@ def test_board_clock_is_a_third_clock_estimate(analyses: dict[str, object]) -> N
     assert locked["board_clock"]["drift_ppm"] is None and "lockstep" in locked["board_clock"]["unknown"]
 
 
-# the drift's error bound per shipped run: 0.002 ppm seen over UDP, 0.076 ppm over TCP (the
-# issue's 0.05 ppm target is not met by the TCP run; its delivery times were noisier)
-SHIPPED = [("rig-mavlink-udp", 0.05), ("rig-mavlink-tcp", 0.1)]
+# the drift's error bound per shipped run (the target): 0.002 ppm seen over UDP, 0.033 ppm
+# over TCP (0.076 ppm before the clock fit dropped a drift change the envelope puts at 0.06 ppm:
+# window minima that moved with the machine's load, bent to +-0.5 ppm by the refinement)
+SHIPPED = [("rig-mavlink-udp", 0.05), ("rig-mavlink-tcp", 0.05)]
 
 
 @pytest.mark.parametrize(("name", "drift_tol"), SHIPPED)
@@ -149,6 +150,7 @@ def test_shipped_rig_capture_against_its_manifest(name: str, drift_tol: float) -
     assert s["rounds"] == ep["plant"]["sent"]
     assert m["mavlink"]["transport"] == name.rsplit("-", 1)[1] == a.rig.messages.transport  # type: ignore[union-attr]
     assert abs(s["clock"]["drift_ppm"] - m["controller_clock"]["drift_ppm"]) < drift_tol
+    assert len(a.clock.segments) == 1  # the emulated clock's drift is constant: no drift change claimed  # type: ignore[union-attr]
     assert abs(s["clock"]["offset_s"] - m["controller_clock"]["offset_ns"] / 1e9) < 5e-6
     assert s["protocol"]["lockstep"] is True
     # the flight stack's own TIMESYNC estimate: within the bound its round trips allow (seen:

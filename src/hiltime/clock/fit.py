@@ -14,7 +14,11 @@ The pipeline, chosen by ``bench/bench_clock.py``:
    side (Paxson 1998 style); then drift changes by binary segmentation of
    the minima; if there are drift changes, the steps once more against the
    bent line.
-4. The LP again with those breakpoints, refined by a Huber regression of
+4. The LP again with those breakpoints; a drift change the LP puts below
+   ``MIN_DRIFT_CHANGE_PPM`` is dropped (window minima that moved with a
+   machine's load, not the clock: the shipped TCP rig run had one of 0.06 ppm,
+   which the refinement below bent to +-0.5 ppm, a 0.076 ppm drift error), and
+   the LP is solved once more without it; then it is refined by a Huber regression of
    the lowest 10 % of every 50-packet window (``"lp+wmin"``): the benchmark
    shows it 2-8 times more accurate than the hull LP and an order of
    magnitude better than least squares.
@@ -189,6 +193,12 @@ def fit_clock(
                                       segments == "auto")
     basis = Basis(hinges=tuple(hinge_times), steps=tuple(step_times))
     if basis.n > 1:
+        c, theta = envelope_lp(dirs, basis)
+    # a drift change the envelope itself puts below the detector's own minimum is none: the
+    # window minima it was found in moved with the load (the shipped TCP rig run: 0.06 ppm)
+    small = [h for j, h in enumerate(basis.hinges) if abs(float(theta[1 + j])) < MIN_DRIFT_CHANGE_PPM]
+    if small:
+        basis = Basis(hinges=tuple(h for h in basis.hinges if h not in small), steps=basis.steps)
         c, theta = envelope_lp(dirs, basis)
 
     # Refinement by window minima.
