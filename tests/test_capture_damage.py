@@ -128,6 +128,20 @@ def test_caplen_over_snaplen_is_cut_and_reading_goes_on(tmp_path) -> None:
     assert not cap.damage[0].stopped
 
 
+def test_records_cut_then_a_truncated_one_in_file_order(tmp_path) -> None:
+    """Both kinds of damage, in the order they sit in the file, each at its offset; the truncated
+    record's message counts the bytes of it that are there."""
+    data = pcap_file(list(zip(TS, FRAMES, strict=True)), snaplen=50)
+    at = 24 + sum(16 + len(f) for f in FRAMES[:3])
+    for left in (0, 1, 30):
+        p, cap, w = _read(tmp_path, data[:at + 16 + left])
+        assert cap.n_records == 3
+        assert [(d.offset, d.stopped) for d in cap.damage] == [(24, False), (at, True)]
+        assert cap.damage[0].message == f"{p}: offset 24: 3 records with caplen larger than the snapshot length 50, cut to it"
+        assert cap.damage[1].message == (f"{p}: offset {at}: truncated record data (caplen {len(FRAMES[3])}, "
+                                         f"{left} bytes left); 3 records before it kept")
+
+
 def test_absurd_caplen_stops_reading(tmp_path) -> None:
     data = bytearray(GOOD_PCAP)
     at = PCAP_BOUNDS[3]

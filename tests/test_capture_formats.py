@@ -59,6 +59,7 @@ def test_pcap_round_trip(tmp_path_factory, recs, nano, big) -> None:
     assert cap.ts_ns.tolist() == want
     assert cap.caplen.tolist() == [len(d) for _, d in records] == cap.origlen.tolist()
     assert (cap.link_type == 1).all() and (cap.interface == 0).all()
+    assert cap.link_type.dtype == cap.interface.dtype == np.int32  # the documented columns: 4 bytes a record
     assert cap.sport.tolist() == [5000 + i % 3 for i in range(len(records))]
     assert [cap.payload(i) for i in range(len(records))] == [pl or i.to_bytes(4, "big")
                                                              for i, (_, _, pl) in enumerate(recs)]

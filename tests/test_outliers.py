@@ -17,7 +17,14 @@ from hiltime.clock.detect import window_series
 from hiltime.clock.envelope import Direction as ClockDirection
 from hiltime.errors import HiltimeWarning
 from hiltime.synth.hostile import counter_jump, extra_round, stray_field, timestamp_off
-from hiltime.timeline.outliers import consistent_mask, counter_mask, jump_tolerance
+from hiltime.timeline.outliers import (
+    STALL_MAX_S,
+    consistent_mask,
+    counter_mask,
+    jump_tolerance,
+    set_aside_outliers,
+)
+from hiltime.timeline.select import Direction
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "captures/sim-slow"
@@ -192,7 +199,8 @@ def test_counter_jump_keeps_one_side_in_every_direction(tmp_path: Path, clean: o
     step=st.integers(1, 2),  # counts per reading (a plant reading a faster controller's newest)
     held=st.lists(st.integers(0, 399), max_size=60),  # readings that repeat the last value (empty reads)
     gap=st.integers(0, 4000),  # readings missing (a capture gap, a stall): time and counter go on
-    bad=st.lists(st.tuples(st.integers(0, 399), st.sampled_from([-1, 1]), st.integers(4, 14)), max_size=5),
+    bad=st.lists(st.tuples(st.integers(0, 399), st.sampled_from([-1, 1]), st.integers(4, 14)), max_size=5,
+                 unique_by=lambda b: b[0]),  # two shifts of one reading could cancel out
     seed=st.integers(0, 2**16),
 )
 def test_counter_mask_sets_aside_exactly_the_strays(n: int, period: int, step: int, held: list[int], gap: int,
@@ -249,3 +257,110 @@ def test_real_runs_with_stalls_and_impairments_lose_nothing(name: str) -> None:
     d = ROOT / "captures" / name
     _, warns = _analyze(d)
     assert not [w for w in warns if "set aside" in w]
+
+
+def _dir(**kw: object) -> Direction:
+    n = 40
+    base: dict[str, object] = {"name": "plant out", "ts_ns": np.arange(n, dtype=np.int64) * TS,
+                               "round": np.arange(n, dtype=np.int64) + 1000}
+    return Direction(**{**base, **kw})  # type: ignore[arg-type]
+
+
+def _set_aside(d: Direction) -> tuple[Direction, list[str]]:
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        kept = set_aside_outliers(d, TS, "p.pcap")
+    return kept, [str(x.message) for x in w if issubclass(x.category, HiltimeWarning)]
+
+
+def test_consumed_checked_after_a_clean_seq_and_the_farthest_stray_named() -> None:
+    """A direction with both counters: seq all fine, consumed with two strays (one above by 10**6, one
+    below by 10**14 (a reading of 0), the farther, listed second): exactly the strays go, the warning names the one below; a packet set aside for its round is not
+    checked again (its consumed would be a third stray)."""
+    n = 40
+    consumed = np.arange(n, dtype=np.int64) * 2 + 10**14
+    consumed[[5, 30]] = [consumed[5] + 10**6 + 10**4, 0]
+    rounds = np.arange(n, dtype=np.int64) + 1000
+    rounds[20], consumed[20] = 10**12, 2**45  # a round bit flip: set aside for the round
+    d = _dir(round=rounds, seq=np.arange(n, dtype=np.int64), consumed=consumed)
+    kept, warns = _set_aside(d)
+    assert kept.ts_ns.tolist() == [t for i, t in enumerate(d.ts_ns.tolist()) if i not in (5, 20, 30)]
+    assert kept.seq is not None and kept.seq.tolist() == [i for i in range(n) if i not in (5, 20, 30)]
+    assert len(warns) == 2, warns
+    assert warns[1] == (f"p.pcap: plant out: 2 of {n} datagram(s) set aside: their consumed counter does not follow "
+                        f"the others (a bit flip, a stray packet or a counter that jumps); consumed "
+                        f"{10**14}..{10**14 + 78} kept, e.g. consumed 0 set aside (a count that needs them may be "
+                        f"off by as many)")
+    d = _dir(seq=np.arange(n, dtype=np.int64))  # every counter follows: d itself, no warning
+    kept, warns = _set_aside(d)
+    assert kept is d and not warns
+
+
+def test_set_aside_without_a_round_named_without_an_example() -> None:
+    """Only packets with no round set aside (beyond the kept span by more than STALL_MAX_S, but within it
+    of a kept packet with no round): the warning has no 'e.g.' part, and nothing is appended."""
+    n = 40
+    ts = np.arange(n, dtype=np.int64) * TS
+    rounds = np.arange(n, dtype=np.int64)
+    stall = int(STALL_MAX_S * 1e9)
+    ts[-2:] = ts[-3] + np.array([stall * 9 // 10, stall * 11 // 10])
+    rounds[-2:] = -1
+    kept, warns = _set_aside(_dir(ts_ns=ts, round=rounds))
+    assert kept.ts_ns.tolist() == ts[:-1].tolist()
+    assert warns == [f"p.pcap: plant out: 1 of {n} datagram(s) set aside: their round counter or timestamp "
+                     f"does not follow the others (a bit flip, a stray packet or a counter that jumps)"]
+
+
+@pytest.mark.parametrize("n", [7, 8])
+def test_counter_mask_needs_eight_readings(n: int) -> None:
+    """From 8 readings a counter's rate is measured and a bit flip set aside; below, nothing is told."""
+    t = np.arange(n, dtype=np.int64) * 4_000_000
+    c = np.arange(n, dtype=np.int64) * 2
+    c[3] = 2**40
+    m = counter_mask(c, t)
+    assert m.dtype == np.bool_ and m.tolist() == [n < 8 or i != 3 for i in range(n)]
+
+
+@pytest.mark.parametrize("rate", [1.0, 0.5, 1e-3, 1e-6])  # counts per ns
+def test_a_clean_counter_is_kept_whole_at_any_rate(rate: float) -> None:
+    """Readings 100 us apart of a counter at up to one count per ns (a nanosecond clock read as a
+    counter): every one follows the others."""
+    t = np.arange(50, dtype=np.int64) * 100_000
+    c = np.round(t * rate).astype(np.int64) + 7
+    m = counter_mask(c, t)
+    assert m.dtype == np.bool_ and m.all()
+
+
+def test_counter_rate_from_readings_that_share_a_timestamp() -> None:
+    """Datagrams in pairs within one microsecond (a us capture stamps both alike), the pair's two
+    readings alike: the rate comes from the readings apart in time, and a bit flip is set aside."""
+    k = np.arange(30, dtype=np.int64) // 2  # 30 readings: the slopes are over a lag of one
+    t, c = k * 5_000_000, k * 3
+    c[17] = 2**40
+    assert counter_mask(c, t).tolist() == [i != 17 for i in range(30)]
+
+
+def test_a_counter_at_half_the_reading_rate_from_forty_readings() -> None:
+    """40 readings of a counter that moves on every other one (a plant reading a controller at half
+    its rate): over a lag of two readings its rate is measured, and a bit flip is set aside."""
+    t = np.arange(40, dtype=np.int64) * 5_000_000
+    c = np.arange(40, dtype=np.int64) // 2
+    c[25] = 2**40
+    assert counter_mask(c, t).tolist() == [i != 25 for i in range(40)]
+
+
+def test_a_counter_held_most_of_the_time_has_no_rate() -> None:
+    """30 readings of a counter that moves on every third one (the median slope over a lag of one is
+    0): nothing can be told of its rate, every reading is kept."""
+    t = np.arange(30, dtype=np.int64) * 5_000_000
+    c = np.arange(30, dtype=np.int64) // 3
+    m = counter_mask(c, t)
+    assert m.dtype == np.bool_ and m.all()
+
+
+def test_a_run_of_one_packet_between_strays_is_continued_from_its_own_packet() -> None:
+    """Good rounds 0..149, a stray, round 151, a stray, rounds 153..200: the runs after the main one are
+    checked against the last kept packet (151), never against a stray."""
+    r = np.concatenate([np.arange(150), [10**9, 151, 10**9 + 7], np.arange(153, 201)]).astype(np.int64)
+    t = np.arange(r.size, dtype=np.int64) * TS
+    assert consistent_mask(r, t, TS).tolist() == [x < 10**9 for x in r.tolist()]

@@ -1,8 +1,11 @@
 """`make mutation`: mutmut over the modules that produce the numbers a user sees.
 
-Each group mutates a few modules and runs only their fast targeted test files (never the
-slow or real-rig tests), in its own scratch directory ``build/mutation/<group>`` (mutmut
-works in ``./mutants`` beside a ``pyproject.toml`` that names what to mutate).  mutmut
+Each group mutates one module (or two that share their tests) and runs only the fast test
+files that check it (never the slow or real-rig tests), in its own scratch directory
+``build/mutation/<group>`` (mutmut works in ``./mutants`` beside a ``pyproject.toml`` that
+names what to mutate).  A group keeps its results between runs: mutmut runs again only the
+mutants of functions that changed, the survivors, and the new tests' stats; a change to a
+group's test files list throws its results away.  mutmut
 runs, for each mutant, only the tests that executed the mutated function in a first clean
 run, stopping at the first failure.
 
@@ -18,7 +21,7 @@ each); the kill rate below counts those out.
 Usage::
 
     python tests/mutation/run_mutmut.py                 # every group, every mutant
-    python tests/mutation/run_mutmut.py report clock    # some groups
+    python tests/mutation/run_mutmut.py report clock    # some groups (clock: every clock-* group)
     python tests/mutation/run_mutmut.py --report-only   # the kill rates of the last run
 """
 
@@ -46,33 +49,33 @@ class Group:
     tests: tuple[str, ...]  # test files under tests/
 
 
+# One group per module (or per pair of modules sharing their tests), named family-module: each
+# has its own scratch directory, because mutmut throws away every result of a directory when its
+# test selection changes.  The tests are the fast files that check that module's numbers.
 GROUPS: dict[str, Group] = {
     "report": Group(
         ("hiltime/report/summary.py", "hiltime/report/data.py"),
         ("test_report_findings.py", "test_report_summary_values.py"),
     ),
-    "clock": Group(
-        ("hiltime/clock/fit.py", "hiltime/clock/detect.py", "hiltime/clock/envelope.py",
-         "hiltime/clock/result.py"),
-        ("test_clock_result_values.py", "test_clock_parts.py", "test_clock_fit.py"),
-    ),
-    "timeline": Group(
-        ("hiltime/timeline/layout.py", "hiltime/timeline/match.py", "hiltime/timeline/outliers.py",
-         "hiltime/timeline/rounds.py", "hiltime/timeline/select.py"),
-        ("test_timeline_values.py", "test_outliers.py", "test_layouts.py", "test_analyze_timeline.py"),
-    ),
-    "fitting": Group(
-        ("hiltime/fitting/catalog.py", "hiltime/fitting/diagnose.py"),
-        ("test_ledger_values.py", "test_diagnose_params.py", "test_diagnose_words.py",
-         "test_diagnose_pairs.py"),
-    ),
-    "capture": Group(
-        ("hiltime/io/capture/decode.py", "hiltime/io/capture/pcap.py", "hiltime/io/capture/pcapng.py"),
-        ("test_capture_pcap_header.py", "test_capture_formats.py", "test_capture_damage.py",
-         "test_capture_decode.py", "test_capture_walk.py",
-         "test_capture_corpus.py"),
-    ),
+    "clock-result": Group(("hiltime/clock/result.py",), ("test_clock_result_values.py",)),
+    "clock-envelope": Group(("hiltime/clock/envelope.py",), ("test_clock_parts.py", "test_clock_fit.py")),
+    "clock-detect": Group(("hiltime/clock/detect.py",), ("test_clock_parts.py", "test_clock_fit.py")),
+    "clock-fit": Group(("hiltime/clock/fit.py",), ("test_clock_parts.py", "test_clock_fit.py")),
+    "timeline-layout": Group(("hiltime/timeline/layout.py",), ("test_timeline_values.py",)),
+    "timeline-outliers": Group(("hiltime/timeline/outliers.py",), ("test_outliers.py", "test_timeline_values.py")),
+    "timeline-match": Group(("hiltime/timeline/match.py",), ("test_timeline_match_values.py",)),
+    "timeline-select": Group(("hiltime/timeline/select.py",), ("test_timeline_values.py", "test_layouts.py")),
+    "timeline-rounds": Group(("hiltime/timeline/rounds.py",), ("test_timeline_values.py", "test_analyze_timeline.py")),
+    "fitting-diagnose": Group(("hiltime/fitting/diagnose.py",), ("test_ledger_values.py",)),
+    "fitting-catalog": Group(("hiltime/fitting/catalog.py",), ("test_diagnose_words.py", "test_diagnose_params.py")),
+    "capture-pcap": Group(("hiltime/io/capture/pcap.py",),
+                          ("test_capture_pcap_header.py", "test_capture_formats.py", "test_capture_damage.py",
+                           "test_capture_walk.py")),
+    "capture-pcapng": Group(("hiltime/io/capture/pcapng.py",), ("test_capture_formats.py", "test_capture_damage.py")),
+    "capture-decode": Group(("hiltime/io/capture/decode.py",), ("test_capture_decode.py", "test_capture_formats.py")),
 }
+#: A family name (``clock``) stands for every group of that family (``clock-*``).
+FAMILIES = sorted({g.split("-")[0] for g in GROUPS})
 
 #: Exit codes of mutmut's meta files -> what they mean here (see mutmut.stats).
 KILLED = {1, 3, 36, -24, 24, 152, 255, -11, -9}  # a failing test, a timeout, a crash
@@ -168,17 +171,21 @@ def report(names: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("groups", nargs="*", help=f"groups to run: {', '.join(GROUPS)} (default: all)")
+    ap.add_argument("groups", nargs="*",
+                    help=f"groups to run: {', '.join(GROUPS)}, or a family: {', '.join(FAMILIES)} (default: all)")
     ap.add_argument("--mutants", nargs="+", default=[],
                     help="only these mutant names or globs (e.g. 'hiltime.clock.fit.*')")
     ap.add_argument("--tests", nargs="+", default=None,
-                    help="run only these of the group's test files (a quicker run; its kill rate is a lower bound)")
+                    help="run only these of the group's test files (a quicker run; its kill rate is a lower bound; "
+                         "it throws away the group's results of the full selection)")
     ap.add_argument("--report-only", action="store_true", help="print the last run's kill rates")
     ap.add_argument("--max-children", type=int, default=1, help="mutmut workers (default 1)")
     args = ap.parse_args(argv)
-    names = list(args.groups) or list(GROUPS)
-    if unknown := [n for n in names if n not in GROUPS]:
-        ap.error(f"unknown group(s) {', '.join(unknown)}; the groups are {', '.join(GROUPS)}")
+    names = [g for n in args.groups or GROUPS for g in GROUPS if g == n or g.startswith(n + "-")]
+    if unknown := [n for n in args.groups if not any(g == n or g.startswith(n + "-") for g in GROUPS)]:
+        ap.error(f"unknown group(s) {', '.join(unknown)}; the groups are {', '.join(GROUPS)} "
+                 f"(or a family: {', '.join(FAMILIES)})")
+    names = list(dict.fromkeys(names))
     if not args.report_only:
         mutmut = Path(sys.executable).with_name("mutmut")
         for name in names:

@@ -11,7 +11,8 @@ as tcpdump reads it, with one difference:
 * The fraction is ``bpf_int32`` and sign-extended, as libpcap reads it.
 * The fraction is not normalised: a nanosecond file with a fraction >= 1e9
   (timestamp_invalid_nano.pcap) gives ``sec * 1e9 + frac``.
-* Version 2.0-2.2 files have caplen/len swapped; 2.3 swaps them when caplen > len.
+* Versions 2.0-2.4 and 543.0 are read, others refused (libpcap refuses them too);
+  2.0-2.2 and 543.0 files have caplen/len swapped; 2.3 swaps them when caplen > len.
 * A snapshot length of 0 or > INT_MAX means the link type's maximum.
 * caplen above the link type's maximum (262144 for most) is damage: reading stops.
 * caplen above the snapshot length (but sane) is cut to the snapshot length.
@@ -81,6 +82,9 @@ def parse(buf: npt.NDArray[np.uint8], name: str) -> Records:
     snaplen, lt_raw = np.frombuffer(head, dtype=f"{order}u4", count=2, offset=16).tolist()
     if vmaj < 2:
         raise CaptureFormatError(f"{name}: offset 4: archaic pcap savefile format (version {vmaj}.{vmin})")
+    if not (vmaj == 2 and vmin <= 4 or vmaj == 543 and vmin == 0):
+        raise CaptureFormatError(f"{name}: offset 4: unsupported pcap savefile version {vmaj}.{vmin} "
+                                 f"(libpcap and this reader take 2.0 to 2.4 and 543.0); is it a pcap file?")
     lt = int(lt_raw) & 0x03FFFFFF
     snapshot = adjust_snapshot(lt, int(snaplen))
     if hdrsize == 24 and lt == 1:
