@@ -137,3 +137,20 @@ def test_origin_timestamps_give_the_one_way_delay_on_the_senders_clock(pairs: di
     rtt = c.arrival_true.to_numpy()[got] - t.t_PI.to_numpy()[c.round_used.to_numpy()[got]]
     assert o["echoed"] is True
     assert o["echo_round_trip_s"] == pytest.approx(_stats(rtt), abs=1e-9)
+
+
+def test_origin_timestamp_as_the_round_key(pairs: dict[str, Path], analyses: dict[str, object], tmp_path: Path) -> None:
+    """``round = { field = "ts_origin" }``: the origin over the sample time keys the same rounds (the
+    plant ticks on its sample time), offset by the epoch's rounds: the same timeline."""
+    d = pairs["villas"]
+    text = (d / "rig.toml").read_text()
+    assert text.count('field = "sequence", unit = "count"') == 2
+    rig = tmp_path / "origin.toml"
+    rig.write_text(text.replace('field = "sequence", unit = "count"', 'field = "ts_origin", unit = "ns"'))
+    a = analyze(d / "plant.pcap", d / "controller.pcap", rig)
+    v, o = analyses["villas"].to_pandas(), a.to_pandas()  # type: ignore[attr-defined]
+    epoch_rounds = json.loads((d / "truth.json").read_text())["epoch_start_ns"] // 4_000_000
+    assert (o["round"] - epoch_rounds).tolist() == v["round"].tolist()
+    for col in (*TIMES, "T_d", "D_q1", "fate"):
+        assert o[col].astype(str).tolist() == v[col].astype(str).tolist(), col
+    assert a.summary["counts"] == analyses["villas"].summary["counts"]  # type: ignore[attr-defined]
