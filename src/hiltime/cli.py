@@ -45,7 +45,13 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``hiltime`` parser with every subcommand, or only the one named ``only``.
+
+    ``only`` is what :func:`main` passes when the command line starts with a command:
+    the other commands' modules (the scope readers, the simulation options ...) are then
+    not imported at all, which is most of the start-up of a short command.
+    """
     parser = OneLineParser(
         prog="hiltime",
         description=(
@@ -56,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"hiltime {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
-    for name in COMMANDS:
+    for name in (only,) if only in COMMANDS else COMMANDS:
         module = importlib.import_module(f"hiltime.commands.{name.replace('-', '_')}")
         module.register(sub)
     return parser
@@ -116,12 +122,14 @@ def _redeliver_lost_interrupt(hook: object) -> object:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
     try:
-        parser = build_parser()  # imports every command (numpy, pandas ...): the first second
+        args_list = list(argv) if argv is not None else sys.argv[1:]
+        # `hiltime CMD ...` builds CMD's parser alone; `hiltime --help` (or a typo) all of them
+        parser = build_parser(only=args_list[0] if args_list else None)
     except KeyboardInterrupt:  # Ctrl-C right after starting: a line, not a traceback
         print("hiltime: interrupted", file=sys.stderr)
         return 130
     try:
-        args = parser.parse_args(list(argv) if argv is not None else None)
+        args = parser.parse_args(args_list)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
         return int(exc.code) if isinstance(exc.code, int) else 2
     if not getattr(args, "func", None):

@@ -49,7 +49,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-from pymavlink.dialects.v20 import common as _common
 
 from . import _mavlink_wire as _k
 from ._mavlink_wire import BAD_CRC, BAD_FLAGS, OK, STX_V1, STX_V2, UNKNOWN_MSGID
@@ -120,8 +119,11 @@ def dialect() -> dict[int, MessageType]:
     >>> m.name, m.crc_extra, m.size, m.fields["time_usec"].dtype
     ('HIL_SENSOR', 108, 65, '<u8')
     """
+    # pymavlink's dialect module takes ~30 ms to import: only when frames are named, not per capinfo
+    from pymavlink.dialects.v20 import common
+
     out: dict[int, MessageType] = {}
-    for msgid, cls in _common.mavlink_map.items():
+    for msgid, cls in common.mavlink_map.items():
         size, layout = _layout(cls.unpacker.format, list(cls.ordered_fieldnames))
         out[int(msgid)] = MessageType(int(msgid), str(cls.msgname), int(cls.crc_extra), size, layout)
     return out

@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from . import mavlink, villas
 from .capture import FORMATS
-from .capture.table import CaptureTable, _group_flows, bytes16_to_ip
+from .capture.table import CaptureTable, bytes16_to_ip
 from .tcp import TcpStream, tcp_streams
 
 if TYPE_CHECKING:
@@ -259,23 +259,24 @@ def flow_protocols(cap: CaptureTable) -> list[FlowProtocol]:
     ('MAVLink v2', ['HEARTBEAT', 'SYS_STATUS'])
     """
     out: list[FlowProtocol] = []
-    udp = np.flatnonzero(cap.sport >= 0)
+    groups = cap.flow_groups()  # the same grouping as the summary's udp_flows (computed once)
+    udp, codes = groups.rows, groups.codes
     stx, vil = _looks_like(cap, udp)
-    cand = udp[stx | vil]  # only flows with such datagrams are grouped and decoded: capinfo stays fast
-    if cand.size:
-        inverse, first_of = _group_flows(cap.src_ip[cand], cap.sport[cand], cap.dst_ip[cand], cap.dport[cand])
-        flows = []
-        for r0 in cand[first_of]:
-            m = np.flatnonzero((cap.sport[udp] == cap.sport[r0]) & (cap.dport[udp] == cap.dport[r0]))
-            m = m[(cap.src_ip[udp[m]] == cap.src_ip[r0]) & (cap.dst_ip[udp[m]] == cap.dst_ip[r0])]
-            flows.append((udp[m], stx[m], vil[m]))
-        flows.sort(key=lambda f: (-f[0].size, int(f[0][0])))
-        for rows, f_stx, f_vil in flows:
+    k = groups.first.size
+    size = np.bincount(codes, minlength=k)
+    n_stx = np.bincount(codes[stx], minlength=k)
+    n_vil = np.bincount(codes[vil], minlength=k)
+    # only the flows with enough such datagrams are decoded (the others cannot pass): capinfo stays fast
+    want = np.flatnonzero((n_stx >= STX_SHARE * size) | (n_vil >= VILLAS_SHARE * size))
+    if want.size:
+        firsts = groups.first[want]
+        for f in want[np.lexsort((firsts, -size[want]))]:  # busiest first, then the earliest
+            rows = udp[codes == f]
             r0 = int(rows[0])
             ends = (bytes16_to_ip(cap.src_ip[r0]), int(cap.sport[r0]), bytes16_to_ip(cap.dst_ip[r0]),
                     int(cap.dport[r0]))
-            frames = mavlink.decode_capture(cap, rows) if f_stx.sum() >= STX_SHARE * rows.size else None
-            samples = villas.decode_capture(cap, rows) if f_vil.sum() >= VILLAS_SHARE * rows.size else None
+            frames = mavlink.decode_capture(cap, rows) if n_stx[f] >= STX_SHARE * rows.size else None
+            samples = villas.decode_capture(cap, rows) if n_vil[f] >= VILLAS_SHARE * rows.size else None
             fp = _classify("udp", ends, int(rows.size), int(cap.payload_len[rows].sum()), frames,
                            cap.ts_ns[frames.record] if frames is not None else np.zeros(0, np.int64),
                            samples, cap.ts_ns[samples.record] if samples is not None else np.zeros(0, np.int64))

@@ -190,7 +190,7 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
     """Decode with vectorised numpy gathers (same rules as :func:`decode_numba`).
 
     The records that are the rule (Ethernet, IPv4 without options, not a fragment,
-    UDP) are decoded from four 64-bit gathers per record; every other record
+    UDP) are decoded from one gather of their first 42 bytes; every other record
     goes through the general rules (:func:`_decode_general`).
 
     Examples
@@ -201,34 +201,32 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
     parts = _empty(n)
     if n == 0:
         return _finish(parts)
-    B = _Bytes(buf)
-    base = data_off.astype(np.int64)
-    cl = caplen.astype(np.int64)
-    cand = np.flatnonzero((link_type == 1) & (cl >= 42))  # 42 = Ethernet + IPv4 + UDP headers
-    ok, udp = _plain_udp4(B, base[cand] if cand.size < n else base)
+    base = data_off.astype(np.int64, copy=False)
+    cl = caplen.astype(np.int64, copy=False)
+    all_cand = bool((link_type == 1).all()) and int(cl.min()) >= _PLAIN
+    cand = np.arange(n) if all_cand else np.flatnonzero((link_type == 1) & (cl >= _PLAIN))
+    ok, head = _plain_udp4(buf, base if all_cand else base[cand])
     fast = cand[ok]
     ipv, src, dst, proto_out, frag, sp, dp, poff, plen = parts
     if fast.size:
         # the usual file has nothing else: slices, not index arrays (several times faster to assign)
         sel: slice | I64 = slice(None) if fast.size == n else fast
         if fast.size < cand.size:
-            udp = udp[ok]
-        b = base[sel]
+            head = head[ok]
         ipv[sel] = 4
         proto_out[sel] = 17
-        addr = B.raw64(b + 26).view(np.uint32).reshape(-1, 2)  # bytes 26-29 (source), 30-33 (destination)
         src32, dst32 = src.view(np.uint32), dst.view(np.uint32)  # (n, 4) raw words
         src32[sel, 2] = _V4_MAPPED_WORD
         dst32[sel, 2] = _V4_MAPPED_WORD
-        src32[sel, 3] = addr[:, 0]
-        dst32[sel, 3] = addr[:, 1]
-        sp[sel] = udp >> np.uint64(48)
-        dp[sel] = (udp >> np.uint64(32)) & np.uint64(0xFFFF)
-        ulen = ((udp >> np.uint64(16)) & np.uint64(0xFFFF)).astype(np.int64)
-        poff[sel] = b + 42
-        plen[sel] = np.minimum(ulen - 8, cl[sel] - 42)
+        src32[sel, 3] = _at(head, 26, np.uint32)  # raw: the address bytes as they are
+        dst32[sel, 3] = _at(head, 30, np.uint32)
+        sp[sel] = _at(head, 34, ">u2")
+        dp[sel] = _at(head, 36, ">u2")
+        poff[sel] = base[sel] + _PLAIN
+        plen[sel] = np.minimum(_at(head, 38, ">u2").astype(np.int64) - 8, cl[sel] - _PLAIN)
     if fast.size == n:
         return _finish(parts)
+    B = _Bytes(buf)
     rest = np.setdiff1d(np.arange(n), fast, assume_unique=True) if fast.size else np.arange(n)
     other = _decode_general(B, base[rest], cl[rest], link_type[rest].astype(np.int64))
     for out, part in zip(parts, other, strict=True):
@@ -236,23 +234,33 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
     return _finish(parts)
 
 
-def _big64(w: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
-    """Raw 8-byte words as big-endian values."""
-    return w.byteswap() if _LITTLE else w
+#: Ethernet + IPv4 (no options) + UDP headers: the bytes the fast path reads
+_PLAIN = 42
 
 
-def _plain_udp4(B: _Bytes, base: I64) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.uint64]]:
+def _at(head: npt.NDArray[np.uint8], offset: int, dtype: npt.DTypeLike) -> np.ndarray:
+    """The field at byte ``offset`` of every row of ``head`` (a strided view, no copy)."""
+    if not head.shape[0]:
+        return np.zeros(0, dtype)
+    return np.ndarray(shape=(head.shape[0],), dtype=dtype, buffer=head, offset=offset, strides=(head.shape[1],))
+
+
+def _plain_udp4(buf: npt.NDArray[np.uint8], base: I64) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.uint8]]:
     """Which Ethernet records (>= 42 bytes captured) are IPv4 without options, unfragmented, UDP, length >= 8.
 
-    Also returns bytes 34-41 of every record (ports, UDP length, checksum) as big-endian words.
+    Also returns the first 42 bytes of every record, (k, 42): one gather of 42-byte items
+    (a strided view of the buffer, stride 1) reads each record's headers in one go,
+    where a gather per field would read its cache lines again for every field.
     """
-    head = _big64(B.raw64(base + 12))  # EtherType, version/IHL, TOS, total length, id
-    ok = (head >> np.uint64(40)) == np.uint64(0x080045)
-    ip = _big64(B.raw64(base + 20))  # flags/offset, TTL, protocol, checksum, source (2 bytes)
-    ok &= (ip >> np.uint64(32)) & np.uint64(0x3FFF00FF) == np.uint64(17)  # no MF, offset 0, UDP
-    udp = _big64(B.raw64(base + 34))
-    ok &= ((udp >> np.uint64(16)) & np.uint64(0xFFFF)) >= np.uint64(8)
-    return ok, udp
+    m = buf.shape[0] - _PLAIN + 1
+    rows = np.ndarray(shape=(max(m, 0),), dtype=f"V{_PLAIN}", buffer=buf if m > 0 else np.zeros(_PLAIN, np.uint8),
+                      strides=(1,))
+    head = rows[base].view(np.uint8).reshape(-1, _PLAIN)
+    ok = (head[:, 12] == 0x08) & (head[:, 13] == 0x00) & (head[:, 14] == 0x45)  # IPv4, IHL 5
+    ok &= ((head[:, 20] & 0x3F) == 0) & (head[:, 21] == 0)  # no MF, offset 0
+    ok &= head[:, 23] == 17  # UDP
+    ok &= _at(head, 38, ">u2") >= 8  # UDP length
+    return ok, head
 
 
 def ipv6_walk(B: _Bytes, hdr: I64, end: I64) -> tuple[I64, I64, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:

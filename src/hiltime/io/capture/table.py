@@ -152,6 +152,8 @@ class CaptureTable:
     buffer: npt.NDArray[np.uint8]
     damage: list[Damage] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    #: :meth:`flow_groups`, computed once (the summary and the protocols both group by flow)
+    _groups: FlowGroups | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def n_records(self) -> int:
@@ -250,6 +252,26 @@ class CaptureTable:
         """
         return self.flows().to_pandas()
 
+    def flow_groups(self) -> FlowGroups:
+        """The UDP records grouped by flow (computed once per table).
+
+        Examples
+        --------
+        >>> g = read_capture("plant.pcap").flow_groups()  # doctest: +SKIP
+        >>> g.first.size  # doctest: +SKIP
+        2
+        """
+        if self._groups is None:
+            udp = self.sport >= 0
+            if bool(udp.all()):  # the usual capture: no copies of the address columns
+                rows = np.arange(self.n_records, dtype=np.int64)
+                codes, first = _group_flows(self.src_ip, self.sport, self.dst_ip, self.dport)
+            else:
+                rows = np.flatnonzero(udp)
+                codes, first = _group_flows(self.src_ip[rows], self.sport[rows], self.dst_ip[rows], self.dport[rows])
+            self._groups = FlowGroups(rows, codes, first)
+        return self._groups
+
     def flows(self) -> UdpFlows:
         """The UDP flows as a :class:`UdpFlows` (numpy columns; :meth:`UdpFlows.to_pandas`).
 
@@ -258,15 +280,14 @@ class CaptureTable:
         >>> read_capture("plant.pcap").flows().packets  # doctest: +SKIP
         array([250000, 250000])
         """
-        sel = np.flatnonzero(self.sport >= 0)
+        g = self.flow_groups()
+        sel, inverse, first_of = g.rows, g.codes, g.first
         if sel.size == 0:
             z = np.empty(0, np.int64)
             return UdpFlows([], z, [], z, z, z, z, np.empty(0, np.float64))
-        ts = self.ts_ns[sel]
-        inverse, first_of = _group_flows(self.src_ip[sel], self.sport[sel], self.dst_ip[sel], self.dport[sel])
+        ts = self.ts_ns if sel.size == self.n_records else self.ts_ns[sel]
         counts = np.bincount(inverse, minlength=first_of.size)
         uniq_rows = sel[first_of]
-        del sel
         first = np.full(first_of.size, np.iinfo(np.int64).max, dtype=np.int64)
         last = np.full(first_of.size, np.iinfo(np.int64).min, dtype=np.int64)
         np.minimum.at(first, inverse, ts)
@@ -286,6 +307,25 @@ class CaptureTable:
             last_ns=last[order],
             rate_pps=rate[order],
         )
+
+
+@dataclass(frozen=True, eq=False)
+class FlowGroups:
+    """The UDP records of a capture grouped by (src, sport, dst, dport).
+
+    Attributes
+    ----------
+    rows : int64[m]
+        The records that are UDP datagrams (``sport >= 0``), in file order.
+    codes : int64[m]
+        The flow of each, numbered in order of first appearance.
+    first : int64[k]
+        Per flow, its first row (an index into ``rows``).
+    """
+
+    rows: I64
+    codes: I64
+    first: I64
 
 
 @dataclass(eq=False)
@@ -355,8 +395,10 @@ def _group_flows(src: npt.NDArray[np.bytes_], sport: npt.NDArray[np.integer[Any]
             h *= np.uint64(0xBF58476D1CE4E5B9)
             h ^= h >> np.uint64(31)
     codes, first_of = _factorize(h)
-    head = first_of[codes]
-    same = (a == a[head]).all(axis=1) & (b == b[head]).all(axis=1) & (ports == ports[head])
+    same = np.ones(n, np.bool_)
+    for word in (a[:, 0], a[:, 1], b[:, 0], b[:, 1], ports):
+        # the group's first value at every row: a gather from a few rows (in cache), then one pass
+        same &= word == word[first_of][codes]
     if bool(same.all()):
         return codes, first_of
     return _group_flows_exact(src, sport, dst, dport)

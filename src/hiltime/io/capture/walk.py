@@ -29,6 +29,7 @@ import numpy.typing as npt
 from .records import PCAP_OK, PCAP_TOO_BIG, PCAP_TRUNC_DATA, PCAP_TRUNC_HEADER
 
 I64 = npt.NDArray[np.int64]
+U32 = npt.NDArray[np.uint32]
 
 #: (n, status, status_offset, status_value, n_over_snap, first_over_snap_off, ts_ns, data_off, caplen, origlen)
 WalkResult = tuple[int, int, int, int, int, int, I64, I64, I64, I64]
@@ -43,22 +44,26 @@ _ONE_BY_ONE_MAX = 4096  # records read one by one at most between two guesses
 _GIVE_UP_ONE_BY_ONE = 100_000
 
 
-class _U32:
-    """The unsigned 32-bit integer at any byte offset of ``buf``, in the file's byte order.
+class _Headers:
+    """The 16-byte record header at any byte offset of ``buf``, as four 32-bit words.
 
-    A strided view (no copy) in the machine's byte order: numpy gathers a byte-swapped
-    dtype several times slower, so a big-endian file's words are swapped after the gather.
+    One gather per record of a strided view (no copy; stride 1 byte) whose items are
+    16 bytes: a record's seconds, fraction, caplen and origlen come in one read of its
+    cache line instead of one per field.  The words are in the machine's byte order
+    (numpy gathers a byte-swapped dtype several times slower): a big-endian file's
+    words are swapped after the gather.
     """
 
     def __init__(self, buf: npt.NDArray[np.uint8], big: bool) -> None:
-        m = max(buf.shape[0] - 3, 0)
-        src = buf if m else np.zeros(4, np.uint8)
-        self.words = np.ndarray(shape=(m,), dtype=np.uint32, buffer=src, strides=(1,))
+        m = max(buf.shape[0] - 15, 0)
+        src = buf if m else np.zeros(16, np.uint8)
+        self.rows = np.ndarray(shape=(m,), dtype="V16", buffer=src, strides=(1,))
         self.swap = big == (sys.byteorder == "little")
 
-    def __getitem__(self, idx: I64) -> I64:
-        v = self.words[idx]
-        return (v.byteswap() if self.swap else v).astype(np.int64)
+    def __getitem__(self, idx: I64) -> U32:
+        """The headers at ``idx`` as a (k, 4) uint32 array: seconds, fraction, caplen, origlen."""
+        v = self.rows[idx].view(np.uint32).reshape(-1, 4)
+        return v.byteswap() if self.swap else v
 
 
 def _period(strides: I64) -> int:
@@ -88,9 +93,10 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
     >>> n, status, *_ = walk_pcap(buf, 24, False, 16, False, 262144, 262144, 0)  # doctest: +SKIP
     """
     end = int(buf.shape[0])
-    u32 = _U32(buf, big)
+    hdr = _Headers(buf, big)
     pos = int(start)
     kept: list[I64] = []  # record offsets, verified
+    kept_h: list[U32] = []  # and their headers (gathered once)
     recent = np.empty(0, np.int64)  # latest record strides (header + caplen)
     k = _K_MIN
     period = 0  # of the record sizes; 0 = to be found from `recent`
@@ -107,7 +113,7 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
             status, where, value = PCAP_TRUNC_HEADER, pos, end - pos
             break
         if recent.size == 0:
-            pattern = np.array([hdrsize + _caplen(u32, pos, lengths_mode)], np.int64)
+            pattern = hdrsize + _lengths(hdr[np.array([pos], np.int64)], lengths_mode)[0]
         else:
             period = period or _period(recent)
             pattern = recent[-period:]
@@ -117,7 +123,8 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
         np.cumsum(guess[:-1], out=offs[1:])
         offs[1:] += pos
         offs = offs[: int(np.searchsorted(offs, end - hdrsize, side="right"))]  # whole headers only
-        cl = _lengths(u32, offs, lengths_mode)[0]
+        h = hdr[offs]
+        cl = _lengths(h, lengths_mode)[0]
         nxt = offs + hdrsize + cl
         # record i is where the walk puts it if every record before it was confirmed
         wrong = np.flatnonzero(nxt[:-1] != offs[1:])
@@ -127,6 +134,7 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
             m = int(bad[0])
         if m:
             kept.append(offs[:m])
+            kept_h.append(h[:m])
             n_kept += m
             j = max(0, m - _PERIOD_WINDOW)
             recent = np.concatenate((recent[-_PERIOD_WINDOW:], nxt[j:m] - offs[j:m]))
@@ -162,6 +170,7 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
         if one:
             n_one += len(one)
             kept.append(np.array(one, np.int64))
+            kept_h.append(hdr[kept[-1]])
             n_kept += len(one)
             last = kept[-1]
             recent = np.concatenate((recent[-_PERIOD_WINDOW:], np.diff(last), [pos - one[-1]]))
@@ -169,14 +178,13 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
             rest = fallback(pos)
             break
     off = np.concatenate(kept) if kept else np.empty(0, np.int64)
-    del kept
-    cl, ol = _lengths(u32, off, lengths_mode)
+    heads = np.concatenate(kept_h) if kept_h else np.empty((0, 4), np.uint32)
+    del kept, kept_h
+    cl, ol = _lengths(heads, lengths_mode)
     scale = 1 if nano else 1000
-    sec = u32[off]
-    frac = u32[off + 4]
-    frac[frac >= 2**31] -= 2**32  # the fraction is signed, as libpcap reads it
-    ts = sec * 1_000_000_000 + frac * scale
-    del sec, frac
+    # the fraction is signed, as libpcap reads it
+    ts = heads[:, 0].astype(np.int64) * 1_000_000_000 + heads[:, 1].view(np.int32).astype(np.int64) * scale
+    del heads
     off += hdrsize
     over = cl > snapshot
     n_over = int(np.count_nonzero(over))
@@ -194,14 +202,10 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
     return n, status, where, value, n_over, first_over, ts, off, cl, ol
 
 
-def _caplen(u32: _U32, pos: int, lengths_mode: int) -> int:
-    return int(_lengths(u32, np.array([pos], np.int64), lengths_mode)[0][0])
-
-
-def _lengths(u32: _U32, offs: I64, lengths_mode: int) -> tuple[I64, I64]:
-    """(caplen, origlen) of the record headers at ``offs``, swapped as the file's version says."""
-    cl = u32[offs + 8]
-    ol = u32[offs + 12]
+def _lengths(heads: U32, lengths_mode: int) -> tuple[I64, I64]:
+    """(caplen, origlen) of record headers (:class:`_Headers`), swapped as the file's version says."""
+    cl = heads[:, 2].astype(np.int64)
+    ol = heads[:, 3].astype(np.int64)
     if lengths_mode == 1:
         return ol, cl
     if lengths_mode == 2:
