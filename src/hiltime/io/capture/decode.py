@@ -203,31 +203,25 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
         return _finish(parts)
     base = data_off.astype(np.int64, copy=False)
     cl = caplen.astype(np.int64, copy=False)
+    # the usual file has nothing else: slices, not index arrays (several times faster to assign)
     all_cand = bool((link_type == 1).all()) and int(cl.min()) >= _PLAIN
-    cand = np.arange(n) if all_cand else np.flatnonzero((link_type == 1) & (cl >= _PLAIN))
-    ok, head = _plain_udp4(buf, base if all_cand else base[cand])
-    fast = cand[ok]
-    ipv, src, dst, proto_out, frag, sp, dp, poff, plen = parts
-    if fast.size:
-        # the usual file has nothing else: slices, not index arrays (several times faster to assign)
-        sel: slice | I64 = slice(None) if fast.size == n else fast
-        if fast.size < cand.size:
+    cand = None if all_cand else np.flatnonzero((link_type == 1) & (cl >= _PLAIN))
+    m = n if cand is None else cand.size
+    fast = np.zeros(n, np.bool_)
+    # in chunks: the 42-byte heads of a chunk stay in the cache (and in memory already paged in)
+    for a in range(0, m, _CHUNK):
+        b = min(a + _CHUNK, m)
+        rows: slice | I64 = slice(a, b) if cand is None else cand[a:b]
+        ok, head = _plain_udp4(buf, base[rows])
+        if not bool(ok.all()):
+            rows = (np.arange(a, b) if cand is None else cand[a:b])[ok]
             head = head[ok]
-        ipv[sel] = 4
-        proto_out[sel] = 17
-        src32, dst32 = src.view(np.uint32), dst.view(np.uint32)  # (n, 4) raw words
-        src32[sel, 2] = _V4_MAPPED_WORD
-        dst32[sel, 2] = _V4_MAPPED_WORD
-        src32[sel, 3] = _at(head, 26, np.uint32)  # raw: the address bytes as they are
-        dst32[sel, 3] = _at(head, 30, np.uint32)
-        sp[sel] = _at(head, 34, ">u2")
-        dp[sel] = _at(head, 36, ">u2")
-        poff[sel] = base[sel] + _PLAIN
-        plen[sel] = np.minimum(_at(head, 38, ">u2").astype(np.int64) - 8, cl[sel] - _PLAIN)
-    if fast.size == n:
+        fast[rows] = True
+        _plain_fields(parts, rows, head, base, cl)
+    if bool(fast.all()):
         return _finish(parts)
     B = _Bytes(buf)
-    rest = np.setdiff1d(np.arange(n), fast, assume_unique=True) if fast.size else np.arange(n)
+    rest = np.flatnonzero(~fast)
     other = _decode_general(B, base[rest], cl[rest], link_type[rest].astype(np.int64))
     for out, part in zip(parts, other, strict=True):
         out[rest] = part
@@ -236,6 +230,8 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
 
 #: Ethernet + IPv4 (no options) + UDP headers: the bytes the fast path reads
 _PLAIN = 42
+#: records per chunk of the fast path
+_CHUNK = 1 << 16
 
 
 def _at(head: npt.NDArray[np.uint8], offset: int, dtype: npt.DTypeLike) -> np.ndarray:
@@ -243,6 +239,23 @@ def _at(head: npt.NDArray[np.uint8], offset: int, dtype: npt.DTypeLike) -> np.nd
     if not head.shape[0]:
         return np.zeros(0, dtype)
     return np.ndarray(shape=(head.shape[0],), dtype=dtype, buffer=head, offset=offset, strides=(head.shape[1],))
+
+
+def _plain_fields(parts: tuple[np.ndarray, ...], rows: slice | I64, head: npt.NDArray[np.uint8],
+                  base: I64, cl: I64) -> None:
+    """Fill the output columns at ``rows`` from the records' first 42 bytes (plain IPv4/UDP)."""
+    ipv, src, dst, proto_out, _, sp, dp, poff, plen = parts
+    ipv[rows] = 4
+    proto_out[rows] = 17
+    src32, dst32 = src.view(np.uint32), dst.view(np.uint32)  # (n, 4) raw words
+    src32[rows, 2] = _V4_MAPPED_WORD
+    dst32[rows, 2] = _V4_MAPPED_WORD
+    src32[rows, 3] = _at(head, 26, np.uint32)  # raw: the address bytes as they are
+    dst32[rows, 3] = _at(head, 30, np.uint32)
+    sp[rows] = _at(head, 34, ">u2")
+    dp[rows] = _at(head, 36, ">u2")
+    poff[rows] = base[rows] + _PLAIN
+    plen[rows] = np.minimum(_at(head, 38, ">u2").astype(np.int64) - 8, cl[rows] - _PLAIN)
 
 
 def _plain_udp4(buf: npt.NDArray[np.uint8], base: I64) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.uint8]]:

@@ -95,8 +95,7 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
     end = int(buf.shape[0])
     hdr = _Headers(buf, big)
     pos = int(start)
-    kept: list[I64] = []  # record offsets, verified
-    kept_h: list[U32] = []  # and their headers (gathered once)
+    out = _Columns(nano)  # the verified records, filled as they are found
     recent = np.empty(0, np.int64)  # latest record strides (header + caplen)
     k = _K_MIN
     period = 0  # of the record sizes; 0 = to be found from `recent`
@@ -133,8 +132,7 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
         if bad.size:
             m = int(bad[0])
         if m:
-            kept.append(offs[:m])
-            kept_h.append(h[:m])
+            out.add(offs[:m], h[:m], lengths_mode, (end - pos) // max(int(nxt[0] - offs[0]), 1))
             n_kept += m
             j = max(0, m - _PERIOD_WINDOW)
             recent = np.concatenate((recent[-_PERIOD_WINDOW:], nxt[j:m] - offs[j:m]))
@@ -169,22 +167,14 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
             pos += hdrsize + c
         if one:
             n_one += len(one)
-            kept.append(np.array(one, np.int64))
-            kept_h.append(hdr[kept[-1]])
+            last = np.array(one, np.int64)
+            out.add(last, hdr[last], lengths_mode, 0)
             n_kept += len(one)
-            last = kept[-1]
             recent = np.concatenate((recent[-_PERIOD_WINDOW:], np.diff(last), [pos - one[-1]]))
         if fallback is not None and n_one > _GIVE_UP_ONE_BY_ONE and 2 * n_one > n_kept:
             rest = fallback(pos)
             break
-    off = np.concatenate(kept) if kept else np.empty(0, np.int64)
-    heads = np.concatenate(kept_h) if kept_h else np.empty((0, 4), np.uint32)
-    del kept, kept_h
-    cl, ol = _lengths(heads, lengths_mode)
-    scale = 1 if nano else 1000
-    # the fraction is signed, as libpcap reads it
-    ts = heads[:, 0].astype(np.int64) * 1_000_000_000 + heads[:, 1].view(np.int32).astype(np.int64) * scale
-    del heads
+    off, ts, cl, ol = out.columns()
     off += hdrsize
     over = cl > snapshot
     n_over = int(np.count_nonzero(over))
@@ -200,6 +190,45 @@ def walk_pcap(buf: npt.NDArray[np.uint8], start: int, big: bool, hdrsize: int, n
         n_over += over2
         ts, off, cl, ol = (np.concatenate(p) for p in ((ts, ts2), (off, off2), (cl, cl2), (ol, ol2)))
     return n, status, where, value, n_over, first_over, ts, off, cl, ol
+
+
+class _Columns:
+    """The walk's output columns (offset, timestamp, caplen, origlen), filled chunk by chunk.
+
+    Sized at the first chunk for the records the rest of the file holds at that chunk's
+    first record size, and doubled where it holds more: no list of pieces to join and no
+    temporaries the size of the file (the first touch of fresh memory is much of a walk's
+    cost).  Pages past the last record are never touched.
+    """
+
+    def __init__(self, nano: bool) -> None:
+        self.n = 0
+        self.scale = 1 if nano else 1000
+        self.cols = [np.empty(0, np.int64) for _ in range(4)]
+
+    def add(self, offs: I64, heads: U32, lengths_mode: int, expect: int) -> None:
+        """Append the records at ``offs`` (headers ``heads``); ``expect``: records still to come, a guess."""
+        k = offs.shape[0]
+        if self.n + k > self.cols[0].shape[0]:
+            size = max(self.n + max(k, expect) + 1, 2 * self.cols[0].shape[0])
+            for i, col in enumerate(self.cols):
+                grown = np.empty(size, np.int64)
+                grown[: self.n] = col[: self.n]
+                self.cols[i] = grown
+        s = slice(self.n, self.n + k)
+        off, ts, cl, ol = self.cols
+        off[s] = offs
+        cl[s], ol[s] = _lengths(heads, lengths_mode)
+        t = ts[s]
+        t[:] = heads[:, 0]
+        t *= 1_000_000_000
+        t += heads[:, 1].view(np.int32).astype(np.int64) * self.scale  # the fraction is signed, as libpcap reads it
+        self.n += k
+
+    def columns(self) -> tuple[I64, I64, I64, I64]:
+        """(offset, ts_ns, caplen, origlen) of the records added."""
+        off, ts, cl, ol = (c[: self.n] for c in self.cols)
+        return off, ts, cl, ol
 
 
 def _lengths(heads: U32, lengths_mode: int) -> tuple[I64, I64]:
