@@ -1,0 +1,74 @@
+"""A simulated pair is diagnosed with exactly the effects its simulation has (issue 11 §4).
+
+The truth is the simulator's own list (``truth.json``: ``model.effects``; the drift is in
+the thesis base).  ``hiltime simulate`` by default adds the thesis's rare delivery spikes
+(``--spikes 0.002:...``, §4.2.2): a pair made with its defaults has ``delivery-tail`` in its
+truth, and one reply delayed past the plant's tick leaves a reply standing in the plant's
+buffer for the rest of the run (the simulation's ``n1`` column).  With ``--spikes none`` the
+only effects are the base model's: nothing may be named.  Short pairs (1500 rounds, 7.5 s).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hiltime.cli import main
+from hiltime.fitting import diagnose, load_measurement
+
+ROOT = Path(__file__).resolve().parents[1]
+ROUNDS = 1500
+
+
+def _pair(tmp: Path, drift: float, seed: int, plant_buffer: int, *opts: str) -> Path:
+    rig = tmp / "rig.toml"
+    rig.write_text((ROOT / "rigs" / "loopback.toml").read_text().replace(
+        "receive_buffer = 8", f"receive_buffer = {plant_buffer}", 1))
+    out = tmp / "cap"
+    assert main(["simulate", str(rig), "--rounds", str(ROUNDS), "--drift-ppm", str(drift), "--seed", str(seed),
+                 "--out", str(out), "--quiet", *opts]) == 0
+    return out
+
+
+def _truth(out: Path) -> set[str]:
+    return {e["name"] for e in json.loads((out / "truth.json").read_text())["model"]["effects"]}
+
+
+@pytest.mark.parametrize(("drift", "seed", "plant_buffer"),
+                         [(30.0, 2, 8), (-55.0, 4, 8), (200.0, 5, 2), (30.0, 3, 1), (-300.0, 6, 64)])
+def test_a_pair_without_hidden_effects_names_nothing(tmp_path: Path, drift: float, seed: int,
+                                                     plant_buffer: int) -> None:
+    out = _pair(tmp_path, drift, seed, plant_buffer, "--spikes", "none")
+    assert _truth(out) == set()
+    led = diagnose(load_measurement(out))
+    assert led.named == [] and not led.unexplained, led.text()
+    assert "nothing is missing" in led.text()
+
+
+@pytest.mark.parametrize(("drift", "seed", "plant_buffer"), [(30.0, 4, 8), (-30.0, 8, 4)])
+def test_a_default_pair_names_only_its_simulated_effects(tmp_path: Path, drift: float, seed: int,
+                                                         plant_buffer: int) -> None:
+    out = _pair(tmp_path, drift, seed, plant_buffer)
+    assert _truth(out) == {"delivery-tail"}  # the default spikes
+    led = diagnose(load_measurement(out))
+    assert set(led.named) <= _truth(out) and not led.unexplained, led.text()
+
+
+def test_a_standing_reply_left_by_a_spike_is_the_spike_s(tmp_path: Path) -> None:
+    """The pair of tests/test_api.py (loopback, +30 ppm, seed 2, default spikes): the reply of
+    round 14 came 2.6 ms late, after the plant's tick, and a reply stood in the plant's
+    8-slot buffer from then on (T_r 10 ms, not 5 ms, on 99 % of the rounds)."""
+    out = _pair(tmp_path, 30.0, 2, 8)
+    truth = pd.read_parquet(out / "truth.parquet")
+    standing = np.asarray(truth["n1"]) > 0
+    onset = int(np.argmax(standing))
+    # the truth: a reply more than 2 ms late two ticks before (it missed tick onset-1, which read
+    # nothing new; the next tick found two replies, took one, and one stood from then on)
+    assert standing[onset:].mean() > 0.95 and np.asarray(truth["d_rev"])[onset - 3:onset].max() > 2_000_000
+    led = diagnose(load_measurement(out))
+    assert led.named == ["delivery-tail"] and not led.unexplained, led.text()
+    assert led.gap_initial > 0.05 and led.gap_final < 0.01, led.text()
