@@ -23,7 +23,8 @@ import numpy.typing as npt
 I64 = npt.NDArray[np.int64]
 
 
-def _match(s_key: I64, s_t: I64, a_key: I64, a_t: I64, max_delay: np.int64) -> I64:  # pragma: no cover - compiled
+def _match(s_key: I64, s_t: I64, a_key: I64, a_t: I64,
+           max_delay: np.int64) -> I64:  # pragma: no cover, no mutate block (numba compiles it, no trampoline)
     out = np.full(a_key.shape[0], -1, np.int64)
     i = a_key.shape[0] - 1
     j = s_key.shape[0] - 1
