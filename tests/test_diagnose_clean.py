@@ -19,6 +19,7 @@ import pytest
 
 from hiltime.cli import main
 from hiltime.fitting import diagnose, load_measurement
+from hiltime.fitting.catalog import standing_steps
 
 ROOT = Path(__file__).resolve().parents[1]
 ROUNDS = 1500
@@ -69,6 +70,28 @@ def test_a_standing_reply_left_by_a_spike_is_the_spike_s(tmp_path: Path) -> None
     # the truth: a reply more than 2 ms late two ticks before (it missed tick onset-1, which read
     # nothing new; the next tick found two replies, took one, and one stood from then on)
     assert standing[onset:].mean() > 0.95 and np.asarray(truth["d_rev"])[onset - 3:onset].max() > 2_000_000
+    spike = onset - 3 + int(np.argmax(np.asarray(truth["d_rev"])[onset - 3:onset]))
     led = diagnose(load_measurement(out))
     assert led.named == ["delivery-tail"] and not led.unexplained, led.text()
     assert led.gap_initial > 0.05 and led.gap_final < 0.01, led.text()
+    # the finding names that spike and what it did, not just "a handful of spikes"
+    (st,) = led.steps
+    (standing,) = st.params["rev"]["standing"]
+    late = float(np.asarray(truth["d_rev"])[spike] - np.median(np.asarray(truth["d_rev"])))
+    assert standing["round"] == spike and abs(standing["late_ns"] - late) < 100_000, standing
+    assert abs(standing["T_r_step_ns"] - 5_000_000) < 100_000 and standing["raised_share"] > 0.95, standing
+    assert st.params["fwd"]["standing"] == []  # the plant packets' spikes left nothing standing
+    assert (f"the reply of round {spike} came" in st.explanation and "plant's 8-slot buffer" in st.explanation
+            and f"from round {spike} on T_r is 5 ms (1 sample time) longer" in st.explanation), st.explanation
+    assert "--plant-buffer 1` a one-slot plant buffer" in st.remedy, st.remedy
+
+
+def test_standing_is_a_lasting_step_after_a_spike() -> None:
+    """Only a spike after which T_r stays a sample time higher left something standing."""
+    tr = np.full(400, 5e6)
+    tr[100:] += 5e6  # a standing reply from round 100 on
+    tr[250] += 3e6  # a single late round: no lasting step
+    tr[::37] = np.nan  # unknown rounds are left out
+    found = standing_steps(tr, np.array([3, 100, 250]), 5_000_000)
+    assert [(r, round(step)) for r, step, _ in found] == [(100, 5_000_000)]
+    assert found[0][2] == 1.0

@@ -179,6 +179,34 @@ class WireLossC(Candidate):
                          f"{lf} plant packets and {lr} replies sent but never captured at the receiver")]
 
 
+def _core(cfg: ModelConfig) -> tuple[int, int, str, str]:
+    p = cfg.core_params()
+    return p.plant_buffer, p.controller_buffer, p.plant_policy, p.controller_policy
+
+
+#: rounds on each side of a spike over which a standing item's step in T_r is measured
+STANDING_WINDOW = 50
+
+
+def standing_steps(tr: np.ndarray, spikes: np.ndarray, period_ns: int) -> list[tuple[int, float, float]]:
+    """The spikes after which the measured T_r stays a sample time or more higher: a packet so
+    late that a tick found nothing new, and the next tick two (one taken, one left standing in
+    the buffer, which then delays every later one).  ``(round, step_ns, share of the later
+    rounds that stay raised)`` per such spike; each window needs 3 known values."""
+    out = []
+    for r in spikes.tolist():
+        before, after = tr[max(r - STANDING_WINDOW, 0):r], tr[r:r + STANDING_WINDOW]
+        before, after = before[np.isfinite(before)], after[np.isfinite(after)]
+        if before.size < 3 or after.size < 3:
+            continue
+        base = float(np.median(before))
+        step = float(np.median(after)) - base
+        if step >= period_ns / 2:
+            later = tr[r:][np.isfinite(tr[r:])]
+            out.append((int(r), step, float(np.mean(later - base >= period_ns / 2))))
+    return out
+
+
 class DeliveryTailC(Candidate):
     """Delivery-time spikes: packets delayed far beyond the body of the distribution
     (not counting those merely held up behind a spike on a FIFO wire)."""
@@ -207,6 +235,8 @@ class DeliveryTailC(Candidate):
             extra = _spikes_extra(d[spike], body.mean_ns())
             effects.append(DeliveryTail(prob=prob, extra=extra, direction=direction))
             where = np.flatnonzero(spike)
+            # which spikes left an item standing in the next buffer (T_r a sample time longer after them)
+            standing = standing_steps(np.asarray(m.obs.values["T_r"], dtype=np.float64), where, m.plant_period_ns)
             if direction == "rev":  # per round: its first reply, by the controller's seq
                 where = np.asarray(c["reply_seq"])[where]
             ok = where >= 0
@@ -216,7 +246,11 @@ class DeliveryTailC(Candidate):
             params[direction] = {"prob": prob, "prob_se": binomial_se(k, int(np.isfinite(d).sum())),
                                  "extra_median_ns": float(np.median(d[spike]) - body.mean_ns()),
                                  "extra_median_se_ns": median_se(d[spike]),
-                                 "extra_max_ns": float(d[spike].max() - body.mean_ns()), "spikes": k}
+                                 "extra_max_ns": float(d[spike].max() - body.mean_ns()), "spikes": k,
+                                 "standing": [{"round": r, "late_ns": float(d[r] - body.mean_ns()), "T_r_step_ns": st,
+                                               "raised_share": sh,
+                                               "buffer": _core(cfg)[1 if direction == "fwd" else 0]}
+                                              for r, st, sh in standing]}
             ev.append(f"{k} {direction} delays above {thr / 1e3:.0f} us (max {d[spike].max() / 1e3:.0f} us)")
         if not effects:
             return []
@@ -342,11 +376,6 @@ class TickJitterC(Candidate):
                                 cfg.replace(effects=(*cfg.effects, found[0][0], found[1][0])),
                                 f"{found[0][2]}; {found[1][2]}"))
         return out
-
-
-def _core(cfg: ModelConfig) -> tuple[int, int, str, str]:
-    p = cfg.core_params()
-    return p.plant_buffer, p.controller_buffer, p.plant_policy, p.controller_policy
 
 
 class BufferDepthC(Candidate):

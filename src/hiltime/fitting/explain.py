@@ -82,6 +82,22 @@ def _count_evidence(before: dict[str, Any], after: dict[str, Any], terms_before:
             f"and with it {a['simulated']}")
 
 
+def _standing_words(p: dict[str, Any], period_ns: int) -> str:
+    """The spikes that left an item standing in a buffer (the catalog's ``standing``), in words:
+    what a few spikes do to every round after them."""
+    said = []
+    for d, item, other, host in (("rev", "reply", "replies", "plant"), ("fwd", "plant packet", "packets", "controller")):
+        q = p.get(d)
+        for s in (q.get("standing") or []) if isinstance(q, dict) else []:
+            steps = s["T_r_step_ns"] / period_ns
+            said.append(f"the {item} of round {s['round']} came {_ms(s['late_ns'])} later than usual, after the {host}'s tick, "
+                        f"which found nothing new; the next found two {other} and left one standing in the {host}'s "
+                        f"{s['buffer']}-slot buffer: from round {s['round']} on T_r is {_ms(s['T_r_step_ns'])} "
+                        f"({steps:.0f} sample time{'s' if round(steps) != 1 else ''}) longer, on "
+                        f"{s['raised_share']:.0%} of the later rounds")
+    return ("; " + "; ".join(said)) if said else ""
+
+
 def explain_step(effect: str, params: dict[str, Any], detail_before: dict[str, Any], detail_after: dict[str, Any],
                  *, source: str = "", n_rounds: int = 0, period_ns: int = 5_000_000,
                  terms_before: dict[str, float] | None = None, terms_after: dict[str, float] | None = None,
@@ -129,9 +145,14 @@ def explain_step(effect: str, params: dict[str, Any], detail_before: dict[str, A
             if isinstance(q, dict):
                 parts.append(f"{q['spikes']} {label} packets ({q['prob']:.2%}) took {_ms(q['extra_median_ns'])} longer "
                              f"than usual (up to {_ms(q['extra_max_ns'])})")
-        ex = "delivery-time spikes: " + "; ".join(parts) + (f" ({ev})" if ev else "")
+        ex = "delivery-time spikes: " + "; ".join(parts) + _standing_words(p, period_ns) + (f" ({ev})" if ev else "")
         rem = ("find what holds the packets up (other traffic on the link, interrupt coalescing, a busy switch); "
                f"`{_whatif(source, '--controller-buffer', '2')}` quantifies a deeper controller buffer absorbing them")
+        hosts = [h for d, h in (("rev", "plant"), ("fwd", "controller"))
+                 if isinstance(p.get(d), dict) and p[d].get("standing")]
+        if hosts:  # what keeps a late packet from standing in a buffer for the rest of the run
+            rem += "; " + ", ".join(f"`{_whatif(source, f'--{h}-buffer', '1')}` a one-slot {h} buffer, which keeps "
+                                    f"no packet standing" for h in hosts)
     elif effect == "wire-loss":
         pf, pr = float(p.get("fwd", 0.0)), float(p.get("rev", 0.0))
         ex = (f"packets are lost on the wire: {pf:.2%} of the plant packets (about {pf * n_rounds:.0f} of {n_rounds}) "
