@@ -106,6 +106,8 @@ def check_quad_layouts(p2c: PayloadLayout, c2p: PayloadLayout, source: str) -> N
 
 
 class Behaviour(Protocol):
+    #: at the tick's wake-up, before the endpoint drains its socket into the receive buffer
+    def before(self, k: int) -> None: ...
     def step(self, k: int, packet: bytes | None) -> bytes | None: ...
     def after(self, k: int) -> None: ...
     def arrays(self, n: int) -> dict[str, npt.NDArray[Any]]: ...
@@ -123,6 +125,9 @@ class EchoPlant:
         if reply is not None:
             self.consumed = self.rx.get(self.reply_id, reply)  # the reply applied at this tick
         return self.tx.encode(round=k, consumed=self.consumed)
+
+    def before(self, k: int) -> None:
+        pass
 
     def after(self, k: int) -> None:
         pass
@@ -147,6 +152,9 @@ class EchoController:
         body = bytearray(self.last[: self.size].ljust(self.size, b"\0"))  # the same data back
         self.tx.put(body, round=self.rx.get("round", self.last), seq=k)
         return bytes(body)
+
+    def before(self, k: int) -> None:
+        pass
 
     def after(self, k: int) -> None:
         pass
@@ -188,6 +196,9 @@ class QuadPlantSide:
         self.applied[k] = self.cmd
         self.consumed_log[k] = -1 if self.consumed is None else self.consumed
         return bytes(buf)
+
+    def before(self, k: int) -> None:
+        pass
 
     def after(self, k: int) -> None:
         try:
@@ -236,6 +247,9 @@ class QuadControllerSide:
         self.tx.put(buf, round=rnd, seq=k)
         struct.pack_into(f"<{N_COMMANDS}d", buf, self.tx_off, *self.cmd)
         return bytes(buf)
+
+    def before(self, k: int) -> None:
+        pass
 
     def after(self, k: int) -> None:
         pass

@@ -170,6 +170,7 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
             sleep_until(s0 + stall_ns)
             stalls.append((k, s0, time.monotonic_ns()))
         w = time.monotonic_ns()
+        behaviour.before(k)
         buf.drain()
         packet = buf.pop()
         out = behaviour.step(k, packet)

@@ -75,6 +75,9 @@ class MavlinkPlant:
         self.pending_ts1 = []
         return out
 
+    def before(self, k: int) -> None:
+        pass
+
     def after(self, k: int) -> None:
         pass
 
@@ -91,6 +94,7 @@ class MavlinkController:
         self.rate = 1.0 + drift_ppm * 1e-6
         self.sensor_time_us: int | None = None
         self.zero: int | None = None
+        self.read_board_ns: int | None = None
         self.sent_time_us: list[int] = []
         _warm_up()
 
@@ -101,15 +105,23 @@ class MavlinkController:
             self.zero = now
         return round((now - self.zero) * self.rate) + BOARD_BOOT_US * 1000
 
+    def before(self, k: int) -> None:
+        # the board's time of the step is its read: taken before the drain, so that a message
+        # the OS delivered while the step was held between its wake-up and its drain falls
+        # after it, in the analyzer's window of messages a step may or may not have read (taken
+        # after the drain, a stall there made the endpoint drop 2 more than the captures allow)
+        self.read_board_ns = self.board_ns()
+
     def step(self, k: int, packet: bytes | None) -> bytes | None:
         board = self.board_ns()
+        read = self.read_board_ns if self.read_board_ns is not None else board
         if packet is not None:
             got = fields(decode_bytes(packet), "HIL_SENSOR", ["time_usec"])
             if len(got):
                 self.sensor_time_us = int(got["time_usec"][-1])
         if self.sensor_time_us is None:
             return None  # PX4 answers nothing before its first HIL_SENSOR
-        t_us = self.sensor_time_us if self.lockstep else board // 1000
+        t_us = self.sensor_time_us if self.lockstep else read // 1000
         controls = [0.55, 0.55, 0.55, 0.55] + [0.0] * 12
         out = _pack(self.link, mav.MAVLink_hil_actuator_controls_message(t_us, controls, ARMED_HIL_MODE,
                                                                            1 if self.lockstep else 0))

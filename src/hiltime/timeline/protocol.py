@@ -273,7 +273,9 @@ def _read_times(bo: Direction) -> I64:
     if int(good.sum()) < 3 or bo.stamp_ns is None:
         return np.ascontiguousarray(t)
     empty = np.empty(0, np.int64)
-    fit = fit_clock(bo.stamp_ns[good], t[good], empty, empty, steps="none", segments="none")
+    # the envelope LP alone, as for the board clock (the window-minima refinement follows a load
+    # that delays whole windows of replies, and would put reads late)
+    fit = fit_clock(bo.stamp_ns[good], t[good], empty, empty, steps="none", segments="none", method="lp")
     read = np.where(good, np.minimum(np.asarray(fit.to_local(bo.stamp_ns), np.int64), t), t)
     return np.ascontiguousarray(np.maximum.accumulate(read))
 
