@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from hiltime.clock.envelope import Basis, Direction, envelope_lp, window_minima_fit
+from hiltime.clock.envelope import Basis, Direction, _window_lowest, envelope_lp, window_minima_fit
 from hiltime.clock.hull import lower_hull, monotone_chain
 from hiltime.clock.synth import make_pair
 
@@ -99,6 +99,37 @@ def test_window_floor_fit_recovers_a_line_exactly_without_noise_tail() -> None:
     dirs = [Direction(x, y, 1.0)]
     c, theta, _ = window_minima_fit(dirs, Basis(), np.array([0.0]), np.array([0.0]), 0.25)
     assert theta[0] == pytest.approx(2.0, abs=1e-9) and c[0] == pytest.approx(5.0, abs=1e-7)
+
+
+def _window_lowest_by_window(x: np.ndarray, e: np.ndarray, window_s: float, k: int) -> list[int]:
+    """The docstring's rule window by window: the ``k`` smallest residuals of each window of
+    ``window_s`` seconds from the first point, windows with fewer than half the median count dropped."""
+    win = np.floor((x - x[0]) / window_s).astype(int)
+    members = {w: [i for i in range(len(x)) if win[i] == w] for w in sorted(set(win.tolist()))}
+    typical = float(np.median([len(m) for m in members.values()]))
+    out: list[int] = []
+    for m in members.values():
+        if len(m) >= 0.5 * typical:
+            out += sorted(m, key=lambda i: (e[i], i))[:k]
+    return sorted(out)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32), st.integers(1, 300), st.sampled_from([0.05, 0.25, 1.0]), st.integers(1, 6),
+       st.floats(-50.0, 50.0), st.floats(-1e3, 1e3))
+def test_window_lowest_picks_the_k_lowest_of_each_window(seed: int, n: int, window_s: float, k: int,
+                                                         x0: float, e0: float) -> None:
+    rng = np.random.default_rng(seed)
+    x = np.sort(x0 + rng.random(n) * rng.uniform(0.01, 20.0))
+    e = e0 + rng.standard_exponential(n) * rng.uniform(0.1, 100.0)  # residuals of any sign and spread
+    xm, em = _window_lowest(x, e, window_s, k)
+    want = _window_lowest_by_window(x, e, window_s, k)
+    assert xm.tolist() == x[want].tolist() and em.tolist() == e[want].tolist()
+
+
+def test_window_lowest_of_nothing_is_nothing() -> None:
+    xm, em = _window_lowest(np.empty(0), np.empty(0), 0.25, 5)
+    assert xm.size == em.size == 0
 
 
 def test_generator_truth_is_consistent() -> None:

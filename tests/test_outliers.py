@@ -208,13 +208,14 @@ def test_counter_mask_sets_aside_exactly_the_strays(n: int, period: int, step: i
     """A seq / consumed counter at its own rate (not the plant's), with plateaus and a gap: only the
     planted strays (a value far from its neighbours' in either direction) are set aside."""
     rng = np.random.default_rng(seed)
-    k = np.arange(n, dtype=np.int64)
-    k[n // 2:] += gap
-    c = k * step
-    for h in held:
+    c = np.arange(n, dtype=np.int64) * step
+    for h in held:  # a reading that repeats the one before it in time (captured or not)
         if 0 < h < n:
             c[h] = c[h - 1]
     c = np.maximum.accumulate(c) + 10**14  # room below for strays that read less
+    k = np.arange(n, dtype=np.int64)
+    k[n // 2:] += gap
+    c[n // 2:] += gap * step  # the missing readings' counts
     t = k * period + rng.integers(0, period // 10, n)
     truth = np.ones(n, dtype=bool)
     for pos, sign, exp in bad:

@@ -47,6 +47,7 @@ class Group:
 
     modules: tuple[str, ...]  # paths under src/
     tests: tuple[str, ...]  # test files under tests/
+    deselect: tuple[str, ...] = ()  # slow tests of those files (node ids under tests/) left out
 
 
 # One group per module (or per pair of modules sharing their tests), named family-module: each
@@ -58,9 +59,12 @@ GROUPS: dict[str, Group] = {
         ("test_report_findings.py", "test_report_summary_values.py"),
     ),
     "clock-result": Group(("hiltime/clock/result.py",), ("test_clock_result_values.py",)),
-    "clock-envelope": Group(("hiltime/clock/envelope.py",), ("test_clock_parts.py", "test_clock_fit.py")),
-    "clock-detect": Group(("hiltime/clock/detect.py",), ("test_clock_parts.py", "test_clock_fit.py")),
-    "clock-fit": Group(("hiltime/clock/fit.py",), ("test_clock_parts.py", "test_clock_fit.py")),
+    "clock-envelope": Group(("hiltime/clock/envelope.py",), ("test_clock_parts.py", "test_clock_fit.py"),
+                            ("test_clock_fit.py::test_one_hour_is_fast",)),
+    "clock-detect": Group(("hiltime/clock/detect.py",), ("test_clock_parts.py", "test_clock_fit.py"),
+                          ("test_clock_fit.py::test_one_hour_is_fast",)),
+    "clock-fit": Group(("hiltime/clock/fit.py",), ("test_clock_parts.py", "test_clock_fit.py"),
+                       ("test_clock_fit.py::test_one_hour_is_fast",)),
     "timeline-layout": Group(("hiltime/timeline/layout.py",), ("test_timeline_values.py",)),
     "timeline-outliers": Group(("hiltime/timeline/outliers.py",), ("test_outliers.py", "test_timeline_values.py")),
     "timeline-match": Group(("hiltime/timeline/match.py",), ("test_timeline_match_values.py",)),
@@ -95,12 +99,13 @@ def prepare(name: str, group: Group, only_tests: list[str] | None = None) -> Pat
     if "[tool.mutmut]" in text:
         raise SystemExit("pyproject.toml: has its own [tool.mutmut]; the groups are set in " + __file__)
     tests = [f"tests/{t}" for t in only_tests or group.tests if (ROOT / "tests" / t).exists()]
+    deselect = [a for d in group.deselect for a in ("--deselect", f"tests/{d}")]
     text += (
         "\n[tool.mutmut]\n"
         'source_paths = ["src"]\n'
         f"only_mutate = {_toml_list(['src/' + m for m in group.modules])}\n"
         f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
-        'pytest_add_cli_args = ["-m", "not slow and not rig", "-p", "no:cacheprovider"]\n'
+        f"pytest_add_cli_args = {_toml_list(['-m', 'not slow and not rig', '-p', 'no:cacheprovider', *deselect])}\n"
         "use_git_change_detection = false\n"
     )
     (work / "pyproject.toml").write_text(text)
