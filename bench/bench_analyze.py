@@ -8,7 +8,11 @@ included, as a user sees them); medians of wall time, CPU time (user + system) a
 from the kernel's rusage.  Targets (issue 11 §5): analyze --json >= 2x faster than the peer,
 peak memory <= 600 MB.  ``--report`` also times the full HTML+PDF report once.
 
-Usage: .venv/bin/python bench/bench_analyze.py [--rounds 720000] [--repeat 3] [--keep DIR] [--report]
+The pair has a scope CSV (``hiltime simulate`` writes one), which ``analyze`` reads and aligns
+(execution times) and the peer does not: ``--no-scope`` runs ``analyze --no-scope`` as well, so
+that both are measured (interleaved with the same peer runs).
+
+Usage: .venv/bin/python bench/bench_analyze.py [--rounds 720000] [--repeat 3] [--keep DIR] [--report] [--no-scope]
 """
 
 from __future__ import annotations
@@ -79,6 +83,8 @@ def main() -> int:
     ap.add_argument("--keep", help="keep the capture pair in this directory (reused when it is there)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--report", action="store_true", help="also time the full HTML+PDF report once")
+    ap.add_argument("--no-scope", action="store_true",
+                    help="also time analyze --no-scope (the peer reads no scope either)")
     args = ap.parse_args()
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hiltime-bench-"))
     pair = work / "pair"
@@ -101,6 +107,9 @@ def main() -> int:
             "struct loop: match rounds + OLS drift": [sys.executable, "-c", PEER, str(pair / "plant.pcap"),
                                                       str(pair / "controller.pcap")],
         }
+        if args.no_scope:
+            contenders["hiltime analyze --json --no-scope"] = [
+                *HILTIME, "analyze", str(pair), "--json", str(work / "s-noscope.json"), "--no-scope", "--force", "--quiet"]
         res: dict[str, list[tuple[float, float, float, str]]] = {c: [] for c in contenders}
         for _ in range(args.repeat):  # interleaved: a load spike slows both alike
             for name, cmd in contenders.items():
@@ -113,9 +122,11 @@ def main() -> int:
         med = {c: [statistics.median(r[i] for r in v) for i in range(3)] for c, v in res.items()}
         for c, (w, cpu, mb) in med.items():
             print(f"{c:40s} {w:8.2f} {cpu:8.2f} {mb:10.0f}")
-        (hw, hc, hm), (pw, pc, _) = med.values()
-        print(f"hiltime faster than the struct loop: {pw / hw:.2f}x wall, {pc / hc:.2f}x cpu (target >= 2x); "
-              f"peak RSS {hm:.0f} MB (target <= 600)")
+        (pw, pc, _) = med["struct loop: match rounds + OLS drift"]
+        for c, (hw, hc, hm) in med.items():
+            if c.startswith("hiltime"):
+                print(f"{c} faster than the struct loop: {pw / hw:.2f}x wall, {pc / hc:.2f}x cpu (target >= 2x); "
+                      f"peak RSS {hm:.0f} MB (target <= 600)")
         if args.report:
             full, _, full_mb, _ = run([*HILTIME, "analyze", str(pair), "--json", str(work / "s.json"), "--html",
                                        str(work / "r.html"), "--pdf", str(work / "r.pdf"), "--force", "--quiet"])

@@ -92,11 +92,14 @@ def lower_hull(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> npt.ND
     if n > 1 and bool((x[1:] == x[:-1]).any()):
         return _compiled_chain()(x, y)
     idx = np.arange(n, dtype=np.int64)
-    for _ in range(_PASSES):
+    for p in range(_PASSES):
         if idx.size < 3:
             return idx
-        xa, xb, xi = x[idx[:-2]], x[idx[1:-1]], x[idx[2:]]
-        ya, yb, yi = y[idx[:-2]], y[idx[1:-1]], y[idx[2:]]
+        if p == 0:  # every point: views, not gathers (the same values)
+            xa, xb, xi, ya, yb, yi = x[:-2], x[1:-1], x[2:], y[:-2], y[1:-1], y[2:]
+        else:
+            xa, xb, xi = x[idx[:-2]], x[idx[1:-1]], x[idx[2:]]
+            ya, yb, yi = y[idx[:-2]], y[idx[1:-1]], y[idx[2:]]
         # the chain's turn test, with its operands in its order (same rounding)
         drop = (xb - xa) * (yi - ya) - (yb - ya) * (xi - xa) <= 0.0
         if not drop.any():

@@ -95,8 +95,13 @@ def _unwrap(values: I64, bits: int | None) -> I64:
         return values
     mod = np.int64(1) << np.int64(bits)
     half = mod // 2
-    d = np.diff(values)
-    d = (d + half) % mod - half  # shortest signed step
+    d = np.diff(values).astype(np.int64, copy=False)
+    if bits <= 62:  # a power of two: the modulo is a mask (the same values, several times faster)
+        d += half
+        d &= mod - 1
+        d -= half  # shortest signed step
+    else:
+        d = (d + half) % mod - half  # shortest signed step
     out = np.empty_like(values)
     out[0] = values[0]
     out[1:] = values[0] + np.cumsum(d)
@@ -141,27 +146,32 @@ def rig_records(cap: Any, name: str, src: Host, dst: Host) -> tuple[I64, I64, li
     in the capture at all (else a note says the ports alone were used).
     """
     notes: list[str] = []
-    sport = np.asarray(cap.sport)
-    dport = np.asarray(cap.dport)
-    frag = np.asarray(cap.fragment, dtype=bool)
-    sel = (sport == src.port) & (dport == dst.port) & ~((np.asarray(cap.payload_len) <= 0) & frag)
-    if sel.any():
+    # by flow (the capture's flows are grouped once): ports and addresses are compared per
+    # flow, not per record
+    groups = cap.flow_groups()
+    heads = groups.rows[groups.first]  # the first record of each flow
+    port_f = (cap.sport[heads] == src.port) & (cap.dport[heads] == dst.port)
+    member = port_f[groups.codes]
+    rows, codes = groups.rows[member], groups.codes[member]
+    keep = ~((cap.payload_len[rows] <= 0) & cap.fragment[rows])
+    rows, codes = rows[keep], codes[keep]
+    if rows.size:
         s16, d16 = _addr16(src.address), _addr16(dst.address)
-        src_ip = np.asarray(cap.src_ip)
-        dst_ip = np.asarray(cap.dst_ip)
-        addr_ok = (src_ip == s16) & (dst_ip == d16)
-        if (sel & addr_ok).any():
-            sel &= addr_ok
+        by_addr = (port_f & (cap.src_ip[heads] == s16) & (cap.dst_ip[heads] == d16))[codes]
+        if by_addr.any():
+            rows = rows[by_addr]
         else:
             notes.append(
                 f"{name}: no packet has the profile's addresses {src.address} -> {dst.address}; "
                 f"matched on ports {src.port} -> {dst.port} alone"
             )
-    index = np.flatnonzero(sel).astype(np.int64)
+    index = rows.astype(np.int64)
     ts = np.asarray(cap.ts_ns, dtype=np.int64)[index]
     # capture order is file order; sort by time (stable) in case of multi-interface pcapng
-    order = np.argsort(ts, kind="stable")
-    index, ts = index[order], ts[order]
+    # (or a capture's own reordering); a capture in time order is left as it is
+    if ts.size > 1 and not bool((ts[1:] >= ts[:-1]).all()):
+        order = np.argsort(ts, kind="stable")
+        index, ts = index[order], ts[order]
 
     return index, ts, notes
 

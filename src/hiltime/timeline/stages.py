@@ -23,7 +23,7 @@ import numpy.typing as npt
 
 from .. import intsets
 from ..errors import AnalysisError
-from ..schema import UNKNOWN_INT
+from ..schema import FATES, UNKNOWN_INT
 from .select import Direction
 
 if TYPE_CHECKING:  # the type only: rounds.py builds the timeline from these stages
@@ -214,38 +214,49 @@ def fates(t_PO: I64, t_PD: I64, t_BO: I64, t_BD: I64, rep: Replies, r0: int, pla
     used[rr[(rr >= 0) & (rr < n)]] = True
     last_used = int(rep.round[valid].max()) - r0 if valid.any() else -1
 
-    fate = np.full(n, "unknown", dtype=object)
+    fate = np.full(n, _FATE["unknown"], dtype=np.int8)  # codes: names at the end (an object array is slow)
     at_ctrl = t_PD >= 0
     sent_known = t_PO >= 0
     # forward
     lost_fwd = sent_known & ~at_ctrl & ~used & cov.controller(t_PO)
-    fate[lost_fwd] = "lost_fwd"
+    fate[lost_fwd] = _FATE["lost_fwd"]
     outside = sent_known & ~at_ctrl & ~used & ~cov.controller(t_PO)
-    fate[outside] = "outside_capture" if cov.controller_ref is not None else "unknown"
+    fate[outside] = _FATE["outside_capture"] if cov.controller_ref is not None else _FATE["unknown"]
     # at the controller but never used
     idx = np.arange(n)
     never_used = at_ctrl & ~used
-    fate[never_used & (idx < last_used)] = "dropped_controller"
-    fate[never_used & (idx >= last_used)] = "in_flight"
+    fate[never_used & (idx < last_used)] = _FATE["dropped_controller"]
+    fate[never_used & (idx >= last_used)] = _FATE["in_flight"]
     if not controller_captured:  # a round never used may be lost or dropped
-        fate[sent_known & ~used] = "unknown"
+        fate[sent_known & ~used] = _FATE["unknown"]
     # used: follow its first reply
     first_bd = t_BD >= 0
     first_bo = t_BO >= 0
-    fate[used & first_bd] = "delivered"
+    fate[used & first_bd] = _FATE["delivered"]
     t_bo_ref = np.full(n, UNK, np.int64)
     if to_ref is not None and first_bo.any():
         t_bo_ref[first_bo] = to_ref(t_BO[first_bo])
     cov_p = cov.at_plant(np.where(first_bo, t_bo_ref, np.where(t_PO >= 0, t_PO, 0)))
-    fate[used & ~first_bd & first_bo & cov_p] = "lost_rev"
-    fate[used & ~first_bd & first_bo & ~cov_p] = "in_flight" if cov.plant is not None else "unknown"
+    fate[used & ~first_bd & first_bo & cov_p] = _FATE["lost_rev"]
+    fate[used & ~first_bd & first_bo & ~cov_p] = _FATE["in_flight"] if cov.plant is not None else _FATE["unknown"]
     if plant.known:
         last_applied_round = int(np.flatnonzero(plant.applied).max()) if plant.applied.any() else -1
         delivered_not_applied = used & first_bd & ~plant.applied
-        fate[delivered_not_applied & (idx < last_applied_round)] = "dropped_plant"
-        fate[delivered_not_applied & (idx >= last_applied_round)] = "in_flight"
-        fate[plant.applied] = "applied"
-    return fate.astype(str), lost_fwd
+        fate[delivered_not_applied & (idx < last_applied_round)] = _FATE["dropped_plant"]
+        fate[delivered_not_applied & (idx >= last_applied_round)] = _FATE["in_flight"]
+        fate[plant.applied] = _FATE["applied"]
+    return _fate_names(fate), lost_fwd
+
+
+#: fate -> its code in :func:`fates` (the index in :data:`hiltime.schema.FATES`)
+_FATE = {f: np.int8(i) for i, f in enumerate(FATES)}
+
+
+def _fate_names(codes: npt.NDArray[np.int8]) -> npt.NDArray[np.str_]:
+    """The fates of ``codes`` as strings, as wide as the longest one present (as ``astype(str)`` had it)."""
+    present = np.flatnonzero(np.bincount(codes, minlength=len(FATES)))
+    width = max((len(FATES[i]) for i in present), default=1)
+    return np.array(FATES, dtype=f"<U{width}")[codes]
 
 
 def controller_empty(rep: Replies, ifirst: I64) -> B:

@@ -213,10 +213,14 @@ def decode_numpy(buf: npt.NDArray[np.uint8], data_off: npt.NDArray[np.int64],
         b = min(a + _CHUNK, m)
         rows: slice | I64 = slice(a, b) if cand is None else cand[a:b]
         ok, head = _plain_udp4(buf, base[rows])
-        if not bool(ok.all()):
-            rows = (np.arange(a, b) if cand is None else cand[a:b])[ok]
+        if cand is not None and not bool(ok.all()):
+            rows = cand[a:b][ok]
             head = head[ok]
-        fast[rows] = True
+            fast[rows] = True
+        else:
+            # a slice over the whole chunk (several times faster to assign than an index array);
+            # its other records get their columns from the general rules below, over these
+            fast[rows] = ok
         _plain_fields(parts, rows, head, base, cl)
     if bool(fast.all()):
         return _finish(parts)

@@ -136,7 +136,11 @@ def summarize(cap: CaptureTable) -> CaptureInfo:
     250000
     """
     n = cap.n_records
-    types, counts = np.unique(cap.link_type, return_counts=True)
+    lo = int(cap.link_type.min()) if n else 0
+    if n and lo == int(cap.link_type.max()):  # the usual case; np.unique would sort a copy of the column
+        types, counts = np.array([lo]), np.array([n])
+    else:
+        types, counts = np.unique(cap.link_type, return_counts=True)
     size = os.path.getsize(cap.path) if os.path.isfile(cap.path) else int(cap.buffer.shape[0])
     first = int(cap.ts_ns.min()) if n else None
     last = int(cap.ts_ns.max()) if n else None

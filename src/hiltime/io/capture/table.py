@@ -388,15 +388,18 @@ def _group_flows(src: npt.NDArray[np.bytes_], sport: npt.NDArray[np.integer[Any]
     a = np.ascontiguousarray(src).view(np.uint64).reshape(n, 2)
     b = np.ascontiguousarray(dst).view(np.uint64).reshape(n, 2)
     ports = (np.asarray(sport, np.uint64) << np.uint64(16)) | np.asarray(dport, np.uint64)
+    # a word that is the same in every row (the zeros of IPv4-mapped addresses) tells no flow
+    # from another: it is neither hashed nor checked
+    words = [w for w in (a[:, 0], a[:, 1], b[:, 0], b[:, 1], ports) if not n or not bool((w == w[0]).all())]
     h = np.full(n, 0x9E3779B97F4A7C15, dtype=np.uint64)
     with np.errstate(over="ignore"):
-        for word in (a[:, 0], a[:, 1], b[:, 0], b[:, 1], ports):
+        for word in words:
             h ^= word
             h *= np.uint64(0xBF58476D1CE4E5B9)
             h ^= h >> np.uint64(31)
     codes, first_of = _factorize(h)
     same = np.ones(n, np.bool_)
-    for word in (a[:, 0], a[:, 1], b[:, 0], b[:, 1], ports):
+    for word in words:
         # the group's first value at every row: a gather from a few rows (in cache), then one pass
         same &= word == word[first_of][codes]
     if bool(same.all()):
