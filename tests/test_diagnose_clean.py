@@ -19,7 +19,10 @@ import pytest
 
 from hiltime.cli import main
 from hiltime.fitting import diagnose, load_measurement
-from hiltime.fitting.catalog import standing_steps
+from hiltime.fitting.basics import base_model, estimate_basics
+from hiltime.fitting.catalog import Context, DeliveryTailC, standing_steps
+from hiltime.model.effects import Stall
+from test_diagnose_hidden import make_capture, true_model
 
 ROOT = Path(__file__).resolve().parents[1]
 ROUNDS = 1500
@@ -87,11 +90,29 @@ def test_a_standing_reply_left_by_a_spike_is_the_spike_s(tmp_path: Path) -> None
 
 
 def test_standing_is_a_lasting_step_after_a_spike() -> None:
-    """Only a spike after which T_r stays a sample time higher left something standing."""
+    """Only a spike after which a tick read nothing new and T_r stays a sample time higher left
+    something standing."""
     tr = np.full(400, 5e6)
     tr[100:] += 5e6  # a standing reply from round 100 on
     tr[250] += 3e6  # a single late round: no lasting step
     tr[::37] = np.nan  # unknown rounds are left out
-    found = standing_steps(tr, np.array([3, 100, 250]), 5_000_000)
+    empty = np.zeros(400, bool)
+    empty[[4, 101, 251]] = True  # the tick after each spike found nothing new
+    found = standing_steps(tr, np.array([3, 100, 250]), empty, 5_000_000)
     assert [(r, round(step)) for r, step, _ in found] == [(100, 5_000_000)]
     assert found[0][2] == 1.0
+    # a step no empty read went with is not the spike's (a stall or a drift slip made it)
+    assert standing_steps(tr, np.array([100]), np.zeros(400, bool), 5_000_000) == []
+
+
+def test_a_stall_s_steps_are_not_credited_to_spikes(tmp_path: Path) -> None:
+    """A plant that stalls (and skips the missed ticks) raises T_r in steps with no delivery spike
+    to blame; the body's few slow replies beside those steps left nothing standing (the stall
+    case of tests/test_diagnose_stall.py, which without the empty-read check credited two)."""
+    cfg = true_model(effects=(Stall(prob=0.01, length="uniform:low=3ms,high=12ms", host="plant", policy="skip",
+                                    spacing="uniform:low=70us,high=160us"),))
+    m = load_measurement(make_capture(tmp_path, cfg, seed=11))
+    b = estimate_basics(m)
+    props = DeliveryTailC().propose(Context(m=m, basics=b), base_model(m, b))
+    assert props, "the body's slowest replies are above the tail threshold"
+    assert all(q["standing"] == [] for q in props[0].params.values() if isinstance(q, dict)), props[0].params

@@ -188,13 +188,17 @@ def _core(cfg: ModelConfig) -> tuple[int, int, str, str]:
 STANDING_WINDOW = 50
 
 
-def standing_steps(tr: np.ndarray, spikes: np.ndarray, period_ns: int) -> list[tuple[int, float, float]]:
+def standing_steps(tr: np.ndarray, spikes: np.ndarray, empty: np.ndarray,
+                   period_ns: int) -> list[tuple[int, float, float]]:
     """The spikes after which the measured T_r stays a sample time or more higher: a packet so
-    late that a tick found nothing new, and the next tick two (one taken, one left standing in
-    the buffer, which then delays every later one).  ``(round, step_ns, share of the later
-    rounds that stay raised)`` per such spike; each window needs 3 known values."""
+    late that a tick found nothing new (``empty``, per round, within two rounds of the spike),
+    and the next tick two (one taken, one left standing in the buffer, which then delays every
+    later one).  ``(round, step_ns, share of the later rounds that stay raised)`` per such
+    spike; each window needs 3 known values."""
     out = []
     for r in spikes.tolist():
+        if not np.asarray(empty[r:r + 3], dtype=bool).any():
+            continue  # no tick went without it: a step here has another cause (a stall, a slip)
         before, after = tr[max(r - STANDING_WINDOW, 0):r], tr[r:r + STANDING_WINDOW]
         before, after = before[np.isfinite(before)], after[np.isfinite(after)]
         if before.size < 3 or after.size < 3:
@@ -236,7 +240,9 @@ class DeliveryTailC(Candidate):
             effects.append(DeliveryTail(prob=prob, extra=extra, direction=direction))
             where = np.flatnonzero(spike)
             # which spikes left an item standing in the next buffer (T_r a sample time longer after them)
-            standing = standing_steps(np.asarray(m.obs.values["T_r"], dtype=np.float64), where, m.plant_period_ns)
+            empty = c["plant_empty"] if direction == "rev" else c["controller_empty"]
+            standing = standing_steps(np.asarray(m.obs.values["T_r"], dtype=np.float64), where, empty,
+                                      m.plant_period_ns)
             if direction == "rev":  # per round: its first reply, by the controller's seq
                 where = np.asarray(c["reply_seq"])[where]
             ok = where >= 0
