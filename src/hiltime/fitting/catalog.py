@@ -213,7 +213,8 @@ def standing_steps(tr: np.ndarray, spikes: np.ndarray, empty: np.ndarray,
 
 class DeliveryTailC(Candidate):
     """Delivery-time spikes: packets delayed far beyond the body of the distribution
-    (not counting those merely held up behind a spike on a FIFO wire)."""
+    (not counting those merely held up behind a spike on a FIFO wire); the spikes that left a
+    packet standing in the next buffer (:func:`standing_steps`) are given by round."""
 
     name = "delivery-tail"
 
