@@ -116,3 +116,20 @@ def test_a_stall_s_steps_are_not_credited_to_spikes(tmp_path: Path) -> None:
     props = DeliveryTailC().propose(Context(m=m, basics=b), base_model(m, b))
     assert props, "the body's slowest replies are above the tail threshold"
     assert all(q["standing"] == [] for q in props[0].params.values() if isinstance(q, dict)), props[0].params
+
+
+def test_a_standing_reply_too_short_to_move_the_gap_is_named_on_its_evidence(tmp_path: Path) -> None:
+    """-300 ppm, 5000 rounds, default spikes: the reply of round 4190 was late past a plant tick
+    and a reply stood for the next ~600 rounds (the truth's n1), too few for the gap (0.002, under
+    the penalty); a model without spikes cannot make that, so it is named on its evidence."""
+    rig = tmp_path / "rig.toml"
+    rig.write_text((ROOT / "rigs" / "loopback.toml").read_text())
+    out = tmp_path / "cap"
+    assert main(["simulate", str(rig), "--rounds", "5000", "--drift-ppm", "-300", "--seed", "6",
+                 "--out", str(out), "--quiet"]) == 0
+    n1 = np.asarray(pd.read_parquet(out / "truth.parquet")["n1"])
+    rises = np.flatnonzero(np.diff(n1) > 0) + 1
+    led = diagnose(load_measurement(out))
+    assert led.named == ["delivery-tail"] and led.steps[0].on_evidence, led.text()
+    found = [s["round"] for s in led.steps[0].params["rev"]["standing"]]
+    assert found and all(np.any((rises - r >= 1) & (rises - r <= 3)) for r in found), (found, rises[:20])

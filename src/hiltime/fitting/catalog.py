@@ -263,9 +263,13 @@ class DeliveryTailC(Candidate):
             return []
         out = [Proposal(self.name, params, cfg.replace(effects=(*cfg.effects, *effects)), "; ".join(ev))]
         if measured:  # first: on a tie the spikes where they were measured win
+            # a spike that left a packet standing (a tick read nothing new, T_r a sample time longer
+            # from then on) is something a model without spikes cannot produce: decisive
+            left = any(q["standing"] for q in params.values())
             out.insert(0, Proposal(self.name, {**params, "as_measured": True},
                                    cfg.replace(effects=(*cfg.effects, *measured)),
-                                   "; ".join(ev) + " (the model has these spikes where they were measured)"))
+                                   "; ".join(ev) + " (the model has these spikes where they were measured)",
+                                   decisive=left))
         return out
 
 
