@@ -359,6 +359,17 @@ def test_a_counter_held_most_of_the_time_has_no_rate() -> None:
     assert m.dtype == np.bool_ and m.all()
 
 
+def test_a_run_after_the_main_one_is_checked_against_the_last_kept_packet() -> None:
+    """Rounds 0..999, then 1000..1010 (a run of its own: cut off by a stray), then the counter back by
+    2005 rounds (more than the tolerance) for 101 packets: those are set aside, though they would
+    continue the main run's last packet (999: back by 1994)."""
+    tol = jump_tolerance(TS)
+    r = np.concatenate([np.arange(1000), [10**9], np.arange(1000, 1011),
+                        np.arange(1010 - tol - 5, 1010 - tol - 5 + 101)]).astype(np.int64)
+    t = np.arange(r.size, dtype=np.int64) * TS
+    assert consistent_mask(r, t, TS).tolist() == [True] * 1000 + [False] + [True] * 11 + [False] * 101
+
+
 def test_a_run_of_one_packet_between_strays_is_continued_from_its_own_packet() -> None:
     """Good rounds 0..149, a stray, round 151, a stray, rounds 153..200: the runs after the main one are
     checked against the last kept packet (151), never against a stray."""
