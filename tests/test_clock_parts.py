@@ -132,6 +132,59 @@ def test_window_lowest_of_nothing_is_nothing() -> None:
     assert xm.size == em.size == 0
 
 
+def _irls_by_the_docstring(dirs: list[Direction], basis: Basis, c: np.ndarray, theta: np.ndarray,
+                           window_s: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """window_minima_fit as documented, written apart: the 5 lowest residuals of each window regressed on
+    the basis by 6 rounds of Huber-weighted least squares (k = 1.5 robust sigmas, sigma = 1.4826 MAD),
+    solved by lstsq on sqrt-weighted rows instead of the normal equations."""
+    nd = len(dirs)
+    rows, ys = [], []
+    for i, d in enumerate(dirs):
+        e = d.y - c[i] - d.sign * (basis.matrix(d.x) @ theta)
+        xm, em = _window_lowest(d.x, e, window_s, 5)
+        a = np.zeros((len(xm), nd + basis.n))
+        a[:, i] = 1.0
+        a[:, nd:] = d.sign * basis.matrix(xm)
+        rows.append(a)
+        ys.append(em)
+    a, y = np.vstack(rows), np.concatenate(ys)
+    w = np.ones(len(y))
+    for _ in range(6):
+        sol = np.linalg.lstsq(a * np.sqrt(w)[:, None], y * np.sqrt(w), rcond=None)[0]
+        r = y - a @ sol
+        sigma = 1.4826 * float(np.median(np.abs(r - np.median(r)))) or 1e-3
+        w = np.minimum(1.0, 1.5 * sigma / np.maximum(np.abs(r), 1e-12))
+    return c + sol[:nd], theta + sol[nd:], sigma
+
+
+@pytest.mark.parametrize("basis", [Basis(), Basis(hinges=(25.0,), steps=(40.0,))])
+def test_window_minima_fit_is_the_documented_huber_regression(basis: Basis) -> None:
+    """Two directions, a heavy delay tail and a rough start (c, theta off the truth): the refinement
+    equals the regression written from its docstring."""
+    rng = np.random.default_rng(5)
+    dirs = []
+    for sign, base in ((1.0, 40.0), (-1.0, 55.0)):
+        x = np.sort(rng.random(6_000) * 60.0)
+        g = basis.matrix(x) @ np.array([3.0, -1.5, 8.0][:basis.n])
+        y = base + sign * g + rng.standard_exponential(x.size) * 20.0 * (1 + (rng.random(x.size) < 0.2) * 9)
+        dirs.append(Direction(x, y, sign))
+    c0, th0 = np.array([30.0, 50.0]), np.zeros(basis.n) + 0.5
+    c, theta, scale = window_minima_fit(dirs, basis, c0, th0, 0.5)
+    rc, rtheta, rscale = _irls_by_the_docstring(dirs, basis, c0, th0, 0.5)
+    np.testing.assert_allclose(np.concatenate([c, theta, [scale]]), np.concatenate([rc, rtheta, [rscale]]),
+                               rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_window_minima_fit_without_more_minima_than_unknowns_keeps_the_start(n: int) -> None:
+    """One direction, a drift: two unknowns.  With one or two window minima nothing can be refined:
+    the start (the LP's fit) comes back as it is, with no scale."""
+    x = np.arange(n, dtype=np.float64) * 10.0
+    dirs = [Direction(x, 3.0 + 2.0 * x + 1.0, 1.0)]
+    c, theta, scale = window_minima_fit(dirs, Basis(), np.array([3.0]), np.array([2.0]), 1.0)
+    assert c.tolist() == [3.0] and theta.tolist() == [2.0] and np.isnan(scale)
+
+
 def test_generator_truth_is_consistent() -> None:
     p = make_pair(5000, drift_ppm=250.0, seed=3, steps=((2500, 400_000),))
     # Forward: apparent delay - true delay = offset at the receive time, up to the 1 µs truncations.
