@@ -18,6 +18,7 @@ Usage: .venv/bin/python bench/bench_analyze.py [--rounds 720000] [--repeat 3] [-
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import shutil
@@ -86,6 +87,10 @@ def main() -> int:
     ap.add_argument("--no-scope", action="store_true",
                     help="also time analyze --no-scope (the peer reads no scope either)")
     args = ap.parse_args()
+    # hiltime's bytecode as an installed copy has it (with PYTHONDONTWRITEBYTECODE set and a stale
+    # cache, every run would compile the changed modules again: ~0.1-0.3 s that no user pays)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "src")], check=True, stdout=subprocess.DEVNULL,
+                   env={k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"})
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hiltime-bench-"))
     pair = work / "pair"
     try:
@@ -111,9 +116,10 @@ def main() -> int:
             contenders["hiltime analyze --json --no-scope"] = [
                 *HILTIME, "analyze", str(pair), "--json", str(work / "s-noscope.json"), "--no-scope", "--force", "--quiet"]
         res: dict[str, list[tuple[float, float, float, str]]] = {c: [] for c in contenders}
-        for _ in range(args.repeat):  # interleaved: a load spike slows both alike
-            for name, cmd in contenders.items():
-                res[name].append(run(cmd))
+        orders = list(itertools.permutations(contenders))  # each contender after each other one, as often
+        for i in range(args.repeat):  # interleaved: a load spike slows both alike
+            for name in orders[i % len(orders)]:  # every order in turn
+                res[name].append(run(contenders[name]))
         peer_drift = float(res["struct loop: match rounds + OLS drift"][-1][3].split()[1])
         ours = json.loads((work / "s.json").read_text())["clock"]
         print(f"drift: hiltime {ours['drift_ppm']:+.3f} ppm (OLS {ours.get('drift_ppm_ols')}), "

@@ -14,7 +14,8 @@ to per-flow packet counts:
 - ``tshark -T fields`` printing the 5-tuple of every packet (``--tshark-slice`` packets,
   extrapolated linearly; 0 = the whole file).
 
-The contenders run interleaved (hiltime, scapy, tshark, hiltime, ...) ``--repeat`` times, so
+The contenders run interleaved ``--repeat`` times (hiltime, scapy, tshark, then hiltime, tshark,
+scapy, ...: every order in turn, so that no contender always runs right after the same one), so
 that a busy machine slows all of them alike; the medians of wall time and of CPU time
 (user + system, from the child's rusage) are printed, and the ratios are hiltime's speed-up.
 Targets (issue 11): >= 4x scapy, >= 30x tshark.  The flow counts of all three are checked equal.
@@ -23,6 +24,7 @@ Targets (issue 11): >= 4x scapy, >= 30x tshark.  The flow counts of all three ar
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import shutil
@@ -72,6 +74,10 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--tshark-slice", type=int, default=200_000)
     args = ap.parse_args()
+    # hiltime's bytecode as an installed copy has it (with PYTHONDONTWRITEBYTECODE set and a stale
+    # cache, every run would compile the changed modules again: ~0.1-0.3 s that no user pays)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "src")], check=True, stdout=subprocess.DEVNULL,
+                   env={k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"})
     with tempfile.TemporaryDirectory() as tmp:
         path = args.file
         if path is None:
@@ -97,8 +103,12 @@ def main() -> int:
         wall: dict[str, list[float]] = {c: [] for c in contenders}
         cpu: dict[str, list[float]] = {c: [] for c in contenders}
         outs: dict[str, str] = {}
-        for _ in range(args.repeat):  # interleaved: a load spike slows every contender alike
-            for name, cmd in contenders.items():
+        orders = list(itertools.permutations(contenders))  # each contender after each other one, as often
+        for i in range(args.repeat):  # interleaved: a load spike slows every contender alike
+            # in every order in turn: a run right after tshark's (a large process just gone) was seen
+            # to cost hiltime 50-80 % more CPU than one after scapy's; no contender always follows one
+            for name in orders[i % len(orders)]:
+                cmd = contenders[name]
                 w, c, outs[name] = once(cmd)
                 f = scale if name == "tshark" else 1.0
                 wall[name].append(w * f)
