@@ -97,8 +97,21 @@ def test_window_floor_fit_recovers_a_line_exactly_without_noise_tail() -> None:
     x = np.linspace(0, 60, 12_000)
     y = 5.0 + 2.0 * x
     dirs = [Direction(x, y, 1.0)]
-    c, theta, _ = window_minima_fit(dirs, Basis(), np.array([0.0]), np.array([0.0]), 0.25)
+    c, theta, scale = window_minima_fit(dirs, Basis(), np.array([0.0]), np.array([0.0]), 0.25)
     assert theta[0] == pytest.approx(2.0, abs=1e-9) and c[0] == pytest.approx(5.0, abs=1e-7)
+    assert 0 < scale <= 1e-3  # the true scale is 0: at most the 1 ns floor
+
+
+def test_window_minima_fit_with_a_step_after_every_point() -> None:
+    """A step after the last point is a column of zeros (the normal equations are singular): the
+    least-squares fallback leaves that step where it started and fits the rest as without it."""
+    rng = np.random.default_rng(2)
+    x = np.sort(rng.random(3_000) * 30.0)
+    dirs = [Direction(x, 7.0 + 1.5 * x + rng.standard_exponential(x.size), 1.0)]
+    c1, th1, s1 = window_minima_fit(dirs, Basis(), np.array([6.0]), np.array([1.0]), 0.5)
+    c2, th2, s2 = window_minima_fit(dirs, Basis(steps=(100.0,)), np.array([6.0]), np.array([1.0, 4.0]), 0.5)
+    np.testing.assert_allclose([*c2, th2[0], s2], [*c1, th1[0], s1], rtol=1e-9)
+    assert th2[1] == 4.0
 
 
 def _window_lowest_by_window(x: np.ndarray, e: np.ndarray, window_s: float, k: int) -> list[int]:
