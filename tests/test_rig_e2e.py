@@ -58,9 +58,20 @@ def _check_against_manifest(run: Run) -> dict:
     dropped_after = int(after.isin(["dropped_controller", "dropped_plant"]).sum())
     assert fates.get("in_flight", 0) + fates.get("outside_capture", 0) == pending - dropped_after, (fates, pending)
     assert sum(fates.values()) == s["rounds"]
-    # the analyzer's counts, from the captures alone, equal the endpoints' own counters
-    assert c["controller_buffer_drops"] == m["controller"]["app_drops"]
-    assert c["plant_buffer_drops"] == m["plant"]["app_drops"]
+    # the analyzer's counts, from the captures alone, equal the endpoints' own counters, but
+    # for the packets that reached a host before its last send and were never used, which the
+    # analyzer leaves in flight: whether a full buffer dropped them or they were still queued
+    # when the run stopped is not in the captures (a last step may pop its packet long before
+    # its send; seen with a core busy: the controller's last two, which it dropped)
+    fate = dict(zip(a.rounds["round"].tolist(), a.rounds["fate"].astype(str).tolist(), strict=True))
+    last_c, last_p = max(t for t, _, _ in run.c_sent), max(t for t, _, _ in run.p_sent)
+    answered, consumed = {r for _, r, _ in run.c_sent}, {cs for _, _, cs in run.p_sent}
+    unsettled_c = sum(1 for t, r, _ in run.c_recv if t < last_c and r not in answered and fate.get(r) == "in_flight")
+    unsettled_p = sum(1 for t, r, sq in run.p_recv if t < last_p and sq not in consumed and fate.get(r) == "in_flight")
+    assert 0 <= m["controller"]["app_drops"] - c["controller_buffer_drops"] <= unsettled_c, (
+        c["controller_buffer_drops"], m["controller"]["app_drops"], unsettled_c)
+    assert 0 <= m["plant"]["app_drops"] - c["plant_buffer_drops"] <= unsettled_p, (
+        c["plant_buffer_drops"], m["plant"]["app_drops"], unsettled_p)
     # the controller sends nothing before its first packet, so its empty reads before that
     # tick leave no trace in any capture (seen: 59, after an OS freeze of 288 ms at the start):
     # they are the one part of its counter that the captures cannot give, and are left out
