@@ -30,7 +30,7 @@ from ..errors import AnalysisError, HiltimeWarning
 from ..io.mavlink import FrameTable, decode_bytes, decode_capture, decode_tcp, fields
 from ..io.tcp import tcp_streams
 from ..rig import ROUND_UNITS, Host, MessageSpec, RigProfile
-from .select import NONE, Direction, _unwrap, dedupe_datagrams, rig_records
+from .select import NONE, Direction, _unwrap, rig_datagrams
 from .villas import origin_delays, select_villas
 
 I64 = npt.NDArray[np.int64]
@@ -131,12 +131,7 @@ def select_mavlink(
     if transport == "tcp":
         frames, index, ts, notes = _tcp_frames(cap, name, src, dst)
     else:
-        index, ts, notes = rig_records(cap, name, src, dst)
-        keep = dedupe_datagrams(cap, index, ts, dedupe_window_ns)
-        dups = int((~keep).sum())
-        if dups:
-            notes.append(f"{name}: {dups} duplicate datagram(s) removed")
-        index, ts = index[keep], ts[keep]
+        index, ts, notes, dups = rig_datagrams(cap, name, src, dst, dedupe_window_ns)
         frames = decode_capture(cap, index)
     want = [spec.round.field] + (["flags"] if spec.message == "HIL_ACTUATOR_CONTROLS" else [])
     mf = fields(frames, spec.message, want, sysid=spec.sysid, compid=spec.compid)

@@ -139,6 +139,18 @@ def wrap_bits(spec: FieldSpec) -> int | None:
     return spec.size * 8 if spec.type.startswith("u") else spec.size * 8
 
 
+def rig_datagrams(cap: Any, name: str, src: Host, dst: Host,
+                  dedupe_window_ns: int) -> tuple[I64, I64, list[str], int]:
+    """:func:`rig_records` without the duplicated datagrams (:func:`dedupe_datagrams`), noted:
+    (index, ts_ns, notes, duplicates removed)."""
+    index, ts, notes = rig_records(cap, name, src, dst)
+    keep = dedupe_datagrams(cap, index, ts, dedupe_window_ns)
+    dups = int((~keep).sum())
+    if dups:
+        notes.append(f"{name}: {dups} duplicate datagram(s) removed")
+    return index[keep], ts[keep], notes, dups
+
+
 def rig_records(cap: Any, name: str, src: Host, dst: Host) -> tuple[I64, I64, list[str]]:
     """The records of the rig's datagrams ``src -> dst`` in ``cap``, in time order: (index, ts_ns, notes).
 

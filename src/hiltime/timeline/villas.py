@@ -26,7 +26,7 @@ import numpy.typing as npt
 
 from ..io.villas import decode_capture
 from ..rig import Host, MessageSpec
-from .select import Direction, _unwrap, dedupe_datagrams, rig_records
+from .select import Direction, _unwrap, rig_datagrams
 
 I64 = npt.NDArray[np.int64]
 #: u32 ``sequence``
@@ -40,12 +40,7 @@ def select_villas(cap: Any, name: str, src: Host, dst: Host, spec: MessageSpec, 
     ``Direction.stamp_ns`` holds each sample's origin timestamp (ns since the epoch, the
     sender's clock; for a forwarded reply the plant's).
     """
-    index, ts, notes = rig_records(cap, name, src, dst)
-    keep = dedupe_datagrams(cap, index, ts, dedupe_window_ns)
-    dups = int((~keep).sum())
-    if dups:
-        notes.append(f"{name}: {dups} duplicate datagram(s) removed")
-    index, ts = index[keep], ts[keep]
+    index, ts, notes, dups = rig_datagrams(cap, name, src, dst, dedupe_window_ns)
     smp = decode_capture(cap, index)
     if smp.bad_datagrams:
         notes.append(f"{name}: {smp.bad_datagrams} datagram(s) ({smp.garbage_bytes} bytes) that are no whole "
