@@ -111,10 +111,13 @@ def _redeliver_lost_interrupt(hook: object) -> object:
     It is raised again at the next point where it can unwind.
     """
     def _hook(args: sys.UnraisableHookArgs) -> None:
-        if args.exc_type is not None and issubclass(args.exc_type, KeyboardInterrupt):
+        try:
+            if args.exc_type is not None and issubclass(args.exc_type, KeyboardInterrupt):
+                _thread.interrupt_main()
+                return
+            hook(args)  # type: ignore[operator]
+        except KeyboardInterrupt:  # a Ctrl-C inside the hook itself (seen): delivered the same way
             _thread.interrupt_main()
-            return
-        hook(args)  # type: ignore[operator]
 
     return _hook
 
