@@ -21,6 +21,7 @@ from hiltime.timeline.outliers import (
     STALL_MAX_S,
     consistent_mask,
     counter_mask,
+    counter_rate,
     jump_tolerance,
     set_aside_outliers,
 )
@@ -350,13 +351,31 @@ def test_a_counter_at_half_the_reading_rate_from_forty_readings() -> None:
     assert counter_mask(c, t).tolist() == [i != 25 for i in range(40)]
 
 
-def test_a_counter_held_most_of_the_time_has_no_rate() -> None:
-    """30 readings of a counter that moves on every third one (the median slope over a lag of one is
-    0): nothing can be told of its rate, every reading is kept."""
-    t = np.arange(30, dtype=np.int64) * 5_000_000
-    c = np.arange(30, dtype=np.int64) // 3
-    m = counter_mask(c, t)
-    assert m.dtype == np.bool_ and m.all()
+@pytest.mark.parametrize(("every", "n"), [(2, 8), (2, 30), (3, 16), (3, 30), (3, 39), (4, 16), (5, 30), (5, 39)])
+def test_a_counter_slower_than_its_readings_has_a_rate(every: int, n: int) -> None:
+    """Under 40 readings of a counter that moves on every 2nd to 5th one (a plant reading a slower
+    controller): over one reading its median slope is 0, so before it had no rate and a bit flip was
+    kept.  The lag now grows until the counter moves by 4 counts (or a quarter of the readings): the
+    rate is within a quarter of the truth (one count in four) and the bit flip is set aside."""
+    t = np.arange(n, dtype=np.int64) * 5_000_000
+    c = np.arange(n, dtype=np.int64) // every
+    truth = 1.0 / (every * 5_000_000)
+    rate = counter_rate(c, t)
+    assert rate is not None and 0.75 * truth - 1e-18 <= rate <= 1.25 * truth + 1e-18
+    if every == 2:  # a lag of an even number of readings: exact
+        assert rate == truth
+    c[n // 2] = 2**40
+    assert counter_mask(c, t).tolist() == [i != n // 2 for i in range(n)]
+
+
+def test_a_counter_that_moves_on_one_reading_in_four_of_twelve_has_no_rate() -> None:
+    """12 readings, one count per four: a quarter of them (a lag of 2) never sees 4 counts and the
+    median slope over it is 0: nothing can be told, every reading is kept."""
+    t = np.arange(12, dtype=np.int64) * 5_000_000
+    c = np.arange(12, dtype=np.int64) // 4
+    assert counter_rate(c, t) is None
+    c[6] = 2**40
+    assert counter_mask(c, t).all()
 
 
 def test_a_run_after_the_main_one_is_checked_against_the_last_kept_packet() -> None:

@@ -134,14 +134,28 @@ def consistent_mask(r: I64, t: I64, sample_time_ns: int, prefer: tuple[int, int]
 
 def counter_rate(c: I64, t: I64) -> float | None:
     """Counts per ns of a counter read at times ``t`` (sorted), robust to a few strays: the
-    median slope over a lag of a twentieth of the packets.  None when it cannot be told."""
+    median slope over a lag of a twentieth of the packets, doubled (up to a quarter of them)
+    while the counter moves by fewer than 4 counts over it (a counter slower than its readings:
+    over one reading its median slope would be 0).  None when it cannot be told.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.arange(30) * 5_000_000; c = np.arange(30) // 2  # one count per two readings
+    >>> counter_rate(c, t) * 10_000_000
+    1.0
+    """
     n = c.size
     if n < 8:
         return None
     lag = max(1, n // 20)
-    dc = (c[lag:] - c[:-lag]).astype(np.float64)
-    dt = (t[lag:] - t[:-lag]).astype(np.float64)
-    ok = dt > 0
+    while True:
+        dc = (c[lag:] - c[:-lag]).astype(np.float64)
+        dt = (t[lag:] - t[:-lag]).astype(np.float64)
+        ok = dt > 0
+        if 2 * lag > n // 4 or (ok.any() and np.median(dc[ok]) >= 4):
+            break
+        lag *= 2
     if not ok.any():
         return None
     rate = float(np.median(dc[ok] / dt[ok]))
