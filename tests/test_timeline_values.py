@@ -9,6 +9,8 @@ case below is on the edge of one of these limits, so that moving a limit by one 
 from __future__ import annotations
 
 import copy
+import ipaddress
+import struct
 import tomllib
 import warnings
 from pathlib import Path
@@ -17,7 +19,10 @@ import numpy as np
 import pytest
 
 from hiltime.errors import AnalysisError, HiltimeWarning
-from hiltime.rig import load_rig, parse_rig
+from hiltime.io.capture import read_capture
+from hiltime.io.capture.table import CaptureTable
+from hiltime.rig import Host, load_rig, parse_rig
+from hiltime.synth.pcapwrite import write_pcap
 from hiltime.timeline.layout import NO_CONSUMED, ROUND_CONSUMED, Layout, layout_of
 from hiltime.timeline.outliers import (
     JUMP_MAX_ROUNDS,
@@ -28,7 +33,13 @@ from hiltime.timeline.outliers import (
     round_range,
     set_aside_outliers,
 )
-from hiltime.timeline.select import Direction
+from hiltime.timeline.select import (
+    DIGEST_BYTES,
+    Direction,
+    dedupe_datagrams,
+    payload_digest,
+    rig_datagrams,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 TS = 5_000_000
@@ -289,3 +300,76 @@ def test_layout_of_a_profile_follows_its_seq_and_consumed_fields() -> None:
     assert layout(True, True) == Layout(has_seq=False, consumed=None)
     # a protocol profile (MAVLink): the header's seq, no consumed field
     assert layout_of(load_rig(ROOT / "rigs/px4-hil.toml")) == Layout(has_seq=True, consumed=None)
+
+
+# --- duplicated datagrams (select.dedupe_datagrams, rig_datagrams) --------------------------------
+
+def _udp_frame(src: str, dst: str, sport: int, dport: int, payload: bytes) -> bytes:
+    """Ethernet + IPv4 + UDP around ``payload`` (checksums left 0, which readers accept)."""
+    udp = struct.pack(">HHHH", sport, dport, 8 + len(payload), 0) + payload
+    ip = struct.pack(">BBHHHBBH4s4s", 0x45, 0, 20 + len(udp), 1, 0, 64, 17, 0,
+                     ipaddress.IPv4Address(src).packed, ipaddress.IPv4Address(dst).packed)
+    return b"\x02\x00\x00\x00\x00\x02" + b"\x02\x00\x00\x00\x00\x01" + b"\x08\x00" + ip + udp
+
+
+def _capture(tmp_path: Path, records: list[tuple[int, bytes]]) -> CaptureTable:
+    frames = [_udp_frame("10.0.0.1", "10.0.0.2", 25000, 25001, p) for _, p in records]
+    off = np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64)
+    write_pcap(tmp_path / "d.pcap", np.array([t for t, _ in records], dtype=np.int64), b"".join(frames), off)
+    return read_capture(tmp_path / "d.pcap")
+
+
+def test_a_datagram_seen_again_within_the_window_is_a_copy(tmp_path: Path) -> None:
+    """Kept or a copy, record by record: a copy has the same bytes (all of them, the length too)
+    and comes within the window (inclusive) of the one before it."""
+    a = bytes(range(40))
+    b = a[:33] + b"\xff" + a[34:]  # differs past the first 8-byte word
+    records = [(0, a), (1_000, a),            # a copy 1 us later
+               (500_000, a),                  # the same bytes 499 us later: at the window's edge, a copy
+               (1_000_001, a),                # 500.001 us later: a datagram of its own
+               (1_000_002, b),                # one byte differs
+               (1_000_003, b[:39]),           # one byte shorter
+               (1_000_004, b[:39]),           # a copy of that
+               (2_000_000, a[:8])]            # 8 bytes only
+    cap = _capture(tmp_path, records)
+    ts = np.array([t for t, _ in records], dtype=np.int64)
+    index = np.arange(len(records), dtype=np.int64)
+    assert dedupe_datagrams(cap, index, ts, 499_000).tolist() == [True, False, False, True, True, True, False, True]
+    assert dedupe_datagrams(cap, index, ts, 998).tolist() == [True, True, True, True, True, True, False, True]
+    assert dedupe_datagrams(cap, index[:1], ts[:1], 10**9).tolist() == [True]
+
+
+def test_payload_digest_tells_bytes_apart_as_they_are(tmp_path: Path) -> None:
+    """Two records' digests are equal exactly where their first ``size`` bytes and lengths are
+    (compared as bytes); records shorter than ``size`` compare their own bytes.  Before, a size
+    that was not a multiple of 8 read only the first byte of its last 3, 5, 6 or 7: two datagrams
+    of 13 bytes differing in bytes 9 to 12 were one datagram seen twice."""
+    rng = np.random.default_rng(5)
+    base = [rng.integers(0, 256, int(n), dtype=np.uint8).tobytes() for n in rng.integers(9, 30, 6)]
+    payloads = [base[i] for i in rng.integers(0, 6, 40)]
+    for k in range(0, 40, 7):  # one byte changed somewhere
+        p = bytearray(payloads[k])
+        p[int(rng.integers(0, len(p)))] ^= 0x10
+        payloads[k] = bytes(p)
+    cap = _capture(tmp_path, [(i * 1000, p) for i, p in enumerate(payloads)])
+    index = np.arange(40, dtype=np.int64)
+    for size in (1, 5, 7, 8, 13, 22, 30):
+        d = payload_digest(cap, index, size)
+        assert d.dtype == np.uint64 and d.size == 40
+        for i in range(40):
+            for j in range(i):
+                same = payloads[i][:size] == payloads[j][:size] and len(payloads[i]) == len(payloads[j])
+                assert (d[i] == d[j]) == same, (size, i, j)
+    assert payload_digest(cap, index[:0], 8).size == 0
+    assert DIGEST_BYTES >= 512  # the whole of a rig's datagram, in practice
+
+
+def test_rig_datagrams_removes_the_copies_and_says_how_many(tmp_path: Path) -> None:
+    a, b = bytes(range(16)), bytes(range(1, 17))
+    cap = _capture(tmp_path, [(0, a), (10, a), (5_000_000, b), (10_000_000, a), (10_000_100, a), (10_000_200, a)])
+    src, dst = Host("10.0.0.1", 25000, 1, TS), Host("10.0.0.2", 25001, 1, TS)
+    index, ts, notes, dups = rig_datagrams(cap, "plant out", src, dst, 1_000)
+    assert index.tolist() == [0, 2, 3] and ts.tolist() == [0, 5_000_000, 10_000_000]
+    assert dups == 3 and notes == ["plant out: 3 duplicate datagram(s) removed"]
+    index, ts, notes, dups = rig_datagrams(cap, "plant out", src, dst, 5)
+    assert index.tolist() == [0, 1, 2, 3, 4, 5] and dups == 0 and notes == []

@@ -112,14 +112,31 @@ def payload_digest(cap: Any, index: I64, size: int) -> npt.NDArray[np.uint64]:
     """A 64-bit digest of each record's first ``size`` payload bytes (and its length), to
     tell a datagram seen twice from two datagrams with the same counters."""
     n = index.size
-    h = np.asarray(cap.payload_len, dtype=np.int64)[index].astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    plen = np.asarray(cap.payload_len, dtype=np.int64)[index]
+    h = plen.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    off = 0
     with np.errstate(over="ignore"):
-        for off in range(0, max(size, 0), 8):
-            k = min(8, size - off)
-            vals, ok = cap.udp_field(index, off, np.dtype(f"<u{k}") if k in (1, 2, 4, 8) else np.dtype("u1"))
-            w = np.where(np.asarray(ok, bool), np.asarray(vals).astype(np.uint64), np.uint64(0))
+        while off < size:  # words of 8 bytes, the tail in words of 4, 2 and 1
+            k = next(w for w in (8, 4, 2, 1) if w <= size - off)
+            vals, ok = cap.udp_field(index, off, np.dtype(f"<u{k}"))
+            ok = np.asarray(ok, bool)
+            w = np.where(ok, np.asarray(vals).astype(np.uint64), np.uint64(0))
+            part = ~ok & (plen > off)  # records that end inside this word: their last bytes one by one
+            if part.any():
+                w[part] = _tail_word(cap, index[part], off, k)
             h = (h ^ w) * np.uint64(0x100000001B3) + np.uint64(off + 1)
+            off += k
     return h if n else np.zeros(0, np.uint64)
+
+
+def _tail_word(cap: Any, index: I64, off: int, k: int) -> npt.NDArray[np.uint64]:
+    """The little-endian word of the bytes ``off .. off + k`` that the records ``index`` have
+    (0 for the bytes past their end)."""
+    word = np.zeros(index.size, dtype=np.uint64)
+    for j in range(k):
+        b, ok = cap.udp_field(index, off + j, np.dtype("u1"))
+        word |= np.where(np.asarray(ok, bool), np.asarray(b).astype(np.uint64), np.uint64(0)) << np.uint64(8 * j)
+    return word
 
 
 def dedupe_datagrams(cap: Any, index: I64, ts: I64, window_ns: int) -> npt.NDArray[np.bool_]:
