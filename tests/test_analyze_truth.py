@@ -8,6 +8,7 @@ fate of every packet (conservation), the counts, the clock and the delays.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +80,14 @@ def test_every_packet_is_accounted_for(pairs: dict[str, Path], case: str) -> Non
     assert int(counts.sum()) == len(t)
     # nothing applied that was lost or dropped
     assert set(got[t.fwd_lost.to_numpy()]) <= {"lost_fwd"}
+    # at the end: a drop the analyzer left in flight is covered by the note saying the count may be low
+    note = " ".join(n for n in a.summary["notes"] if n.startswith("at the end of the captures"))
+    for host, dropped in (("controller", "dropped_controller"), ("plant", "dropped_plant")):
+        missed = int(((got == "in_flight") & (want == dropped)).sum())
+        said = re.search(rf"(\d+) round\(s\) reached the {host} before", note)
+        assert missed <= (int(said.group(1)) if said else 0), (host, missed, note)
+        if said:
+            assert int(said.group(1)) <= int((got == "in_flight").sum())
 
 
 @pytest.mark.parametrize("case", list(CASES))

@@ -379,3 +379,23 @@ def test_force_replaces_a_symlinked_output_never_its_target(cluster: Cluster, tm
     assert target.read_bytes() == b"keep me" and not (c / "runs.parquet").is_symlink()
     assert list(_frame(c)["status"]) == ["ok"]
     assert not [p for p in c.rglob(".hiltime-*")]  # no temporary file left
+
+
+@pytest.mark.slow
+def test_local_workers_ignore_ctrl_c_and_keep_off_the_terminal() -> None:
+    # what a worker logs when the command stops the cluster under it (after a Ctrl-C: "Failed to
+    # communicate with scheduler during heartbeat" and a traceback) must not reach the terminal;
+    # an ERROR logged in a worker stands in for it (it did reach stderr under silence_logs=ERROR)
+    script = (
+        "import logging, signal\n"
+        "from hiltime.campaign.cluster import dask_client\n"
+        "def probe():\n"
+        "    logging.getLogger('distributed.worker').error('PROBE-FROM-WORKER')\n"
+        "    return signal.getsignal(signal.SIGINT) is signal.SIG_IGN\n"
+        "with dask_client(workers=1) as client:\n"
+        "    print('ignored' if all(client.run(probe).values()) else 'acts on SIGINT')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "ignored"
+    assert "PROBE-FROM-WORKER" not in res.stderr and "Traceback" not in res.stderr, res.stderr

@@ -5,6 +5,7 @@ counters (its manifest) and its emulated clock are the truth."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -72,6 +73,12 @@ def _check_against_manifest(run: Run) -> dict:
         c["controller_buffer_drops"], m["controller"]["app_drops"], unsettled_c)
     assert 0 <= m["plant"]["app_drops"] - c["plant_buffer_drops"] <= unsettled_p, (
         c["plant_buffer_drops"], m["plant"]["app_drops"], unsettled_p)
+    # and the summary says so: its note bounds what the counts may miss
+    note = " ".join(n for n in s["notes"] if n.startswith("at the end of the captures"))
+    for host, missed in (("controller", m["controller"]["app_drops"] - c["controller_buffer_drops"]),
+                         ("plant", m["plant"]["app_drops"] - c["plant_buffer_drops"])):
+        said = re.search(rf"(\d+) round\(s\) reached the {host} before", note)
+        assert missed <= (int(said.group(1)) if said else 0), (host, missed, note)
     # the controller sends nothing before its first packet, so its empty reads before that
     # tick leave no trace in any capture (seen: 59, after an OS freeze of 288 ms at the start):
     # they are the one part of its counter that the captures cannot give, and are left out

@@ -69,7 +69,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         if scheduler is None:
             try:
                 cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                                       processes=True, dashboard_address=":0", silence_logs=logging.ERROR,
+                                       processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL,
                                        preload=["hiltime.campaign._worker_init"])  # workers ignore Ctrl-C
             except (OSError, RuntimeError) as exc:
                 raise ClusterError(f"cannot start a local Dask cluster: {_one_line(exc)}") from None

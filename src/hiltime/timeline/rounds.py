@@ -251,6 +251,9 @@ def build_timeline(
     fate, lost_fwd = st.fates(t_PO, t_PD, t_BO, t_BD, rep, r0, plant, cov, to_ref, controller_captured=not pd_.empty)
     empty = st.controller_empty(rep, ifirst)
     counts = st.counts(po, bd, pd_, bo, rep, fate, lost_fwd, plant, cov, to_ref)
+    edge = st.unsure_at_end(fate, t_PO, t_PD, t_BO, t_BD, rep)
+    if edge is not None:
+        notes.append(edge)
     if bo.empty and not bd.empty and counts["controller_empty_reads"] is not None:
         notes.append("controller capture missing: controller empty reads counted from the replies that reached the plant")
 

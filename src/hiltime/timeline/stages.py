@@ -248,6 +248,29 @@ def fates(t_PO: I64, t_PD: I64, t_BO: I64, t_BD: I64, rep: Replies, r0: int, pla
     return _fate_names(fate), lost_fwd
 
 
+def unsure_at_end(fate: npt.NDArray[np.str_], t_PO: I64, t_PD: I64, t_BO: I64, t_BD: I64, rep: Replies) -> str | None:
+    """A note on the rounds left ``in_flight`` that the buffer-drop counts may be missing.
+
+    A round that reached a host before that host's last send and was never used was
+    either dropped at the full buffer or still queued when the run ended: the captures
+    cannot tell (a stall between the last pop and the last send makes both look alike),
+    so :func:`fates` leaves it in flight and the drop count does not include it.
+    """
+    left = fate == "in_flight"
+    sends = rep.t_BO[rep.t_BO >= 0]
+    at_ctrl = left & (t_PD >= 0) & (t_BO < 0) & (t_BD < 0)
+    ctrl = int((at_ctrl & (t_PD < sends.max())).sum()) if sends.size else 0
+    plant_sends = t_PO[t_PO >= 0]
+    plant = int((left & (t_BD >= 0) & (t_BD < plant_sends.max())).sum()) if plant_sends.size else 0
+    parts = [f"{k} round(s) reached the {host} before its last send and were never used"
+             for k, host in ((ctrl, "controller"), (plant, "plant")) if k]
+    if not parts:
+        return None
+    counts = " and ".join(c for k, c in ((ctrl, "controller_buffer_drops"), (plant, "plant_buffer_drops")) if k)
+    return (f"at the end of the captures {' and '.join(parts)}: each was dropped at a full buffer or still queued, "
+            f"which the captures cannot tell, so they are left in flight and {counts} may be low by as many")
+
+
 #: fate -> its code in :func:`fates` (the index in :data:`hiltime.schema.FATES`)
 _FATE = {f: np.int8(i) for i, f in enumerate(FATES)}
 
