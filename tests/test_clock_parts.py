@@ -15,6 +15,7 @@ from scipy.spatial import ConvexHull
 from hiltime.clock.envelope import Basis, Direction, _window_lowest, envelope_lp, window_minima_fit
 from hiltime.clock.hull import lower_hull, monotone_chain
 from hiltime.clock.synth import make_pair
+from hiltime.errors import AnalysisError
 
 
 def scipy_lower_hull(x: np.ndarray, y: np.ndarray) -> set[int]:
@@ -102,6 +103,36 @@ def test_window_floor_fit_recovers_a_line_exactly_without_noise_tail() -> None:
     assert 0 < scale <= 1e-3  # the true scale is 0: at most the 1 ns floor
 
 
+def test_window_minima_fit_from_an_exact_start_has_the_1_ns_scale_floor() -> None:
+    """Points exactly on the start's line (integers, exact in floating point): every residual is 0,
+    the fit stays where it is, and the scale, 0, is reported as the 1 ns floor (1e-3 µs)."""
+    x = np.arange(0.0, 30.0, 0.01)
+    x = np.round(x * 64) / 64  # exact binary fractions: 3 + 2 x is exact
+    dirs = [Direction(x, 3.0 + 2.0 * x, 1.0)]
+    c, theta, scale = window_minima_fit(dirs, Basis(), np.array([3.0]), np.array([2.0]), 0.5)
+    assert c.tolist() == [3.0] and theta.tolist() == [2.0] and scale == 1e-3
+
+
+def test_basis_pieces_are_the_ranges_between_breakpoints() -> None:
+    """Index ranges of the points between consecutive breakpoints, from the first point to the last;
+    a breakpoint before every point, after every point or on another one makes no empty range."""
+    x = np.arange(10.0)
+    assert Basis().pieces(x) == [(0, 10)]
+    assert Basis(hinges=(2.5,), steps=(6.0,)).pieces(x) == [(0, 3), (3, 6), (6, 10)]
+    assert Basis(hinges=(-1.0, 6.0), steps=(6.0, 40.0)).pieces(x) == [(0, 6), (6, 10)]
+    assert Basis(steps=(0.0,)).pieces(x) == [(0, 10)]  # a step at the first point: x >= 0 from there
+
+
+def test_envelope_lp_that_has_no_bound_is_refused_in_one_line() -> None:
+    """A direction whose delays are past HiGHS' infinity (1e20) constrains nothing: the LP is
+    unbounded, and that is an AnalysisError naming the undetermined offset line, not a fit."""
+    x = np.arange(5.0)
+    dirs = [Direction(x, np.ones(5), 1.0), Direction(x, np.full(5, 1e25), -1.0)]
+    with pytest.raises(AnalysisError, match=r"^clock fit: the packets leave the offset line undetermined "
+                                            r"\(envelope LP: The problem is unbounded\."):
+        envelope_lp(dirs, Basis())
+
+
 def test_window_minima_fit_with_a_step_after_every_point() -> None:
     """A step after the last point is a column of zeros (the normal equations are singular): the
     least-squares fallback leaves that step where it started and fits the rest as without it."""
@@ -170,16 +201,17 @@ def _irls_by_the_docstring(dirs: list[Direction], basis: Basis, c: np.ndarray, t
     return c + sol[:nd], theta + sol[nd:], sigma
 
 
+@pytest.mark.parametrize("noise", [20.0, 0.05])  # µs: at 0.05 many residuals lie between k and 1 µs
 @pytest.mark.parametrize("basis", [Basis(), Basis(hinges=(25.0,), steps=(40.0,))])
-def test_window_minima_fit_is_the_documented_huber_regression(basis: Basis) -> None:
+def test_window_minima_fit_is_the_documented_huber_regression(basis: Basis, noise: float) -> None:
     """Two directions, a heavy delay tail and a rough start (c, theta off the truth): the refinement
-    equals the regression written from its docstring."""
+    equals the regression written from its docstring, with delays of tens of µs or of tens of ns."""
     rng = np.random.default_rng(5)
     dirs = []
     for sign, base in ((1.0, 40.0), (-1.0, 55.0)):
         x = np.sort(rng.random(6_000) * 60.0)
         g = basis.matrix(x) @ np.array([3.0, -1.5, 8.0][:basis.n])
-        y = base + sign * g + rng.standard_exponential(x.size) * 20.0 * (1 + (rng.random(x.size) < 0.2) * 9)
+        y = base + sign * g + rng.standard_exponential(x.size) * noise * (1 + (rng.random(x.size) < 0.2) * 9)
         dirs.append(Direction(x, y, sign))
     c0, th0 = np.array([30.0, 50.0]), np.zeros(basis.n) + 0.5
     c, theta, scale = window_minima_fit(dirs, basis, c0, th0, 0.5)

@@ -157,3 +157,13 @@ def test_filtered_is_the_moving_mean_of_the_named_series() -> None:
     np.testing.assert_allclose(led.filtered("D_q1")["final model"], np.full(6, 5.0))  # 200 rounds: constant
     assert _ledger([], observed=observed).filtered("T_d") == {}
     assert _ledger([], simulated=simulated).filtered("T_d") == {}
+
+
+def test_filtered_is_a_200_round_mean_by_default() -> None:
+    """A step from 0 to 1 ns at round 200, through the default centred 200-round mean (rounds
+    i - 100 .. i + 99): (i - 100) / 200 between rounds 100 and 300, the step's middle at round 200."""
+    step = (np.arange(400) >= 200).astype(np.float64)
+    led = _ledger([], observed=SimpleNamespace(values={"T_d": step}),
+                  simulated=SimpleNamespace(values={"T_d": step}))
+    want = np.clip((np.arange(400) - 100) / 200, 0.0, 1.0)
+    np.testing.assert_allclose(led.filtered("T_d")["measured"], want, atol=1e-12)

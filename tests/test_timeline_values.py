@@ -373,3 +373,17 @@ def test_rig_datagrams_removes_the_copies_and_says_how_many(tmp_path: Path) -> N
     assert dups == 3 and notes == ["plant out: 3 duplicate datagram(s) removed"]
     index, ts, notes, dups = rig_datagrams(cap, "plant out", src, dst, 5)
     assert index.tolist() == [0, 1, 2, 3, 4, 5] and dups == 0 and notes == []
+
+
+def test_a_run_before_the_main_one_is_checked_forwards_in_time_only() -> None:
+    """One round a minute: 10 rounds, a pause of 71 minutes with the counter not following (a
+    break), then 20 rounds.  The first 10 are set aside: checked forwards in time (their last
+    against the main run's first) they break.  Checked backwards in time from the main run's last
+    packet (a walk that started from run 0, not from the main run + 1) they would look continuous:
+    30 rounds back in 89 minutes is within the 100-round tolerance, and a pause has no meaning
+    backwards."""
+    s = 60 * 10**9
+    assert jump_tolerance(s) == JUMP_MIN_ROUNDS == 100 and STALL_MAX_S * 1e9 < 71 * s
+    t = np.concatenate([np.arange(10), 80 + np.arange(20)]).astype(np.int64) * s
+    r = np.arange(30, dtype=np.int64)
+    assert consistent_mask(r, t, s).tolist() == [False] * 10 + [True] * 20
