@@ -48,9 +48,10 @@ def test_capinfo_loads_no_heavy_library() -> None:
 def test_analyze_json_of_a_raw_payload_pair_loads_no_heavy_library(tmp_path: Path) -> None:
     """``analyze --json`` (the measurement alone: --no-validate; a pair this small is otherwise
     also validated against the latency model, which runs its compiled engine and loads numba,
-    pandas and pyarrow on purpose).  scipy stays: the controller clock's lower-envelope linear
-    programme (Moon, Skelly and Towsley) is solved by scipy's HiGHS (``scipy.optimize.linprog``)."""
+    pandas and pyarrow on purpose).  No scipy either: the controller clock's lower-envelope
+    programme for one line is solved on the hulls; scipy's HiGHS comes only for a clock with
+    steps or drift changes (a general LP), which this pair has not."""
     out = tmp_path / "s.json"
     loaded = _loaded("analyze", str(ROOT / "captures" / "sim-slow"), "--json", str(out), "--no-validate", "--quiet")
     assert out.exists()
-    assert loaded - {"scipy"} == set()
+    assert loaded == set()

@@ -12,7 +12,14 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from hiltime.clock.envelope import Basis, Direction, _window_lowest, envelope_lp, window_minima_fit
+from hiltime.clock.envelope import (
+    Basis,
+    Direction,
+    _line_optimum,
+    _window_lowest,
+    envelope_lp,
+    window_minima_fit,
+)
 from hiltime.clock.hull import lower_hull, monotone_chain
 from hiltime.clock.synth import make_pair
 from hiltime.errors import AnalysisError
@@ -91,6 +98,40 @@ def test_envelope_lp_on_hulls_equals_lp_on_every_point(basis: Basis) -> None:
     c, theta = envelope_lp(dirs, basis)
     full = brute_lp(dirs, basis)
     np.testing.assert_allclose(np.concatenate([c, theta]), full, atol=1e-6)
+
+
+@settings(max_examples=120, deadline=None)
+@given(seed=st.integers(0, 10**6), n=st.integers(1, 2000), m=st.integers(0, 2000), grid=st.booleans())
+def test_line_optimum_from_the_hulls_is_the_lp_optimum(seed: int, n: int, m: int, grid: bool) -> None:
+    """One line: the optimum found on the hulls is HiGHS's on every point (the same vertex, to
+    rounding); where it declines (an edge of optima, too close to tell, unbounded) the solver
+    decides, so ``envelope_lp`` stays the LP's answer either way."""
+    rng = np.random.default_rng(seed)
+    b = rng.normal(0, 40)
+    if grid:  # small integers: collinear points, exact ties of slopes, edges of optima
+        xf = np.sort(rng.choice(60, min(n, 60), replace=False)).astype(np.float64)
+        xr = np.sort(rng.choice(60, min(m, 60), replace=False)).astype(np.float64)
+        yf, yr = rng.integers(0, 6, xf.size) + np.round(b) * xf, rng.integers(0, 6, xr.size) - np.round(b) * xr
+    else:
+        xf, xr = np.sort(rng.uniform(0, 3600, n)), np.sort(rng.uniform(0, 3600, m))
+        yf, yr = 50 + b * xf + rng.lognormal(2, 1, n), -20 - b * xr + rng.lognormal(2, 1, m)
+    dirs = [Direction(xf, yf.astype(np.float64), 1.0)]
+    if m:
+        dirs.append(Direction(xr, yr.astype(np.float64), -1.0))
+    got = _line_optimum(dirs)
+    if got is None:
+        return
+    full = brute_lp(dirs, Basis())
+    np.testing.assert_allclose(np.concatenate(got), full, rtol=1e-9, atol=1e-7)
+
+
+def test_line_optimum_declines_an_edge_of_optima() -> None:
+    """Two points each way, mirrored: every drift between the two edges' is optimal."""
+    x = np.array([0.0, 1.0])
+    dirs = [Direction(x, np.array([0.0, 1.0]), 1.0), Direction(x, np.array([0.0, 1.0]), -1.0)]
+    assert _line_optimum(dirs) is None
+    c, theta = envelope_lp(dirs, Basis())  # the solver's vertex, as before
+    assert theta.shape == (1,) and -1.0 <= theta[0] <= 1.0
 
 
 def test_window_floor_fit_recovers_a_line_exactly_without_noise_tail() -> None:

@@ -235,3 +235,57 @@ def test_long_loaded_record_finds_the_true_offset() -> None:
     pulses, replies, reply_of, _ = loaded_rig(7, n=20_000)
     al = align_pulses(pulses, replies)
     assert al.matched_fraction > 0.9
+
+
+def _peaks_by_masks(d: np.ndarray, bin_ns: int, count: int) -> list[int]:
+    """The histogram peaks written plainly: ``np.unique`` and a mask over all of ``d`` per peak."""
+    q = np.floor_divide(d, bin_ns)
+    u, cnt = np.unique(q, return_counts=True)
+    pair = cnt.copy()
+    for i in range(u.size - 1):
+        if u[i + 1] == u[i] + 1:
+            pair[i] += cnt[i + 1]
+    out: list[int] = []
+    used: list[int] = []
+    for j in np.argsort(-pair, kind="stable"):
+        b = int(u[j])
+        if any(abs(b - x) <= 1 for x in used):
+            continue
+        used.append(b)
+        out.append(int(np.median(d[(q >= b) & (q <= b + 1)])))
+        if len(out) >= count:
+            break
+    return out
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_histogram_peaks_of_sorted_offsets_equal_the_plain_ones(seed: int) -> None:
+    from hiltime.io.scope.align import _peaks
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 20_000))
+    if seed % 2:  # a periodic controller: peaks a period apart, one lag's spread wide
+        d = rng.integers(-40, 40, n) * 5_000_000 + rng.integers(0, 30_000, n)
+    else:
+        d = rng.integers(-10**7, 10**7, n)
+    for bin_ns in (7, 1_000, 25_000):
+        assert _peaks(np.sort(d), bin_ns, 4) == _peaks_by_masks(d, bin_ns, 4)
+
+
+@pytest.mark.parametrize("seed", range(300))
+def test_one_pulse_per_reply_equals_the_full_sort(seed: int) -> None:
+    """Of the pulses that took one reply, the nearest stays (the first on a tie): against a lexsort
+    of every pulse, for replies taken in order (the rule) and out of order."""
+    from hiltime.io.scope.align import _one_per_reply
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 300))
+    kk = rng.integers(0, max(2, n * int(rng.integers(1, 4)) // 2), n)
+    if seed % 3:
+        kk = np.sort(kk)
+    res = rng.integers(-5, 5, n)
+    o = np.lexsort((np.abs(res), kk))
+    first = np.ones(o.size, bool)
+    first[1:] = kk[o][1:] != kk[o][:-1]
+    keep = _one_per_reply(kk, res)
+    assert (np.arange(n) if keep is None else keep).tolist() == np.sort(o[first]).tolist()

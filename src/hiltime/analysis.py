@@ -370,7 +370,8 @@ def analyze(
         ``.warnings``: every HiltimeWarning raised meanwhile (also issued as warnings).
     """
     caught: list[str] = []
-    with collect_warnings(caught):
+    # small pages: on a loaded machine, huge-page faults on the columns cost more than they save
+    with collect_warnings(caught), memtrim.small_pages():
         a = _analyze(plant, controller, rig, scope, scope_format=scope_format, scope_semantics=scope_semantics,
                      scope_channel=scope_channel, backend=backend, progress=progress,
                      scope_pulses={"threshold": scope_threshold, "hysteresis": scope_hysteresis, "min_glitch_ns": scope_min_glitch_ns})

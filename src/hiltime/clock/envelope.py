@@ -15,6 +15,9 @@ initial offset plus each direction's minimum delay.  Two estimators:
   and Towsley (1999) for both directions at once with a shared ``g``: it
   minimises the total gap between the points and their envelopes.  Only the
   lower-hull vertices of each piece can bind, so the LP is built on those.
+  For one line (no hinge, no step) the optimum is found on the hulls
+  directly (:func:`_line_optimum`, no solver); scipy's HiGHS solves the
+  rest, and the ties where the optimum is not one vertex.
 * :func:`window_minima_fit` - the refinement the benchmark chose: the
   lowest few envelope residuals of every short window (Paxson 1998 works
   with such window minima) regressed on the same basis by iteratively
@@ -30,7 +33,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linprog
 
 from ..errors import AnalysisError
 from .hull import lower_hull
@@ -85,6 +87,10 @@ def envelope_lp(dirs: list[Direction], basis: Basis) -> tuple[F64, F64]:
         Coefficients of ``basis`` (drift in ppm, drift changes, steps in µs).
     """
     nd = len(dirs)
+    if basis.n == 1:
+        line = _line_optimum(dirs)
+        if line is not None:
+            return line
     nv = nd + basis.n
     rows: list[F64] = []
     rhs: list[F64] = []
@@ -102,6 +108,8 @@ def envelope_lp(dirs: list[Direction], basis: Basis) -> tuple[F64, F64]:
             rhs.append(d.y[h])
     # Scale by the point count so that the objective is a mean gap (better conditioned).
     n_total = sum(len(d.x) for d in dirs)
+    from scipy.optimize import linprog  # ~0.45 s to import: only for the LPs that need a solver
+
     res = linprog(cost / n_total, A_ub=np.vstack(rows), b_ub=np.concatenate(rhs),
                   bounds=[(None, None)] * nv, method="highs")
     if res.status != 0:
@@ -109,6 +117,56 @@ def envelope_lp(dirs: list[Direction], basis: Basis) -> tuple[F64, F64]:
                             f"(envelope LP: {res.message})")
     sol = np.asarray(res.x, dtype=np.float64)
     return sol[:nd], sol[nd:]
+
+
+def _line_optimum(dirs: list[Direction]) -> tuple[F64, F64] | None:
+    """The LP's optimum for one line ``g(x) = b x``, from the lower hulls; None where it is not one vertex.
+
+    For a given ``b`` each intercept is as high as its hull lets it be,
+    ``c_d(b) = min(y - sign_d b x)`` over the hull vertices, so the objective
+    ``F(b) = sum_d n_d c_d(b) + b sum_d sign_d sum(x_d)`` is concave and piecewise
+    linear in ``b``, with its breakpoints at the slopes of the hull edges (negated
+    for the reverse direction); its slope between two breakpoints is
+    ``sum_d sign_d (sum(x_d) - n_d x*_d)``, ``x*_d`` the hull vertex the line rests
+    on there.  The optimum is the breakpoint where that slope turns negative (the
+    estimator of Moon, Skelly and Towsley 1999 on a hull built in O(n)).  Where the
+    slope is zero or too close to it to tell (an edge of optima, or the LP
+    unbounded), the solver decides, as before.
+    """
+    hulls, slopes, breaks = [], [], []
+    span = 0.0
+    for d in dirs:
+        h = lower_hull(d.x, d.y)
+        hx, hy = d.x[h], d.y[h]
+        dx = hx[1:] - hx[:-1]
+        if not np.all(dx > 0.0):  # a vertical edge (points at one time): no slope to order by
+            return None
+        s = (hy[1:] - hy[:-1]) / dx
+        hulls.append((hx, hy))
+        slopes.append(s)
+        breaks.append(d.sign * s)
+        if len(d.x):
+            span += len(d.x) * float(d.x[-1] - d.x[0])
+    bs = np.unique(np.concatenate(breaks))
+    if bs.size == 0 or not np.all(np.isfinite(bs)) or span <= 0.0:
+        return None
+    # the objective's slope on each interval between breakpoints: (-inf, bs[0]), ..., (bs[-1], inf)
+    grad = np.zeros(bs.size + 1)
+    for d, (hx, _), s in zip(dirs, hulls, slopes, strict=True):
+        if d.sign > 0:  # the line b x rests on the vertex after every edge less steep than b
+            k = np.concatenate(([0], np.searchsorted(s, bs, side="right")))
+        else:  # the line -b x: on the vertex after every edge less steep than -b
+            k = np.concatenate((np.searchsorted(s, -bs, side="right"), [0]))
+        grad += d.sign * (float(np.sum(d.x)) - len(d.x) * hx[k])
+    neg = np.flatnonzero(grad < 0.0)
+    if neg.size == 0 or neg[0] == 0:
+        return None
+    j = int(neg[0])
+    if min(-grad[j], grad[j - 1]) <= 1e-9 * span:
+        return None
+    b = float(bs[j - 1])
+    c = np.array([float(np.min(hy - d.sign * b * hx)) for d, (hx, hy) in zip(dirs, hulls, strict=True)])
+    return c, np.array([b])
 
 
 def residuals(dirs: list[Direction], basis: Basis, c: F64, theta: F64) -> list[F64]:

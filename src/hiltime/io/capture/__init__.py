@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ...errors import CaptureFormatError, HiltimeWarning, InputFileError, ParameterError
+from ...memtrim import small_pages
 from .decode import decode, link_type_name
 from .formats import FORMATS, Format, regular_file_size, sniff_format
 from .records import Records
@@ -175,10 +176,11 @@ def read_capture(source: Source, backend: str = "native", *, engine: str = "nump
     >>> cap.udp_flows()  # doctest: +SKIP
     """
     if backend == "native":
-        buf, name = load_buffer(source)
-        fmt = sniff_format(bytes(buf[:16]), name)
-        rec = FORMATS[fmt].parse(buf, name)
-        table = table_from_records(rec, buf, name, engine=engine)
+        with small_pages():  # the file and its columns: no huge-page compaction on a loaded machine
+            buf, name = load_buffer(source)
+            fmt = sniff_format(bytes(buf[:16]), name)
+            rec = FORMATS[fmt].parse(buf, name)
+            table = table_from_records(rec, buf, name, engine=engine)
     elif backend in ("scapy", "pyshark"):
         from . import backends
 

@@ -126,12 +126,33 @@ def _match(e: I64, r: I64, idx: I64, off0: int, b: float, tc: int, tol: int) -> 
     idx, kk, pred = idx[ok], kk[ok], pred[ok]
     res = r[kk] - pred
     if kk.size > 1:
-        o = np.lexsort((np.abs(res), kk))
-        first = np.ones(o.size, bool)
-        first[1:] = kk[o][1:] != kk[o][:-1]
-        keep = np.sort(o[first])
-        idx, kk, res = idx[keep], kk[keep], res[keep]
+        keep = _one_per_reply(kk, res)
+        if keep is not None:
+            idx, kk, res = idx[keep], kk[keep], res[keep]
     return idx.astype(np.int64), kk.astype(np.int64), res.astype(np.int64)
+
+
+def _one_per_reply(kk: I64, res: I64) -> I64 | None:
+    """Positions that keep, of the pulses that took the same reply ``kk``, the one nearest to it
+    (the first on a tie); None if no reply was taken twice.
+
+    Predictions in time order take replies in order: then only the runs of a repeated reply
+    are sorted, not every pulse.
+    """
+    if bool(np.all(kk[1:] >= kk[:-1])):
+        dup = kk[1:] == kk[:-1]
+        if not dup.any():
+            return None
+        shared = np.zeros(kk.size, bool)
+        shared[1:] |= dup
+        shared[:-1] |= dup
+        some, alone = np.flatnonzero(shared), np.flatnonzero(~shared)
+    else:
+        some, alone = np.arange(kk.size, dtype=np.int64), np.zeros(0, np.int64)
+    o = some[np.lexsort((np.abs(res[some]), kk[some]))]
+    first = np.ones(o.size, bool)
+    first[1:] = kk[o][1:] != kk[o][:-1]
+    return np.sort(np.concatenate((alone, o[first])))
 
 
 #: The exact assignment works on chunks of at most this many (pulse, reply) cells.
@@ -284,9 +305,15 @@ COMPARE_PULSES = 20_000
 
 
 def _peaks(d: I64, bin_ns: int, count: int) -> list[int]:
-    """Offsets of the ``count`` highest peaks of a histogram of ``d`` (adjacent bins summed)."""
+    """Offsets of the ``count`` highest peaks of a histogram of sorted ``d`` (adjacent bins summed).
+
+    ``d`` sorted, its bins are runs: each peak's median is that of a slice (one sort of
+    ``d`` for both histograms, no pass over all of ``d`` per peak).
+    """
     q = np.floor_divide(d, bin_ns)
-    u, cnt = np.unique(q, return_counts=True)
+    starts = np.flatnonzero(np.concatenate(([True], q[1:] != q[:-1])))
+    u = q[starts]
+    cnt = np.diff(np.concatenate((starts, [q.size])))
     nxt = np.searchsorted(u, u + 1)
     has = nxt < u.size
     has[has] = u[nxt[has]] == u[has] + 1
@@ -299,7 +326,8 @@ def _peaks(d: I64, bin_ns: int, count: int) -> list[int]:
         if any(abs(b - x) <= 1 for x in used):
             continue
         used.append(b)
-        out.append(int(np.median(d[(q >= b) & (q <= b + 1)])))
+        lo, hi = int(np.searchsorted(q, b, side="left")), int(np.searchsorted(q, b + 1, side="right"))
+        out.append(int(np.median(d[lo:hi])))
         if len(out) >= count:
             break
     return out
@@ -315,7 +343,7 @@ def _candidates(ew: I64, r: I64, bin_ns: int, fine_ns: int, count: int, max_pair
     """
     if ew.size * r.size > max_pairs:
         ew = ew[: max(4, max_pairs // max(r.size, 1))]
-    d = (r[None, :] - ew[:, None]).ravel()
+    d = np.sort((r[None, :] - ew[:, None]).ravel())
     out: list[int] = []
     for off in _peaks(d, fine_ns, count) + _peaks(d, bin_ns, count):
         if all(abs(off - o) > bin_ns for o in out):
