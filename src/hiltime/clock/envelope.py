@@ -40,6 +40,10 @@ from .hull import lower_hull
 F64 = npt.NDArray[np.float64]
 
 
+#: HiGHS' infinity: a bound at or past it is no bound (the LP is then unbounded)
+_HIGHS_INF = 1e20
+
+
 @dataclass(frozen=True)
 class Basis:
     """Breakpoints of ``g``: drift-change hinges and steps (seconds since t0)."""
@@ -140,6 +144,8 @@ def _line_optimum(dirs: list[Direction]) -> tuple[F64, F64] | None:
         hx, hy = d.x[h], d.y[h]
         dx = hx[1:] - hx[:-1]
         if not np.all(dx > 0.0):  # a vertical edge (points at one time): no slope to order by
+            return None
+        if not np.all(np.abs(hy) < _HIGHS_INF):  # bounds HiGHS reads as none: its answer, as before
             return None
         s = (hy[1:] - hy[:-1]) / dx
         hulls.append((hx, hy))
