@@ -312,8 +312,10 @@ def _udp_frame(src: str, dst: str, sport: int, dport: int, payload: bytes) -> by
     return b"\x02\x00\x00\x00\x00\x02" + b"\x02\x00\x00\x00\x00\x01" + b"\x08\x00" + ip + udp
 
 
-def _capture(tmp_path: Path, records: list[tuple[int, bytes]]) -> CaptureTable:
-    frames = [_udp_frame("10.0.0.1", "10.0.0.2", 25000, 25001, p) for _, p in records]
+def _capture(tmp_path: Path, records: list[tuple[int, bytes]],
+             hosts: list[tuple[str, str]] | None = None) -> CaptureTable:
+    hosts = hosts or [("10.0.0.1", "10.0.0.2")] * len(records)
+    frames = [_udp_frame(a, b, 25000, 25001, p) for (_, p), (a, b) in zip(records, hosts, strict=True)]
     off = np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64)
     write_pcap(tmp_path / "d.pcap", np.array([t for t, _ in records], dtype=np.int64), b"".join(frames), off)
     return read_capture(tmp_path / "d.pcap")
@@ -387,3 +389,21 @@ def test_a_run_before_the_main_one_is_checked_forwards_in_time_only() -> None:
     t = np.concatenate([np.arange(10), 80 + np.arange(20)]).astype(np.int64) * s
     r = np.arange(30, dtype=np.int64)
     assert consistent_mask(r, t, s).tolist() == [False] * 10 + [True] * 20
+
+
+def test_rig_records_match_the_addresses_when_the_capture_has_them(tmp_path: Path) -> None:
+    """The rig's ports from two hosts pairs: only the profile's addresses are the rig's; a capture
+    without them (taken behind NAT) is matched on the ports alone, with a note."""
+    p = bytes(16)
+    records = [(i * 1_000_000, p) for i in range(6)]
+    pairs = [("10.0.0.1", "10.0.0.2"), ("10.0.0.9", "10.0.0.2"), ("10.0.0.1", "10.0.0.2"),
+             ("10.0.0.1", "10.0.0.7"), ("10.0.0.1", "10.0.0.2"), ("10.0.0.1", "10.0.0.2")]
+    cap = _capture(tmp_path, records, pairs)
+    src, dst = Host("10.0.0.1", 25000, 1, TS), Host("10.0.0.2", 25001, 1, TS)
+    index, ts, notes, _ = rig_datagrams(cap, "plant out", src, dst, 0)
+    assert index.tolist() == [0, 2, 4, 5] and notes == []
+    nat = Host("192.168.1.1", 25000, 1, TS)
+    index, ts, notes, _ = rig_datagrams(cap, "plant out", nat, dst, 0)
+    assert index.tolist() == [0, 1, 2, 3, 4, 5]
+    assert notes == ["plant out: no packet has the profile's addresses 192.168.1.1 -> 10.0.0.2; "
+                     "matched on ports 25000 -> 25001 alone"]
