@@ -21,7 +21,7 @@ import pytest
 from hiltime.errors import AnalysisError, HiltimeWarning
 from hiltime.io.capture import read_capture
 from hiltime.io.capture.table import CaptureTable
-from hiltime.rig import Host, load_rig, parse_rig
+from hiltime.rig import FieldSpec, Host, PayloadLayout, load_rig, parse_rig
 from hiltime.synth.pcapwrite import write_pcap
 from hiltime.timeline.layout import NO_CONSUMED, ROUND_CONSUMED, Layout, layout_of
 from hiltime.timeline.outliers import (
@@ -36,9 +36,12 @@ from hiltime.timeline.outliers import (
 from hiltime.timeline.select import (
     DIGEST_BYTES,
     Direction,
+    _to_counter,
+    _unwrap,
     dedupe_datagrams,
     payload_digest,
     rig_datagrams,
+    select_direction,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -407,3 +410,62 @@ def test_rig_records_match_the_addresses_when_the_capture_has_them(tmp_path: Pat
     assert index.tolist() == [0, 1, 2, 3, 4, 5]
     assert notes == ["plant out: no packet has the profile's addresses 192.168.1.1 -> 10.0.0.2; "
                      "matched on ports 25000 -> 25001 alone"]
+
+
+# --- counters as read (select._to_counter, _unwrap) ------------------------------------------------
+
+def test_a_float_counter_rounds_to_the_nearest_count_and_bad_values_are_none() -> None:
+    v = np.array([np.nan, -1.0, np.inf, -np.inf, 2.4, 2.6, 0.0, -0.5, 7.0], dtype="<f4")
+    out, none = _to_counter(v, FieldSpec(0, "f32"))
+    assert out.dtype == np.int64 and out.tolist() == [-1, -1, -1, -1, 2, 3, 0, -1, 7]
+    assert none.tolist() == [True, True, True, True, False, False, False, True, False]
+
+
+@pytest.mark.parametrize(("ftype", "sentinel"), [("u16", 2**16 - 1), ("u32", 2**32 - 1), ("u64", 2**64 - 1),
+                                                  ("i32", -1)])
+def test_none_yet_is_the_sentinel_only_before_the_first_value(ftype: str, sentinel: int) -> None:
+    """All ones (unsigned) or -1 (signed) means "none yet" up to the first real value; after it,
+    the same bits are a value (an unsigned counter about to wrap).  Without that meaning
+    (``has_none=False``) nothing is none."""
+    spec = FieldSpec(0, ftype)
+    v = np.array([sentinel, sentinel, 5, sentinel, 6, 0], dtype=spec.dtype)
+    out, none = _to_counter(v, spec)
+    assert none.tolist() == [True, True, False, False, False, False]
+    as_int = int(np.array([sentinel], dtype=spec.dtype).astype(np.int64)[0])  # u64's all ones: -1
+    assert out.dtype == np.int64 and out[2:].tolist() == [5, as_int, 6, 0]
+    out, none = _to_counter(v, spec, has_none=False)
+    assert not none.any() and out.tolist() == [as_int, as_int, 5, as_int, 6, 0]
+    v = np.array([5, sentinel, 6], dtype=spec.dtype)  # a value first: the sentinel is a value
+    assert not _to_counter(v, spec)[1].any()
+    if ftype == "i32":  # another negative number is a value (the sign is no "none")
+        assert not _to_counter(np.array([-2, 1, 2], dtype=spec.dtype), spec)[1].any()
+
+
+@pytest.mark.parametrize("bits", [8, 16, 32, 48])
+def test_unwrap_takes_the_shortest_signed_step_of_the_wrapped_width(bits: int) -> None:
+    """Steps written as Python ints, wrapped to ``bits`` and unwrapped: the steps come back as long
+    as each lies within half the width, backwards too."""
+    mod = 1 << bits
+    steps = [1, 1, mod // 2 - 1, -(mod // 2), 3, -(mod // 2) + 1, 2, mod // 2 - 1, -1]
+    truth = np.cumsum([mod - 2, *steps])
+    wrapped = np.array([int(x) % mod for x in truth], dtype=np.int64)
+    assert wrapped[0] == truth[0] and _unwrap(wrapped, bits).tolist() == truth.tolist()
+    assert _unwrap(wrapped[:1], bits).tolist() == wrapped[:1].tolist()
+    assert _unwrap(wrapped[:0], bits).size == 0
+
+
+def test_a_64_bit_counter_is_read_as_written() -> None:
+    """A u64 (or i64) counter: its int64 steps wrap at 2**64 by themselves.  Before, the width of
+    64 bits made the modulus 1 << 64 == 0, and every value after the first became the first."""
+    v = np.array([1, 2, 3, 10, 9, 2**62], dtype=np.int64)
+    assert _unwrap(v, 64).tolist() == v.tolist()
+
+
+def test_a_u64_round_field_is_selected_as_written(tmp_path: Path) -> None:
+    """The plant's round as u64 (a profile may say so): the rounds come out as the datagrams say."""
+    layout = PayloadLayout({"round": FieldSpec(0, "u64")}, 16)
+    rounds = [7, 8, 9, 11, 12, 2**40]
+    cap = _capture(tmp_path, [(i * TS, layout.encode(round=r)) for i, r in enumerate(rounds)])
+    src, dst = Host("10.0.0.1", 25000, 1, TS), Host("10.0.0.2", 25001, 1, TS)
+    d = select_direction(cap, "plant out", src, dst, layout, dedupe_window_ns=0, replies=False)
+    assert d.round.tolist() == rounds and d.ts_ns.tolist() == [i * TS for i in range(6)]

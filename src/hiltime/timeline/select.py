@@ -91,7 +91,7 @@ def _to_counter(values: npt.NDArray[Any], spec: FieldSpec, has_none: bool = True
 
 def _unwrap(values: I64, bits: int | None) -> I64:
     """Undo counter wrap-around in capture order (like Wireshark's sequence analysis)."""
-    if bits is None or values.size == 0:
+    if bits is None or bits >= 64 or values.size == 0:  # int64 steps already wrap at 2**64
         return values
     mod = np.int64(1) << np.int64(bits)
     half = mod // 2
