@@ -42,6 +42,7 @@ from hiltime.timeline.select import (
     payload_digest,
     rig_datagrams,
     select_direction,
+    wrap_bits,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -469,3 +470,17 @@ def test_a_u64_round_field_is_selected_as_written(tmp_path: Path) -> None:
     src, dst = Host("10.0.0.1", 25000, 1, TS), Host("10.0.0.2", 25001, 1, TS)
     d = select_direction(cap, "plant out", src, dst, layout, dedupe_window_ns=0, replies=False)
     assert d.round.tolist() == rounds and d.ts_ns.tolist() == [i * TS for i in range(6)]
+
+
+def test_wrap_bits_is_the_fields_width() -> None:
+    assert [wrap_bits(FieldSpec(0, t)) for t in ("u16", "u32", "u64", "i32", "f32", "f64")] == [
+        16, 32, 64, 32, None, None]
+
+
+def test_a_u16_round_that_wraps_is_selected_as_consecutive_rounds(tmp_path: Path) -> None:
+    layout = PayloadLayout({"round": FieldSpec(2, "u16", "big")}, 8)
+    truth = [65533, 65534, 65535, 65536, 65537, 65539]
+    cap = _capture(tmp_path, [(i * TS, layout.encode(round=r % 65536)) for i, r in enumerate(truth)])
+    src, dst = Host("10.0.0.1", 25000, 1, TS), Host("10.0.0.2", 25001, 1, TS)
+    d = select_direction(cap, "plant out", src, dst, layout, dedupe_window_ns=0, replies=False)
+    assert d.round.tolist() == truth

@@ -151,9 +151,7 @@ def dedupe_datagrams(cap: Any, index: I64, ts: I64, window_ns: int) -> npt.NDArr
 
 def wrap_bits(spec: FieldSpec) -> int | None:
     """Counter width for wrap-around (None for floats, which do not wrap in practice)."""
-    if spec.is_float:
-        return None
-    return spec.size * 8 if spec.type.startswith("u") else spec.size * 8
+    return None if spec.is_float else spec.size * 8
 
 
 def rig_datagrams(cap: Any, name: str, src: Host, dst: Host,
