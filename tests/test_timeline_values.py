@@ -35,6 +35,7 @@ from hiltime.timeline.outliers import (
 )
 from hiltime.timeline.select import (
     DIGEST_BYTES,
+    NONE,
     Direction,
     _to_counter,
     _unwrap,
@@ -484,3 +485,50 @@ def test_a_u16_round_that_wraps_is_selected_as_consecutive_rounds(tmp_path: Path
     src, dst = Host("10.0.0.1", 25000, 1, TS), Host("10.0.0.2", 25001, 1, TS)
     d = select_direction(cap, "plant out", src, dst, layout, dedupe_window_ns=0, replies=False)
     assert d.round.tolist() == truth
+
+
+SRC, DST = Host("10.0.0.1", 25000, 1, TS), Host("10.0.0.2", 25001, 1, TS)
+U32_MAX = 2**32 - 1
+
+
+def test_select_direction_ignores_datagrams_too_short_for_the_round(tmp_path: Path) -> None:
+    """A round at offset 4: two 6-byte datagrams have none; they are ignored, counted and noted.
+    A datagram with the round but too short for the seq (10 bytes) has seq -1 (unknown)."""
+    layout = PayloadLayout({"round": FieldSpec(4, "u32"), "seq": FieldSpec(8, "u32")}, 12)
+    full = [layout.encode(round=r, seq=100 + r) for r in range(5)]
+    payloads = [full[0], full[1][:6], full[2], full[3][:6], full[4][:10]]
+    cap = _capture(tmp_path, [(i * TS, p) for i, p in enumerate(payloads)])
+    d = select_direction(cap, "plant out", SRC, DST, layout, dedupe_window_ns=0, replies=False)
+    assert d.round.tolist() == [0, 2, 4] and d.ts_ns.tolist() == [0, 2 * TS, 4 * TS]
+    assert d.seq is not None and d.seq.tolist() == [100, 102, -1]
+    assert d.short_payloads == 2 and d.duplicates == 0
+    assert d.notes == ["plant out: 2 datagram(s) too short for the payload layout; ignored"]
+    nat = Host("192.168.1.1", 25000, 1, TS)  # the name is in the address note too
+    d = select_direction(cap, "plant out", nat, DST, layout, dedupe_window_ns=0, replies=False)
+    assert d.notes[0].startswith("plant out: no packet has the profile's addresses 192.168.1.1")
+
+
+def test_none_yet_is_read_only_in_replies_and_consumed(tmp_path: Path) -> None:
+    """All ones before the first value: in the plant's round and in seq it is a value (there is no
+    "none yet" for them: here a u32 about to wrap); in a reply's round and in consumed it is none
+    yet (NONE, -1)."""
+    layout = PayloadLayout({"round": FieldSpec(0, "u32"), "seq": FieldSpec(4, "u32"),
+                            "consumed": FieldSpec(8, "u32")}, 12)
+    vals = [U32_MAX, 0, 1, 2]
+    cap = _capture(tmp_path, [(i * TS, layout.encode(round=v, seq=v, consumed=v)) for i, v in enumerate(vals)])
+    plant = select_direction(cap, "plant out", SRC, DST, layout, dedupe_window_ns=0, replies=False)
+    wrapped = [U32_MAX, U32_MAX + 1, U32_MAX + 2, U32_MAX + 3]
+    assert plant.round.tolist() == wrapped
+    assert plant.seq is not None and plant.seq.tolist() == wrapped
+    assert plant.consumed is not None and plant.consumed.tolist() == [-1, 0, 1, 2]
+    reply = select_direction(cap, "controller out", SRC, DST, layout, dedupe_window_ns=0, replies=True)
+    assert reply.round.tolist() == [int(NONE), 0, 1, 2]
+
+
+def test_two_datagrams_one_a_copy(tmp_path: Path) -> None:
+    layout = PayloadLayout({"round": FieldSpec(0, "u32")}, 8)
+    p = layout.encode(round=5)
+    cap = _capture(tmp_path, [(0, p), (1_000, p)])
+    d = select_direction(cap, "plant out", SRC, DST, layout, dedupe_window_ns=1_000, replies=False)
+    assert d.round.tolist() == [5] and d.duplicates == 1
+    assert d.notes == ["plant out: 1 duplicate datagram(s) removed"]
