@@ -314,7 +314,7 @@ def _detect(dirs: list[Direction], c: F64, theta: F64, spacing: float, want_step
     """
     steps1 = _detect_steps(dirs, Basis(), c, theta, DETECT_WINDOW_PACKETS * spacing) \
         if want_steps else []
-    hinges1 = _detect_hinges(dirs, steps1, spacing) if want_hinges else []
+    hinges1 = _detect_hinges(dirs, steps1, spacing, None if steps1 else (c, theta)) if want_hinges else []
     if not (want_steps and hinges1):
         return steps1, hinges1
     b_h = Basis(hinges=tuple(hinges1))
@@ -331,9 +331,11 @@ def _detect(dirs: list[Direction], c: F64, theta: F64, spacing: float, want_step
     return (steps1, hinges1) if gaps[0] <= gaps[1] else (steps2, hinges2)
 
 
-def _detect_hinges(dirs: list[Direction], step_times: list[float], spacing: float) -> list[float]:
+def _detect_hinges(dirs: list[Direction], step_times: list[float], spacing: float,
+                   line: tuple[F64, F64] | None = None) -> list[float]:
+    """Drift-change times given the steps; ``line``: the envelope fit of ``Basis()`` when there are none."""
     b_s = Basis(steps=tuple(step_times))
-    c_s, th_s = envelope_lp(dirs, b_s)
+    c_s, th_s = line if line is not None and not step_times else envelope_lp(dirs, b_s)
     t, z = window_series(dirs, residuals(dirs, b_s, c_s, th_s), WMIN_WINDOW_PACKETS * spacing,
                          tuple(step_times))
     return find_hinges(t, z, HINGE_MIN_WINDOWS, MIN_DRIFT_CHANGE_PPM, HINGE_N_SIGMA,

@@ -43,12 +43,14 @@ def run(args: argparse.Namespace) -> int:
     from ..io.capture import read_capture  # the readers load pandas and numba: only when used
     from ..io.capture.summary import summarize
     from ..io.protocols import flow_protocols, protocols_text
+    from ..memtrim import small_pages
 
     docs, texts = [], []
     for path in args.files:
         # damage warnings reach stderr through the CLI's warning format; they are in the output too
-        cap = read_capture(path, backend=args.backend)
-        info, flows = summarize(cap), flow_protocols(cap)
+        with small_pages():  # the columns and the flow groups: see hiltime.memtrim
+            cap = read_capture(path, backend=args.backend)
+            info, flows = summarize(cap), flow_protocols(cap)
         if args.json:
             docs.append({**info.to_dict(), "protocols": [f.to_dict() for f in flows]})
         else:
