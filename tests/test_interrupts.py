@@ -89,6 +89,34 @@ def test_ctrl_c_while_hiltime_starts(tmp_path: Path, which: str) -> None:
     assert sum(rc == 130 for _, rc, _ in outcomes) >= 5, outcomes
 
 
+def test_a_ctrl_c_python_could_not_raise_is_raised_again() -> None:
+    """A KeyboardInterrupt raised where Python can only print it (a ``__del__`` here; a ctypes
+    callback inside numba's compiler in a real run) is delivered again, in the main flow, under
+    the console script's SIGINT handler.  Tripped from inside the unraisable hook, it was raised
+    inside the hook itself, every time: "Exception ignored in sys.unraisablehook", a traceback,
+    and the run went on (seen in test_ctrl_c_while_hiltime_starts[simulate])."""
+    script = (
+        "import signal, sys\n"
+        "from hiltime import cli\n"
+        "signal.signal(signal.SIGINT, cli._int_handler)\n"
+        "sys.unraisablehook = cli._redeliver_lost_interrupt(sys.unraisablehook)\n"
+        "class Lost:\n"
+        "    def __del__(self):\n"
+        "        raise KeyboardInterrupt\n"
+        "try:\n"
+        "    lost = Lost()\n"
+        "    del lost\n"
+        "    for _ in range(10**9):\n"
+        "        pass\n"
+        "    print('went on')\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert res.stdout.strip() == "interrupted", (res.stdout, res.stderr)
+    assert res.stderr == ""
+
+
 def test_main_in_process_leaves_sigint_alone(tmp_path: Path) -> None:
     """In-process (tests, notebooks), main() leaves SIGINT as it found it: Python's default."""
     before = signal.getsignal(signal.SIGINT)

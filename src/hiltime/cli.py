@@ -14,8 +14,10 @@ import argparse
 import importlib
 import signal
 import sys
+import threading
 import warnings
 from collections.abc import Sequence
+from types import FrameType
 from typing import NoReturn
 
 from . import __version__
@@ -82,7 +84,7 @@ _console: list[bool] = [False]
 
 
 def take_over_sigint() -> None:
-    """From here on, SIGINT is Python's ``KeyboardInterrupt`` again (caught by :func:`main`).
+    """From here on, SIGINT is a ``KeyboardInterrupt`` again (caught by :func:`main`; see :func:`_int_handler`).
 
     The console script (``_hiltime_entry``) ends the process at once on a SIGINT while
     hiltime is imported; once the command runs, Ctrl-C must unwind (temporary files removed).
@@ -90,7 +92,7 @@ def take_over_sigint() -> None:
     """
     if getattr(signal.getsignal(signal.SIGINT), "hiltime_early", False):
         _console[0] = True
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGINT, _int_handler)
 
 
 def _too_late_to_interrupt() -> None:
@@ -108,18 +110,46 @@ def _redeliver_lost_interrupt(hook: object) -> object:
     A KeyboardInterrupt raised inside a ctypes callback (numba's compiler calls back into
     Python through llvmlite), a ``__del__`` or a weakref callback is printed as "Exception
     ignored ..." with a traceback, and the run went on as if Ctrl-C had not been pressed.
-    It is raised again at the next point where it can unwind.
+    It is raised again at the next point where it can unwind: SIGINT is tripped again a
+    moment later, from another thread (tripped from here, its handler ran at the
+    interpreter's next check, inside this hook, every time: the "Exception ignored in
+    sys.unraisablehook" traceback, and the Ctrl-C lost again), and :func:`_int_handler`
+    puts it off again should it still land inside the hook.
+    Under another SIGINT handler (``main()`` called in-process leaves SIGINT alone) it is
+    Python's own hook.
     """
     def _hook(args: sys.UnraisableHookArgs) -> None:
-        try:
-            if args.exc_type is not None and issubclass(args.exc_type, KeyboardInterrupt):
-                _thread.interrupt_main()
-                return
-            hook(args)  # type: ignore[operator]
-        except KeyboardInterrupt:  # a Ctrl-C inside the hook itself (seen): delivered the same way
-            _thread.interrupt_main()
+        if (args.exc_type is not None and issubclass(args.exc_type, KeyboardInterrupt)
+                and signal.getsignal(signal.SIGINT) is _int_handler):
+            _trip_soon()
+            return
+        hook(args)  # type: ignore[operator]
 
     return _hook
+
+
+_HOOK_CODE = _redeliver_lost_interrupt(None).__code__  # type: ignore[attr-defined]
+
+
+def _int_handler(signum: int, frame: FrameType | None) -> None:
+    """SIGINT in the console script while the command runs: a ``KeyboardInterrupt``, as
+    Python's default handler raises, but never inside the redelivery hook of
+    :func:`_redeliver_lost_interrupt`, where it would escape the hook and be lost: there it
+    is tripped again, and raised at the interpreter's first check outside the hook."""
+    f = frame
+    while f is not None:
+        if f.f_code is _HOOK_CODE:
+            _trip_soon()  # not interrupt_main() here: its handler would run at once, in this frame
+            return
+        f = f.f_back
+    raise KeyboardInterrupt
+
+
+def _trip_soon() -> None:
+    """Trip SIGINT again in a few milliseconds, from a thread of its own (a lost Ctrl-C)."""
+    timer = threading.Timer(0.005, _thread.interrupt_main)
+    timer.daemon = True
+    timer.start()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
