@@ -318,9 +318,11 @@ def _udp_frame(src: str, dst: str, sport: int, dport: int, payload: bytes) -> by
 
 
 def _capture(tmp_path: Path, records: list[tuple[int, bytes]],
-             hosts: list[tuple[str, str]] | None = None) -> CaptureTable:
+             hosts: list[tuple[str, str]] | None = None, ports: list[tuple[int, int]] | None = None) -> CaptureTable:
     hosts = hosts or [("10.0.0.1", "10.0.0.2")] * len(records)
-    frames = [_udp_frame(a, b, 25000, 25001, p) for (_, p), (a, b) in zip(records, hosts, strict=True)]
+    ports = ports or [(25000, 25001)] * len(records)
+    frames = [_udp_frame(a, b, sp, dp, p)
+              for (_, p), (a, b), (sp, dp) in zip(records, hosts, ports, strict=True)]
     off = np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64)
     write_pcap(tmp_path / "d.pcap", np.array([t for t, _ in records], dtype=np.int64), b"".join(frames), off)
     return read_capture(tmp_path / "d.pcap")
@@ -344,6 +346,7 @@ def test_a_datagram_seen_again_within_the_window_is_a_copy(tmp_path: Path) -> No
     assert dedupe_datagrams(cap, index, ts, 499_000).tolist() == [True, False, False, True, True, True, False, True]
     assert dedupe_datagrams(cap, index, ts, 998).tolist() == [True, True, True, True, True, True, False, True]
     assert dedupe_datagrams(cap, index[:1], ts[:1], 10**9).tolist() == [True]
+    assert dedupe_datagrams(cap, index[:2], ts[:2], 10**9).tolist() == [True, False]
 
 
 def test_payload_digest_tells_bytes_apart_as_they_are(tmp_path: Path) -> None:
@@ -367,7 +370,7 @@ def test_payload_digest_tells_bytes_apart_as_they_are(tmp_path: Path) -> None:
             for j in range(i):
                 same = payloads[i][:size] == payloads[j][:size] and len(payloads[i]) == len(payloads[j])
                 assert (d[i] == d[j]) == same, (size, i, j)
-    assert payload_digest(cap, index[:0], 8).size == 0
+    assert payload_digest(cap, index[:0], 8).dtype == np.uint64 and payload_digest(cap, index[:0], 8).size == 0
     assert DIGEST_BYTES >= 512  # the whole of a rig's datagram, in practice
 
 
@@ -532,3 +535,26 @@ def test_two_datagrams_one_a_copy(tmp_path: Path) -> None:
     d = select_direction(cap, "plant out", SRC, DST, layout, dedupe_window_ns=1_000, replies=False)
     assert d.round.tolist() == [5] and d.duplicates == 1
     assert d.notes == ["plant out: 1 duplicate datagram(s) removed"]
+
+
+def test_rig_records_are_the_rigs_ports_both_in_time_order(tmp_path: Path) -> None:
+    """Only datagrams from the source port to the destination port are the rig's (not one of the
+    two); a capture out of time order (a multi-interface pcapng) is put in time order, records
+    with the same time keeping their file order."""
+    ts = [0, 2 * TS, TS, 3 * TS, 3 * TS, 4 * TS, 5 * TS]
+    ports = [(25000, 25001), (25000, 25001), (25000, 25001), (25000, 25001), (25000, 25001),
+             (25000, 9999), (9999, 25001)]
+    cap = _capture(tmp_path, [(t, bytes([i]) * 8) for i, t in enumerate(ts)], ports=ports)
+    index, t, notes, _ = rig_datagrams(cap, "plant out", SRC, DST, 0)
+    assert index.tolist() == [0, 2, 1, 3, 4] and t.tolist() == [0, TS, 2 * TS, 3 * TS, 3 * TS] and notes == []
+
+
+def test_copies_are_the_same_counters_and_bytes_within_the_window(tmp_path: Path) -> None:
+    """With a seq: a copy 1 us later is removed; the same bytes 10 ms later are a datagram of
+    their own (outside the window)."""
+    layout = PayloadLayout({"round": FieldSpec(0, "u32"), "seq": FieldSpec(4, "u32")}, 8)
+    a, b = layout.encode(round=5, seq=1), layout.encode(round=6, seq=2)
+    cap = _capture(tmp_path, [(0, a), (1_000, a), (10_000_000, a), (20_000_000, b), (20_001_000, b)])
+    d = select_direction(cap, "plant out", SRC, DST, layout, dedupe_window_ns=1_000, replies=False)
+    assert d.name == "plant out" and d.round.tolist() == [5, 5, 6] and d.duplicates == 2
+    assert d.ts_ns.tolist() == [0, 10_000_000, 20_000_000]

@@ -90,18 +90,18 @@ def _to_counter(values: npt.NDArray[Any], spec: FieldSpec, has_none: bool = True
 
 
 def _unwrap(values: I64, bits: int | None) -> I64:
-    """Undo counter wrap-around in capture order (like Wireshark's sequence analysis)."""
-    if bits is None or bits >= 64 or values.size == 0:  # int64 steps already wrap at 2**64
+    """Undo counter wrap-around in capture order (like Wireshark's sequence analysis).
+
+    ``bits`` up to 62 (the fields' 8, 16 and 32); a 64-bit counter's int64 steps wrap at
+    2**64 by themselves: it is returned as it is (as is a float's, ``bits`` None)."""
+    if bits is None or bits > 62 or values.size == 0:
         return values
     mod = np.int64(1) << np.int64(bits)
     half = mod // 2
-    d = np.diff(values).astype(np.int64, copy=False)
-    if bits <= 62:  # a power of two: the modulo is a mask (the same values, several times faster)
-        d += half
-        d &= mod - 1
-        d -= half  # shortest signed step
-    else:
-        d = (d + half) % mod - half  # shortest signed step
+    d = np.diff(values)
+    d += half  # a power of two: the modulo is a mask
+    d &= mod - 1
+    d -= half  # shortest signed step
     out = np.empty_like(values)
     out[0] = values[0]
     out[1:] = values[0] + np.cumsum(d)
