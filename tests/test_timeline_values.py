@@ -558,3 +558,24 @@ def test_copies_are_the_same_counters_and_bytes_within_the_window(tmp_path: Path
     d = select_direction(cap, "plant out", SRC, DST, layout, dedupe_window_ns=1_000, replies=False)
     assert d.name == "plant out" and d.round.tolist() == [5, 5, 6] and d.duplicates == 2
     assert d.ts_ns.tolist() == [0, 10_000_000, 20_000_000]
+
+
+def test_rig_records_sort_two_and_many_stably(tmp_path: Path) -> None:
+    """Two records out of order are put in order; forty at five times, out of order, are sorted
+    by time with those of one time in file order (a quicksort would not keep that order)."""
+    cap = _capture(tmp_path, [(TS, bytes([1]) * 8), (0, bytes([2]) * 8)])
+    assert rig_datagrams(cap, "plant out", SRC, DST, 0)[0].tolist() == [1, 0]
+    ts = [(i * 7) % 5 * TS for i in range(40)]
+    cap = _capture(tmp_path, [(t, i.to_bytes(8, "little")) for i, t in enumerate(ts)])
+    want = sorted(range(40), key=lambda i: (ts[i], i))
+    assert rig_datagrams(cap, "plant out", SRC, DST, 0)[0].tolist() == want
+
+
+def test_on_ports_alone_the_ports_still_decide(tmp_path: Path) -> None:
+    """Matched on the ports alone (no packet has the profile's addresses): a datagram to another
+    port is still not the rig's."""
+    ports = [(25000, 25001), (25000, 9999), (25000, 25001), (9999, 25001)]
+    cap = _capture(tmp_path, [(i * TS, bytes([i]) * 8) for i in range(4)], ports=ports)
+    nat = Host("192.168.1.1", 25000, 1, TS)
+    index, _, notes, _ = rig_datagrams(cap, "plant out", nat, DST, 0)
+    assert index.tolist() == [0, 2] and len(notes) == 1
