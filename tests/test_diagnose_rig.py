@@ -73,6 +73,19 @@ def _diagnose(out: Path, what: str) -> Ledger:
     return led
 
 
+def _overruns(out: Path) -> int:
+    """Ticks of the run (both processes) whose work ended after the next tick's deadline."""
+    m = json.loads((out / "manifest.json").read_text())
+    return sum(int(ep["tick"]["overruns"]) for ep in m["endpoints"].values())
+
+
+#: The hidden-effect run is a twin of the clean one only if the machine stopped it about as
+#: often: the clean twin's gap stands for the hidden run's noise.  Seen on a machine loaded far
+#: beyond one busy core: 565 overrun ticks against the clean twin's 258, stalls the model
+#: places at random left a gap of 0.133 against the twin's 0.035, and the clock step lost.
+TWIN_OVERRUNS_RATIO, TWIN_OVERRUNS_SLACK = 1.5, 20
+
+
 def _lateness_ms(out: Path) -> str:
     return "/".join(f"{v:.1f}" for v in _stalls_ms(out).values())
 
@@ -88,7 +101,8 @@ def _twins(tmp: Path, factory: pytest.TempPathFactory, clean_args: tuple[str, ..
     """The clean twin and the hidden-effect run, diagnosed: ``(clean, hidden, noise, hidden_out)``.
 
     The precondition is measured first: the rig's own noise (the clean twin's remaining gap) must
-    stay under ``NOISE_GAP_MAX`` and the hidden effect's gap stand ``snr_min`` times above it.
+    stay under ``NOISE_GAP_MAX``, the hidden effect's gap stand ``snr_min`` times above it, and
+    the hidden run have been stopped by the machine about as often as its twin.
     Where it does not, the pair is run again (the load may have moved); after ``TWIN_ATTEMPTS``
     pairs the test skips with every pair's figures.  ``prepare`` edits the hidden run's outputs
     before its diagnosis (e.g. the profile as the user wrote it)."""
@@ -100,12 +114,16 @@ def _twins(tmp: Path, factory: pytest.TempPathFactory, clean_args: tuple[str, ..
             prepare(out)
         clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, what)
         noise, before = clean.gap_final, hidden.gap_initial
-        if noise <= NOISE_GAP_MAX and before >= snr_min * noise:
+        over_clean, over_hidden = _overruns(clean_out), _overruns(out)
+        twins = over_hidden <= TWIN_OVERRUNS_RATIO * over_clean + TWIN_OVERRUNS_SLACK
+        if noise <= NOISE_GAP_MAX and before >= snr_min * noise and twins:
             return clean, hidden, noise, out
-        seen.append(f"clean twin gap {noise:.3f}, hidden-effect gap {before:.3f}; max tick lateness "
-                    f"plant/controller[/bridge] {_lateness_ms(clean_out)} ms and {_lateness_ms(out)} ms")
-    pytest.skip(f"machine too loaded in {TWIN_ATTEMPTS} pairs of runs: the rig's own noise above {NOISE_GAP_MAX} "
-                f"or the hidden effect less than {snr_min}x above it ({'; '.join(seen)})")
+        seen.append(f"clean twin gap {noise:.3f}, hidden-effect gap {before:.3f}; overrun ticks {over_clean} and "
+                    f"{over_hidden}; max tick lateness plant/controller[/bridge] {_lateness_ms(clean_out)} ms and "
+                    f"{_lateness_ms(out)} ms")
+    pytest.skip(f"machine too loaded in {TWIN_ATTEMPTS} pairs of runs: the rig's own noise above {NOISE_GAP_MAX}, "
+                f"the hidden effect less than {snr_min}x above it, or the hidden run stopped more than "
+                f"{TWIN_OVERRUNS_RATIO:g}x (+{TWIN_OVERRUNS_SLACK}) as often as its twin ({'; '.join(seen)})")
 
 
 #: The shrink asked for where the clean twin's diagnosis names ``stall``: the machine stopped
