@@ -120,20 +120,28 @@ def _cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _interrupt(cmd: list[str], after_cpu_s: float) -> tuple[int, float, str]:
-    """Exit code, CPU seconds from SIGINT to exit and stderr of ``cmd``, interrupted once it has
-    used ``after_cpu_s`` of CPU (CPU, not wall time: the same moment of the run however busy
-    the machine is)."""
+def _interrupt(cmd: list[str], after_cpu_s: float) -> tuple[int, float | None, str]:
+    """Exit code, CPU seconds from SIGINT to exit (None: it ended before the moment came) and
+    stderr of ``cmd``, interrupted once it has used ``after_cpu_s`` of CPU (CPU, not wall time:
+    the same moment of the run however busy the machine is)."""
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    while proc.poll() is None and _cpu_s(proc.pid) < after_cpu_s:
-        time.sleep(0.01)
-    c0 = _cpu_s(proc.pid) if proc.poll() is None else None
-    if c0 is not None:
-        os.kill(proc.pid, signal.SIGINT)
+    c0 = None
+    while c0 is None:
+        # wait4 with WNOHANG, not poll(): poll() reaps the child, and the wait4 below lost it
+        # ("No child processes", seen when the run ended just before its moment)
+        pid, status, _ = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            return proc.returncode, None, proc.stderr.read() if proc.stderr else ""
+        if _cpu_s(proc.pid) >= after_cpu_s:
+            c0 = _cpu_s(proc.pid)
+            os.kill(proc.pid, signal.SIGINT)
+        else:
+            time.sleep(0.01)
     _, status, usage = os.wait4(proc.pid, 0)
     err = proc.stderr.read() if proc.stderr else ""
     proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, (usage.ru_utime + usage.ru_stime - c0) if c0 is not None else 0.0, err
+    return proc.returncode, usage.ru_utime + usage.ru_stime - c0, err
 
 
 @pytest.mark.slow
@@ -143,12 +151,23 @@ def test_sigint_stops_fit_promptly(tmp_path: Path) -> None:
     exit 130 and one line, within a second of CPU."""
     cmd = [sys.executable, "-m", "hiltime.cli", "fit", str(ROOT / "captures/sim-slow"), "--out",
            str(tmp_path / "m.json"), "--force", "--quiet"]
-    ref = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, _, usage = os.wait4(ref.pid, 0)
-    full = usage.ru_utime + usage.ru_stime
+    fulls = []
+    for _ in range(2):  # the first may compile kernels the next ones find cached: the second is the measure
+        ref = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        _, _, usage = os.wait4(ref.pid, 0)
+        fulls.append(usage.ru_utime + usage.ru_stime)
+    full = fulls[-1]
     for frac in (0.45, 0.7):
         out = tmp_path / f"m-{frac}.json"
-        rc, latency, err = _interrupt([*cmd[:-3], str(out), "--quiet"], frac * full)
+        # a run that ends before its moment (a run's CPU varies with the load) is run again,
+        # interrupted earlier
+        for moment in (frac, frac / 2, frac / 4):
+            rc, latency, err = _interrupt([*cmd[:-3], str(out), "--quiet"], moment * full)
+            if latency is not None:
+                break
+            assert rc == 0, err[-400:]
+            out.unlink(missing_ok=True)
+        assert latency is not None, (frac, fulls)
         assert rc == 130, (frac, full, rc, err[-400:])
         assert err.strip().splitlines()[-1] == "hiltime: interrupted" and "Traceback" not in err
         assert latency < 1.0, latency
