@@ -7,6 +7,8 @@ Text and axes stay vector; dot clouds with many points are rasterized (see
 from __future__ import annotations
 
 import textwrap
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from datetime import datetime
 from pathlib import Path
 
@@ -206,6 +208,25 @@ def _decorate(fig: Figure, number: int, rf: ReportFigure, page: int, title: str)
     ]
 
 
+@contextmanager
+def _pdf_pages(path: Path, meta: dict[str, str]) -> Iterator[PdfPages]:
+    """``PdfPages`` that, after an error or Ctrl-C inside a page, closes without a word.
+
+    A page interrupted half-written leaves matplotlib's PDF writer inconsistent, and closing it
+    then raises its own error (seen: ``AssertionError: No offset for object 16 (length of content
+    stream)`` after a Ctrl-C in ``savefig``), which replaced the KeyboardInterrupt with a
+    traceback.  The temporary file is discarded anyway.
+    """
+    pdf = PdfPages(path, metadata=meta)  # type: ignore[arg-type]
+    try:
+        yield pdf
+    except BaseException:
+        with suppress(Exception):
+            pdf.close()
+        raise
+    pdf.close()
+
+
 def render_pdf(
     data: ReportData,
     path: str | Path,
@@ -240,7 +261,7 @@ def render_pdf(
     figs = figures if figures is not None else build_figures(data)
     meta = {"Title": data.title, "Creator": f"hiltime {__version__}", "Subject": f"rig {data.rig_name}"}
     # all pages go to a temporary file beside ``out``: an interrupted run never leaves a short PDF
-    with atomic_path(out, what="report") as tmp, matplotlib.rc_context(RC), PdfPages(tmp, metadata=meta) as pdf:  # type: ignore[arg-type]
+    with atomic_path(out, what="report") as tmp, matplotlib.rc_context(RC), _pdf_pages(tmp, meta) as pdf:  # type: ignore[arg-type]
         page = 1
         for fig in _title_page(data, figs, generated):
             pdf.savefig(fig)
