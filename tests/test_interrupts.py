@@ -92,13 +92,14 @@ def test_ctrl_c_while_hiltime_starts(tmp_path: Path, which: str) -> None:
 def test_a_ctrl_c_python_could_not_raise_is_raised_again() -> None:
     """A KeyboardInterrupt raised where Python can only print it (a ``__del__`` here; a ctypes
     callback inside numba's compiler in a real run) is delivered again, in the main flow, under
-    the console script's SIGINT handler.  Tripped from inside the unraisable hook, it was raised
+    the SIGINT handler ``python -m hiltime.cli`` takes over.  Tripped from inside the unraisable hook, it was raised
     inside the hook itself, every time: "Exception ignored in sys.unraisablehook", a traceback,
     and the run went on (seen in test_ctrl_c_while_hiltime_starts[simulate])."""
     script = (
         "import signal, sys\n"
         "from hiltime import cli\n"
-        "signal.signal(signal.SIGINT, cli._int_handler)\n"
+        "cli._console[0] = True\n"  # as `python -m hiltime.cli` starts (test_sigint_stops_fit_promptly's way)
+        "cli.take_over_sigint()\n"
         "sys.unraisablehook = cli._redeliver_lost_interrupt(sys.unraisablehook)\n"
         "class Lost:\n"
         "    def __del__(self):\n"

@@ -90,7 +90,10 @@ def take_over_sigint() -> None:
     hiltime is imported; once the command runs, Ctrl-C must unwind (temporary files removed).
     Another handler (a test's, an embedding program's) is left alone.
     """
-    if getattr(signal.getsignal(signal.SIGINT), "hiltime_early", False):
+    current = signal.getsignal(signal.SIGINT)
+    # the console script's early handler, or ``python -m hiltime.cli`` with Python's own (not
+    # SIG_IGN: a process started in the background keeps ignoring Ctrl-C)
+    if getattr(current, "hiltime_early", False) or (_console[0] and current is signal.default_int_handler):
         _console[0] = True
         signal.signal(signal.SIGINT, _int_handler)
 
