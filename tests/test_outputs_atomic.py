@@ -363,3 +363,18 @@ def test_rig_run_stale_namespaces_of_dead_runs_are_removed() -> None:
         assert name not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
     finally:
         subprocess.run(["ip", "netns", "del", name], capture_output=True)
+
+
+def test_a_temporary_file_whose_with_block_never_ran_is_removed_on_the_way_out(tmp_path: Path) -> None:
+    # a Ctrl-C landing in contextlib's __enter__ of atomic_path, after the file was made and
+    # before the with block: atomic_path's cleanup never runs (seen: a nested ".hiltime-*" PDF
+    # temporary left by an interrupted analyze); the CLI's abort_pending on its way out removes it
+    from hiltime.outdir import abort_pending, atomic_path
+
+    cm = atomic_path(tmp_path / "r.pdf", what="report")
+    tmp = cm.__enter__()  # and no __exit__: the with block was never entered
+    assert tmp.exists() and tmp.parent == tmp_path
+    with atomic_path(tmp_path / "done.txt") as other:
+        other.write_text("x")
+    abort_pending()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["done.txt"]

@@ -182,11 +182,19 @@ def _new_temp(final: Path, cannot: str = "cannot write") -> Path:
         fd, name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", suffix=f"-{final.name}", dir=parent)
     except OSError as exc:
         raise OutputError(f"{final}: {cannot}: {_why(exc)}") from None
+    _LIVE_TEMPS.add(Path(name))
     try:
         os.fchmod(fd, _file_mode())
     finally:
         os.close(fd)
     return Path(name)
+
+
+#: This process's temporary files not yet moved into place or removed: :func:`abort_pending`
+#: removes what a Ctrl-C left of them (one landing in ``contextlib``'s ``__enter__`` of
+#: :func:`atomic_path`, after the file was made and before the ``with`` block, left the file:
+#: its cleanup never runs).
+_LIVE_TEMPS: set[Path] = set()
 
 
 def _started_after(pid: int, mtime: float) -> bool:
@@ -276,6 +284,13 @@ def _unlink(path: Path) -> None:
         pass
     except OSError:
         pass  # nothing more to do: it is a hidden temporary file
+    _LIVE_TEMPS.discard(path)
+
+
+def _replace(tmp: Path, final: Path) -> None:
+    """``os.replace``, and ``tmp`` is no longer this process's temporary file."""
+    os.replace(tmp, final)
+    _LIVE_TEMPS.discard(tmp)
 
 
 @contextmanager
@@ -355,7 +370,7 @@ def atomic_path(path: str | os.PathLike[str], force: bool = True, what: str = ""
         raise
     with _sigint_deferred():
         try:
-            os.replace(tmp, final)
+            _replace(tmp, final)
         except OSError as exc:
             _unlink(tmp)
             raise OutputError(f"{final}: {cannot}: {_why(exc)}") from None
@@ -397,6 +412,8 @@ def abort_pending() -> None:
     so an interrupt that lands between staging and the ``with`` block leaves nothing either."""
     for outs in list(_PENDING):
         outs.abort()
+    for tmp in list(_LIVE_TEMPS):
+        _unlink(tmp)
 
 
 class Outputs:
@@ -484,7 +501,7 @@ class Outputs:
                 if not os.path.lexists(tmp):
                     continue  # an optional output the run did not produce
                 try:
-                    os.replace(tmp, final)
+                    _replace(tmp, final)
                 except OSError as exc:
                     self.abort()
                     raise OutputError(f"{final}: cannot write: {_why(exc)}") from None

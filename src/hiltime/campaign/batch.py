@@ -327,8 +327,10 @@ def _run_tasks(client: Any, todo: list[tuple[str, str]], diagnose: bool, seed: i
                 row.update(status="error", error=error)
                 r = RunResult(name=n, path=p, status="error", error=error, row=row, diagnose=diagnose, seed=seed)
             fut.release()
-            results[n] = r
+            # its file first: a Ctrl-C inside the write must not leave the run in the table
+            # without its runs/<run>.json (seen: night-04 in runs.parquet, its JSON never replaced)
             write_run(c, r, force=True)
+            results[n] = r
             if progress is not None:
                 progress(r, len(results), total)
     except BaseException:
