@@ -4,6 +4,7 @@ records (:mod:`hiltime.synth.hostile`); the analysis of the clean capture is the
 
 from __future__ import annotations
 
+import statistics
 import warnings
 from pathlib import Path
 
@@ -395,3 +396,60 @@ def test_a_run_of_one_packet_between_strays_is_continued_from_its_own_packet() -
     r = np.concatenate([np.arange(150), [10**9, 151, 10**9 + 7], np.arange(153, 201)]).astype(np.int64)
     t = np.arange(r.size, dtype=np.int64) * TS
     assert consistent_mask(r, t, TS).tolist() == [x < 10**9 for x in r.tolist()]
+
+
+def test_readings_stamped_alike_in_threes_give_the_rate_from_the_readings_apart() -> None:
+    """Three datagrams of one burst stamped alike (a us capture), the counter beside the round alike
+    in a burst and 4 counts on per burst: the slopes over no time are left out, also at the lag the
+    rate is measured over (not a 0/0 that would leave no rate), and a bit flip is set aside."""
+    t = (np.arange(12, dtype=np.int64) // 3) * 5_000_000
+    c = (np.arange(12, dtype=np.int64) // 3) * 4
+    assert counter_rate(c, t) == 4 / 5_000_000
+    c[7] = 2**40
+    assert counter_mask(c, t).tolist() == [i != 7 for i in range(12)]
+
+
+def test_three_bad_readings_of_eight_are_set_aside() -> None:
+    """Eight readings of a counter 4 counts on per reading, three with bit 40 set (the 2nd, and the
+    5th and 6th: one flip that lasted two readings): over a lag of one reading the two clean pairs
+    and the pair within the flip give the median, 4 counts; over two readings the bad pairs are the
+    most and there would be no rate.  Exactly the three are set aside."""
+    t = np.arange(8, dtype=np.int64) * 1_000_000
+    c = np.arange(8, dtype=np.int64) * 4 + 100
+    c[[1, 4, 5]] ^= 1 << 40
+    assert counter_rate(c, t) == 4e-6
+    assert counter_mask(c, t).tolist() == [i not in (1, 4, 5) for i in range(8)]
+
+
+def _rate_by_the_docstring(c: list[int], t: list[int]) -> float | None:
+    """counter_rate as its docstring says, in plain Python: the median slope over a lag of a
+    twentieth of the readings, doubled (up to a quarter of them) while the median count over it
+    is under 4; readings no time apart left out."""
+    n = len(c)
+    if n < 8:
+        return None
+    lag = max(1, n // 20)
+    while True:
+        pairs = [(c[i + lag] - c[i], t[i + lag] - t[i]) for i in range(n - lag)]
+        counts = [dc for dc, dt in pairs if dt > 0]
+        if 2 * lag > n // 4 or (counts and statistics.median(counts) >= 4):
+            break
+        lag *= 2
+    slopes = [dc / dt for dc, dt in pairs if dt > 0]
+    if not slopes:
+        return None
+    rate = statistics.median(slopes)
+    return rate if rate > 0 else None
+
+
+@pytest.mark.parametrize(("n", "every"), [(8, 0.25), (30, 0.2), (39, 0.25), (40, 0.25), (41, 1), (60, 0.25),
+                                          (80, 2), (83, 0.5), (200, 3)])
+def test_counter_rate_is_the_median_slope_of_its_docstring(n: int, every: float) -> None:
+    """Jittered readings (up to 40 % of the 5 ms between them) of counters moving 1/``every`` counts
+    per reading: the rate is the docstring's median slope, its lag and where it stops doubling
+    included (80 readings of a counter on every other one: 4 counts exactly over 8 readings)."""
+    rng = np.random.default_rng(n)
+    t = np.sort(np.arange(n) * 5_000_000 + rng.integers(-2_000_000, 2_000_000, n)).astype(np.int64)
+    c = np.floor(np.arange(n) / every).astype(np.int64)
+    want = _rate_by_the_docstring(c.tolist(), t.tolist())
+    assert want is not None and counter_rate(c, t) == pytest.approx(want, rel=1e-12)

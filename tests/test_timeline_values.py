@@ -579,3 +579,35 @@ def test_on_ports_alone_the_ports_still_decide(tmp_path: Path) -> None:
     nat = Host("192.168.1.1", 25000, 1, TS)
     index, _, notes, _ = rig_datagrams(cap, "plant out", nat, DST, 0)
     assert index.tolist() == [0, 2] and len(notes) == 1
+
+
+def _ipv4_piece(ip_payload: bytes, frag_field: int) -> bytes:
+    """Ethernet + one IPv4 fragment (``frag_field``: MF flag and offset) carrying ``ip_payload``."""
+    ip = struct.pack(">BBHHHBBH4s4s", 0x45, 0, 20 + len(ip_payload), 7, frag_field, 64, 17, 0,
+                     ipaddress.IPv4Address("10.0.0.1").packed, ipaddress.IPv4Address("10.0.0.2").packed)
+    return b"\x02\x00\x00\x00\x00\x02" + b"\x02\x00\x00\x00\x00\x01" + b"\x08\x00" + ip + ip_payload
+
+
+def test_fragments_without_a_udp_payload_are_not_the_rigs(tmp_path: Path) -> None:
+    """IP fragments are not reassembled: a first fragment that ends with the UDP header (its payload
+    in the next fragments) is left out, a first fragment with one or more payload bytes is kept, and
+    so is a datagram that is not a fragment, even an empty one.  A later fragment has no UDP header:
+    not the rig's either."""
+    udp = struct.pack(">HHHH", 25000, 25001, 8 + 24, 0)  # the whole datagram: 24 payload bytes
+    body = bytes(range(24))
+    mf = 0x2000
+    frames = [
+        _udp_frame("10.0.0.1", "10.0.0.2", 25000, 25001, body),  # whole: kept
+        _ipv4_piece(udp, mf),                                # header only: left out
+        _ipv4_piece(body, 1),                                    # offset 8 bytes, no UDP header
+        _ipv4_piece(udp + body[:1], mf),                     # one payload byte: kept
+        _ipv4_piece(udp + body[:8], mf),                     # eight: kept
+        _udp_frame("10.0.0.1", "10.0.0.2", 25000, 25001, b""),   # an empty datagram: kept
+    ]
+    off = np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64)
+    write_pcap(tmp_path / "f.pcap", np.arange(6, dtype=np.int64) * TS, b"".join(frames), off)
+    cap = read_capture(tmp_path / "f.pcap")
+    assert cap.fragment.tolist() == [False, True, True, True, True, False]
+    assert cap.payload_len.tolist()[:2] + cap.payload_len.tolist()[3:] == [24, 0, 1, 8, 0]
+    index, ts, notes, _ = rig_datagrams(cap, "plant out", SRC, DST, 0)
+    assert index.tolist() == [0, 3, 4, 5] and ts.tolist() == [0, 3 * TS, 4 * TS, 5 * TS] and notes == []
