@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hiltime.errors import CaptureFormatError, InputFileError, ParameterError
+from hiltime.errors import CaptureFormatError, HiltimeWarning, InputFileError, ParameterError
 from hiltime.io.capture import FORMATS, ip_to_bytes16, read_capture
 from test_capture_frames import (
     Iface,
@@ -248,3 +248,76 @@ def test_pcapng_timestamps_as_libpcap(tmp_path_factory, spec) -> None:
         ref, error = libpcap_read(LIB, p)
         assert not error and [r[0] for r in ref] == expected
         assert [r[1] for r in ref] == cap.caplen.tolist()
+
+
+@pytest.mark.parametrize(("tsresol", "t"), [
+    (9, 1_700_000_000 * 10**9 + 999_999_999),   # ns: past a float's 53 bits
+    (18, 5 * 10**18 + 10**18 - 1),               # 10^-18 s: the fraction past them too
+    (0x80 | 34, 1000 * 2**34 + 9_224_414_099),   # 2^-34 s: frac * 10^9 rounds up in a float
+])
+def test_pcapng_timestamps_past_a_floats_precision(tmp_path, tsresol, t) -> None:
+    """Timestamps whose units, fraction or scaled fraction do not fit a float's 53 bits are
+    converted in integers, as libpcap does (checked against it): the last nanosecond is right."""
+    sec = [Section(interfaces=[Iface(tsresol=tsresol)], blocks=[("epb", 0, t, _frame(0))])]
+    p = _write(tmp_path, "t.pcapng", pcapng_file(sec))
+    want = _expected_ns(t, tsresol, None)
+    assert read_capture(p).ts_ns.tolist() == [want]
+    if LIB is not None:
+        ref, error = libpcap_read(LIB, p)
+        assert not error and [r[0] for r in ref] == [want]
+
+
+def _idb(options: list[tuple[int, bytes]], end: bool = True) -> tuple:
+    """A raw little-endian IDB (Ethernet, snaplen 65535) with these options, then opt_endofopt."""
+    body = struct.pack("<HHI", 1, 0, 65535)
+    for code, value in options:
+        body += struct.pack("<HH", code, len(value)) + value + b"\x00" * (-len(value) % 4)
+    return ("raw", 1, body + (struct.pack("<HH", 0, 0) if end else b""))
+
+
+def test_idb_options_as_libpcap(tmp_path) -> None:
+    """if_tsresol is found after other options (a comment first, as Wireshark may write), and an
+    option of another code with a 1-byte value (if_fcslen) is not a resolution (both as libpcap)."""
+    t = 1_700_000_000_123_456_789
+    for what, opts, units, want_ns in [("comment first", [(1, b"hi"), (9, bytes([9]))], t, t),
+                                       ("fcslen", [(13, bytes([9]))], t // 1000, t // 1000 * 1000)]:
+        sec = [Section(interfaces=[], blocks=[_idb(opts), ("epb", 0, units, _frame(0))])]
+        p = _write(tmp_path, f"{what}.pcapng", pcapng_file(sec))
+        cap = read_capture(p)
+        assert cap.ts_ns.tolist() == [want_ns] and not cap.damage, what
+        if LIB is not None:
+            ref, error = libpcap_read(LIB, p)
+            assert not error and [r[0] for r in ref] == [want_ns], what
+
+
+@pytest.mark.parametrize("option", [
+    struct.pack("<HH", 1, 200) + b"\xff" * 4,   # a comment of 200 bytes in 4: past the block
+    struct.pack("<HH", 14, 8) + b"\x05" * 4,    # if_tsoffset's 8 bytes: 4, then the trailer
+], ids=["past", "into the trailer"])
+def test_an_idb_option_past_its_block_ends_the_options(tmp_path, option) -> None:
+    """An IDB option whose value runs past the block (or into its trailer, which before was read as
+    the rest of an if_tsoffset: a wrong time) ends the options: the interface is kept at the default
+    resolution and no offset, with damage that says so, and reading goes on.  (libpcap 1.10 refuses
+    the file: "block of type 1 in pcapng dump file is too short".)"""
+    idb = ("raw", 1, struct.pack("<HHI", 1, 0, 65535) + option)
+    sec = [Section(interfaces=[], blocks=[idb, ("epb", 0, 1_700_000_000_123_456, _frame(0))])]
+    p = _write(tmp_path, "past.pcapng", pcapng_file(sec))
+    with pytest.warns(HiltimeWarning, match="an option runs past the block's end"):
+        cap = read_capture(p)
+    assert cap.ts_ns.tolist() == [1_700_000_000_123_456_000]
+    assert len(cap.damage) == 1 and not cap.damage[0].stopped and cap.damage[0].offset == 32
+    assert cap.damage[0].message == (f"{p}: offset 32: interface description block: an option runs past "
+                                     "the block's end; the options from it on are ignored")
+
+
+def test_an_idb_too_short_for_its_fields_stops_reading(tmp_path) -> None:
+    """An IDB of 16 bytes (no room for link type and snapshot length): reading stops there, the
+    packets before it kept, and the damage says why."""
+    sec = [Section(blocks=[("epb", 0, 1, _frame(0)), ("raw", 1, b"\x01\x00\x00\x00"), ("epb", 0, 2, _frame(1))])]
+    p = _write(tmp_path, "short.pcapng", pcapng_file(sec))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cap = read_capture(p)
+    assert cap.n_records == 1 and len(cap.damage) == 1 and cap.damage[0].stopped
+    assert cap.damage[0].message.endswith("interface description block too short; reading stopped, "
+                                          "1 packets before it kept")

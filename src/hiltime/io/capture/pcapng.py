@@ -14,6 +14,8 @@ Follows libpcap 1.10 (``sf-pcapng.c``) where it defines behaviour:
   is scaled with unsigned 64-bit integer arithmetic.
 * An SPB has no timestamp (0, plus ``if_tsoffset``) and belongs to interface 0
   of its section; its caplen is ``min(len, snaplen of interface 0)``.
+* An IDB option whose value runs past the block ends the options (damage, reading
+  goes on; libpcap refuses the file).
 * A packet on an interface with no preceding IDB in its section, or whose
   data does not fit in its block, is damage (reading stops).
 * caplen above the link type's maximum is damage; above the interface's
@@ -78,6 +80,7 @@ class _Interface:
     resol: int  # timestamp units per second
     binary: bool  # resol is a power of 2
     tsoffset: int  # seconds
+    options_cut: bool = False  # an option ran past the block: the options from it on are unread
 
 
 def _parse_idb(body: bytes, big: bool) -> _Interface | str:
@@ -93,9 +96,11 @@ def _parse_idb(body: bytes, big: bool) -> _Interface | str:
         code, olen = (int(x) for x in np.frombuffer(body, f"{o}u2", 2, p))
         if code == 0:
             break
+        if p + 4 + olen > end:
+            # the value runs into the trailer or past it: libpcap 1.10 refuses the file ("block of
+            # type 1 ... is too short"); here the options end there, with damage that says so
+            return _Interface(lt, adjust_snapshot(lt, snaplen), resol, binary, tsoffset, True)
         val = body[p + 4 : p + 4 + olen]
-        if len(val) < olen:
-            break  # option runs past the block: libpcap ignores the rest
         if code == 9 and olen == 1:
             v = val[0]
             if v & 0x80:
@@ -184,6 +189,9 @@ def parse(buf: npt.NDArray[np.uint8], name: str) -> Records:
                 stop, stop_off, stop_why = k, o, itf
                 break
             interfaces.append(itf)
+            if itf.options_cut:
+                damage.append(Damage(o, f"{name}: offset {o}: interface description block: an option "
+                                        "runs past the block's end; the options from it on are ignored"))
 
     is_shb = btype[:stop] == BT_SHB
     is_idb = btype[:stop] == BT_IDB
