@@ -18,6 +18,7 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hiltime.cli import main
@@ -177,19 +178,39 @@ def test_hidden_delivery_tail(tmp_path: Path, tmp_path_factory: pytest.TempPathF
 STEP_NS = 2_000_000  # the hidden clock step
 
 
+#: the rounds in one mean of :func:`hiltime.fitting.gap.where_series_differ` (one second at 5 ms)
+WHERE_WINDOW = 200
+
+
+def _delivery_burst_ns(out: Path) -> float:
+    """How far the run's plant-to-controller delivery time, in means over ``WHERE_WINDOW`` rounds,
+    rises above its median: what the machine's held-back packets add to such a mean."""
+    d = load_measurement(out).obs.values["d_fwd"]
+    ok = np.isfinite(d)
+    x = np.where(ok, d - np.median(d[ok]), 0.0)
+    c, k = np.concatenate([[0.0], np.cumsum(x)]), np.concatenate([[0], np.cumsum(ok)])
+    w = min(WHERE_WINDOW, d.size)
+    sums, counts = c[w:] - c[:-w], k[w:] - k[:-w]
+    means = sums[counts > 0] / counts[counts > 0]
+    return float(means.max()) if means.size else 0.0
+
+
 def test_hidden_clock_step(tmp_path: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
     """A clock step moves only the controller clock's readings, so of all the compared terms
     it shows in the offset series alone, and the whole gap it leaves is small beside the rig's
     own noise.  So: the step is named, the offset term's excess over the clean twin's shrinks
     fivefold (by the step, or by the diagnosis's end), and the whole gap's excess over the twin's
     at least halves."""
-    clean, hidden, noise, _ = _twins(tmp_path, tmp_path_factory, ("--drift-ppm", "120"),
-                                     ("--drift-ppm", "120", "--clock-step", f"7s:+{STEP_NS // 1_000_000}ms"),
-                                     "hidden clock step",
-                                     snr_min=1.5)
+    clean, hidden, noise, out = _twins(tmp_path, tmp_path_factory, ("--drift-ppm", "120"),
+                                       ("--drift-ppm", "120", "--clock-step", f"7s:+{STEP_NS // 1_000_000}ms"),
+                                       "hidden clock step",
+                                       snr_min=1.5)
     named = [s.effect for s in hidden.steps]
     assert "clock-step" in named, named
     step = hidden.steps[named.index("clock-step")]
+    # the step the rig made, where it made it (the run's time from its first plant tick)
+    (found,) = step.params["steps"]
+    assert abs(found["size_ns"] - STEP_NS) <= STEP_NS / 20 and abs(found["time_s"] - 7.0) <= 0.1, found
     term = "series:offset"
     floor = clean.terms_final.get(term, 0.0)
     # by the end of the diagnosis: where the machine stalls, the stall steps placed in the model
@@ -197,12 +218,15 @@ def test_hidden_clock_step(tmp_path: Path, tmp_path_factory: pytest.TempPathFact
     # ~100 ms stalls: offset term 1.0 -> 0.31 at the step, 0.03 at the end, floor 0.03)
     after = min(step.terms_after.get(term, 0.0), hidden.terms_final.get(term, 0.0))
     # or what the offset series still differs by, where the diagnosis ends with an unknown effect,
-    # is far below the step: the step is explained and the rest is the stalled run's own (seen
-    # with one core busy and ~100 ms stalls: step found as 7.008 s, 2 ms exactly, the offset term
-    # 0.32 against the twin's 0.005, from 32 us and 40 us of offset plus delivery time at the run's
-    # start and end, where the queues of a burst of stalls sat)
+    # is far below the step, but for the run's own delivery bursts: the series is the clock's
+    # offset plus the delivery time, compared in 1 s means, and a few packets the machine held
+    # back move such a mean by their excess over the typical delivery (seen with one core busy and
+    # ~100 ms stalls: step found as 7.008 s, 2 ms exactly, 32 us and 40 us left at the run's start
+    # and end; on the CI machine 816 us left in one second, where its clean twin had packets held
+    # up to 38.8 ms)
     left_ns = [r["difference_ns"] for r in hidden.where.get("series", {}).get("offset", [])]
-    explained = bool(left_ns) and max(left_ns) <= STEP_NS / 10
+    bursts = _delivery_burst_ns(out)
+    explained = bool(left_ns) and max(left_ns) <= STEP_NS / 10 + bursts
     assert after - floor <= (step.terms_before[term] - floor) / 5 or explained, (
-        floor, step.terms_before, step.terms_after, hidden.terms_final, left_ns)
+        floor, step.terms_before, step.terms_after, hidden.terms_final, left_ns, bursts)
     _assert_explained(hidden, noise, 2, clean)

@@ -10,6 +10,7 @@ allows (tests/rig_noise.py: measured in the same run, from the true delays).
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -82,9 +83,17 @@ def _counts_as_the_endpoints_counted(out: Path) -> dict:
     # (the analyzer says how many: 0 with lockstep, where the replies carry their round)
     unsure = [int(n.split(": ")[1].split()[0]) for n in s["notes"] if n.startswith("replies without lockstep:")]
     slack = unsure[0] if unsure else 0
-    assert abs(s["counts"]["controller_buffer_drops"] - ep["controller"]["app_drops"]) <= slack
-    # the controller sends nothing before its first sensor message: those empty reads leave no trace
-    assert -slack <= ep["controller"]["empty_reads"] - s["counts"]["controller_empty_reads"] <= 2 + slack
+    # and the messages that reached the controller before its last send and were never answered
+    # are left in flight, dropped or still queued (seen with a core busy: a 38 ms stall before the
+    # last tick, then the plant's last 8 messages in one drain at a full 1-slot buffer, 8 drops)
+    said = re.search(r"(\d+) round\(s\) reached the controller before", " ".join(s["notes"]))
+    edge = int(said.group(1)) if said else 0
+    assert -slack <= ep["controller"]["app_drops"] - s["counts"]["controller_buffer_drops"] <= slack + edge, (
+        s["counts"], ep["controller"], s["notes"])
+    # the controller sends nothing before its first sensor message nor after its last send: those
+    # empty reads leave no trace (the endpoint counts the latter)
+    seen = ep["controller"]["empty_reads"] - ep["controller"]["empty_reads_after_last_send"]
+    assert -slack <= seen - s["counts"]["controller_empty_reads"] <= 2 + slack, (s["counts"], ep["controller"])
     assert s["counts"]["wire_loss_fwd"] == 0 and s["counts"]["wire_loss_rev"] == 0
     assert s["fates"].get("unknown", 0) == 0
     assert s["rounds"] == ep["plant"]["sent"]

@@ -139,3 +139,27 @@ def test_late_ticks_near_a_period_after_a_stall_are_not_a_skip() -> None:
     t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
     st = find_stalls(k, t, T_S)
     assert not st.grid_shift.any() and st.policy == "catch-up"
+
+
+#: controller ticks 500-514 of a run under ~100 ms stalls (ms late per tick): a 17 ms stall, a 25 ms
+#: one at the next tick, a 23 ms one two ticks on and a 12 ms one right after, then the burst that
+#: caught them all up
+STALLS_IN_A_ROW_MS = [0.007, 0.01, 16.905, 24.644, 19.961, 38.132, 45.205, 40.352, 35.367, 30.384, 25.398,
+                      20.412, 15.425, 10.439, 5.452, 0.466, 0.01, 0.009, *[0.0] * 40]
+
+
+def test_stalls_in_a_row_before_their_burst_are_not_a_skip() -> None:
+    """The middle stall's next tick came 0.3 ms after it, 20 ms late: a whole period of the grid,
+    as a skipping loop's first tick after a resume is, and it once read as a skip of 4 (every
+    later stall then 4 ticks off, the rig's injected one not found); the burst that follows,
+    ticks 14 us apart, says catch-up."""
+    late_ms = np.array(STALLS_IN_A_ROW_MS + [24.07 - 5 * i for i in range(5)] + [0.0] * 20)
+    k = np.arange(500, 500 + late_ms.size)
+    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
+    st = find_stalls(k, t, T_S)
+    assert st.policy == "catch-up"
+    assert not st.grid_shift.any()
+    events = dict(st.events)
+    assert [g for g in events if g < 510] == [502, 503, 505, 506]
+    injected = 500 + len(STALLS_IN_A_ROW_MS)
+    assert abs(events[injected] - 24_070_000) < 10_000

@@ -161,11 +161,13 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
         falls_back = j + 2 < n and idx[j + 2] == idx[j + 1] + 1 and r[j + 2] - r[j + 1] < -0.1 * tp
         back_to_back = j + 1 < n and (t[j + 1] - t[j] < 0.05 * tp or falls_back)
         on_grid = nxt > thr and abs(nxt - round(nxt / tp) * tp) <= 0.05 * tp and not back_to_back
-        # two ticks run less than half a period apart after the late one: a catch-up burst, which a
-        # skipping loop never runs, whatever the later ticks look like (at a run's start under load
-        # they were all 2-7 ms late: 'steady' at one period, read as a skip)
-        burst = (m >= 2 and j + 2 < n and idx[j + 2] == idx[j + 1] + 1 == idx[j] + 2
-                 and t[j + 1] - t[j] < thr and t[j + 2] - t[j + 1] < thr)
+        # two gaps in a row under half a period, from the late tick on up to the later ticks: a
+        # catch-up burst, which a skipping loop never runs (after a resume it waits for each deadline:
+        # one short gap at most, to the first), whatever the later ticks look like (at a run's start
+        # under load they were all 2-7 ms late: 'steady' at one period, read as a skip; under ~100 ms
+        # stalls a 17 ms stall, a 25 ms one the next tick and a 23 ms one two ticks on, then the burst
+        # of all three: the middle one read as a skip of 4, every later stall misplaced by 4 ticks)
+        burst = m >= 2 and _two_short_gaps(idx, t, j, int(later[-1]) + 1 if later.size else j + 3, thr)
         if m >= 1 and k >= 1 and abs(jump - k * tp) < thr and (steady or on_grid) and not burst:
             policy = "skip"
             shift += k * tp
@@ -189,6 +191,15 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
     chosen = "skip" if "skip" in policies and "catch-up" not in policies else (
         "catch-up" if "catch-up" in policies else "either")
     return Stalls(chosen, events, items, affected, np.asarray(spacing, dtype=np.int64), missed, shift_at)
+
+
+def _two_short_gaps(idx: I64, t: I64, start: int, stop: int, short: float) -> bool:
+    """Whether ticks ``start`` .. ``stop - 1`` hold three consecutive ticks two gaps under ``short``."""
+    i, x = idx[start:stop], t[start:stop]
+    if i.size < 3:
+        return False
+    near = (np.diff(i) == 1) & (np.diff(x) < short)
+    return bool((near[1:] & near[:-1]).any())
 
 
 def plant_stalls(m: Measurement) -> tuple[Stalls, npt.NDArray[np.bool_], I64]:

@@ -157,6 +157,7 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
     stalls: list[tuple[int, int, int]] = []  # (tick, start, end), CLOCK_MONOTONIC ns
     sent = 0
     send_errors = 0
+    last_send = -1  # the last tick that sent
     n = 0  # ticks run
     gc.collect()
     gc.disable()  # no collector pauses inside the loop (it allocates little; re-enabled below)
@@ -177,6 +178,7 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
         if out is not None:
             if (_send(sock, out, peer) if key_message is None else _send_stream(sock, out)):
                 sent += 1
+                last_send = k
             else:
                 send_errors += 1
         behaviour.after(k)
@@ -184,7 +186,12 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
         deadline[k], wake[k], popped[k] = d, w, packet is not None
         n = k + 1
     gc.enable()
+    # what came after the last tick is counted as received, not as the buffer's drops: the loop
+    # that would have read it has ended (a full FIFO at the end once counted a burst that came
+    # after the host's last send as dropped, which no capture can show)
+    received, drops = buf.received, buf.app_drops
     buf.drain()
+    received_after_end, buf.app_drops = buf.received - received, drops
     # the run is over: give up real-time priority before the bookkeeping, so that the
     # impairment bridge (one priority below) is not starved while it delivers the last frames
     with contextlib.suppress(OSError, AttributeError):
@@ -203,6 +210,10 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
         "received": buf.received,
         "app_drops": buf.app_drops,
         "empty_reads": int(n - popped[:n].sum()),
+        # ticks after the last send that found nothing: a host that sends only what it read
+        # (the MAVLink lockstep controller) leaves no trace of them in any capture
+        "empty_reads_after_last_send": int((~popped[last_send + 1:n]).sum()),
+        "received_after_end": received_after_end,
         "fifo_capacity": buf.capacity,
         "fifo_max_occupancy": buf.max_occupancy,
         "kernel_drops_rxq_ovfl": buf.kernel_drops,

@@ -90,7 +90,9 @@ class RigRunResult:
     impairment_engine : ``none``, ``netem`` or ``userspace-bridge``.
     notes : fallbacks taken and why (loopback instead of namespaces, bridge instead of netem ...).
     endpoints : per role (``plant``, ``controller``) the endpoint's statistics:
-        ticks, sent, received, app_drops, empty_reads, kernel drops, sched and
+        ticks, sent, received (``received_after_end`` of them read after the last tick, which no
+        buffer dropped), app_drops (while the loop ran), empty_reads
+        (``empty_reads_after_last_send`` of them after the host's last send), kernel drops, sched and
         the ``tick`` timing (:class:`hiltime.rigrun.rt.TickStats` fields).
     tcpdump : per role tcpdump's final counters (captured, dropped_by_kernel ...).
     manifest : the full ``manifest.json`` content.
