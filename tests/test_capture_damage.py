@@ -6,13 +6,26 @@ from __future__ import annotations
 import struct
 import warnings
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hiltime.errors import CaptureFormatError, HiltimeWarning
-from hiltime.io.capture import read_capture
-from test_capture_frames import Iface, Section, eth, ipv4, pcap_file, pcapng_file, udp
+from hiltime.io.capture import pcapng, read_capture
+from test_capture_frames import (
+    Iface,
+    Section,
+    eth,
+    ipv4,
+    libpcap,
+    libpcap_read,
+    pcap_file,
+    pcapng_file,
+    udp,
+)
+
+LIB = libpcap()
 
 N = 5
 FRAMES = [eth(0x0800, ipv4("10.0.0.1", "10.0.0.2", 17, udp(9000, 9001, bytes([i]) * (10 + i)))) for i in range(N)]
@@ -199,3 +212,144 @@ def test_random_corruption_never_crashes(tmp_path_factory, fmt, edits, cut) -> N
     assert (end <= len(data)).all()
     for d in cap.damage:
         assert d.message.startswith(f"{p}: offset {d.offset}: ")
+
+
+_SHB = 0x0A0D0D0A
+
+
+def _later_shb(body: bytes) -> bytes:
+    """A pcapng file: a section with one interface and two packets, then a raw SHB with ``body``
+    (little-endian), an interface and a third packet in the section it starts."""
+    return pcapng_file([Section(blocks=[("epb", 0, 1, FRAMES[0]), ("epb", 0, 2, FRAMES[1]), ("raw", _SHB, body),
+                                        ("idb", Iface()), ("epb", 0, 3, FRAMES[2])])])
+
+
+@pytest.mark.parametrize(("body", "kept", "why"), [
+    (struct.pack("<IHH", 0x1A2B3C4D, 1, 0), 2, "section header block too short"),  # 20 bytes
+    (struct.pack("<IHHq", 0x1A2B3C4D, 2, 0, -1), 2, "section header block unsupported version 2"),  # 28
+    (struct.pack("<IHHq", 0x1A2B3C4D, 1, 0, -1), 3, None),  # 28 bytes, no options: a good one
+])
+def test_a_later_section_header_is_checked_as_the_first(tmp_path, body, kept, why) -> None:
+    """A section header after the first one that is too short (20 bytes) or of another major
+    version stops reading there, the packets before it kept; one of 28 bytes without options is a
+    section header (libpcap reads the same, or stops there too)."""
+    data = _later_shb(body)
+    at = data.index(struct.pack("<I", _SHB), 4)
+    p, cap, w = _read(tmp_path, data, "later.pcapng")
+    assert cap.n_records == kept and cap.ts_ns.tolist() == [1000, 2000, 3000][:kept]
+    if why is None:
+        assert not cap.damage and not w and "2 sections" in cap.notes
+    else:
+        assert len(cap.damage) == 1 and cap.damage[0].stopped and cap.damage[0].offset == at
+        assert cap.damage[0].message == f"{p}: offset {at}: {why}; reading stopped, 2 packets before it kept"
+    if LIB is not None:
+        ref, error = libpcap_read(LIB, p)
+        assert [r[0] for r in ref] == cap.ts_ns.tolist() and error == (why is not None)
+
+
+@pytest.mark.parametrize(("patch", "why"), [
+    (lambda d: struct.pack_into("<I", d, 4, 30), "first section header block: block total length 30 is < 12 "
+                                                 "or not a multiple of 4"),
+    (lambda d: struct.pack_into("<H", d, 12, 2), "section header block unsupported version 2"),
+])
+def test_a_bad_first_section_header_is_an_error_that_says_why(tmp_path, patch, why) -> None:
+    data = bytearray(GOOD_NG)
+    patch(data)
+    p = tmp_path / "first.pcapng"
+    p.write_bytes(bytes(data))
+    with pytest.raises(CaptureFormatError) as exc:
+        read_capture(p)
+    assert str(exc.value) == f"{p}: offset 0: {why}"
+
+
+def test_an_interface_of_an_earlier_section_is_not_this_ones(tmp_path) -> None:
+    """Interface ids count from 0 in each section: a packet on interface 1 in a section with one
+    interface is damage, though the section before had two (libpcap stops there too)."""
+    data = pcapng_file([Section(interfaces=[Iface(), Iface()], blocks=[("epb", 1, 1, FRAMES[0])]),
+                        Section(interfaces=[Iface()], blocks=[("epb", 0, 2, FRAMES[1]), ("epb", 1, 3, FRAMES[2])])])
+    p, cap, w = _read(tmp_path, data, "ids.pcapng")
+    assert cap.n_records == 2 and cap.interface.tolist() == [1, 2]
+    assert len(cap.damage) == 1 and "packet on interface 1, but no interface description block for it" \
+        in cap.damage[0].message
+    if LIB is not None:
+        ref, error = libpcap_read(LIB, p)
+        assert error and [r[0] for r in ref] == cap.ts_ns.tolist()
+
+
+def test_parse_refuses_what_is_not_pcapng() -> None:
+    with pytest.raises(CaptureFormatError, match=r"^x\.pcap: offset 0: not a pcapng file$"):
+        pcapng.parse(np.frombuffer(GOOD_PCAP, dtype=np.uint8), "x.pcap")
+
+
+def test_block_damage_says_the_length_it_read(tmp_path) -> None:
+    third = NG_EPBS[2]
+    data = bytearray(GOOD_NG)
+    struct.pack_into("<I", data, third + 4, 33)
+    p, cap, w = _read(tmp_path, bytes(data), "len.pcapng")
+    assert cap.damage[-1].message == (f"{p}: offset {third}: block total length 33 is < 12 or not a multiple "
+                                      "of 4; reading stopped, 2 packets before it kept")
+
+
+def _third_patched(offset: int, value: int) -> bytes:
+    data = bytearray(GOOD_NG)
+    struct.pack_into("<I", data, NG_EPBS[2] + offset, value)
+    return bytes(data)
+
+
+def test_packet_damage_says_what(tmp_path) -> None:
+    """Each kind of bad packet block is named, with the numbers read: a caplen over its block's room
+    (the block less its 32 bytes of header, fields and trailer), over the link type's maximum, and a
+    packet block too short for its fields."""
+    third = NG_EPBS[2]
+    room = NG_ENDS[third] - third - 32
+    short = pcapng_file([Section(interfaces=[Iface()], blocks=[("epb", 0, 1, FRAMES[0]), ("raw", 6, bytes(16))])])
+    cases = [(_third_patched(20, 200), third, 2, f"packet caplen 200 does not fit in its block ({room} bytes)"),
+             (_third_patched(20, 300_000), third, 2, "packet caplen 300000 is larger than the maximum for its link type"),
+             (short, _ng_packet_bounds(short)[0][-1], 1, "packet block of type 6 too short (28 bytes)")]
+    for data, at, kept, why in cases:
+        p, cap, w = _read(tmp_path, data, "pkt.pcapng")
+        assert cap.n_records == kept and len(cap.damage) == 1, why
+        assert cap.damage[0].message == f"{p}: offset {at}: {why}; reading stopped, {kept} packets before it kept"
+
+
+def test_caplen_over_the_interfaces_snapshot_length_is_cut(tmp_path) -> None:
+    """An interface with a snapshot length of 40: packets of 52 and 54 bytes are cut to 40 (one
+    damage for both, at the first), one of exactly 40 is not over it; reading goes on (libpcap stops
+    at the first with an error: the module's documented choice, as for pcap)."""
+    data = pcapng_file([Section(interfaces=[Iface(snaplen=40)],
+                                blocks=[("epb", 0, 1, FRAMES[0]), ("epb", 0, 2, FRAMES[1][:40], 53),
+                                        ("epb", 0, 3, FRAMES[2])])])
+    p, cap, w = _read(tmp_path, data, "snap.pcapng")
+    assert cap.caplen.tolist() == [40, 40, 40] and cap.origlen.tolist() == [52, 53, 54]
+    first = _ng_packet_bounds(data)[1][0]
+    assert len(cap.damage) == 1 and not cap.damage[0].stopped and cap.damage[0].offset == first
+    assert cap.damage[0].message == (f"{p}: offset {first}: 2 packets with caplen larger than their interface's "
+                                     "snapshot length, cut to it")
+    assert [cap.payload_off[i] >= 0 for i in range(3)] == [False] * 3  # 40 bytes: the UDP header cut
+    if LIB is not None:
+        ref, error = libpcap_read(LIB, p)
+        assert error and ref == []  # libpcap 1.10: "invalid packet capture length 52, bigger than snaplen of 40"
+
+
+@pytest.mark.parametrize(("linktype", "size"), [(249, 300_000), (1, 262_144)])
+def test_a_snapshot_length_of_0_is_the_link_types_maximum(tmp_path, linktype, size) -> None:
+    """libpcap's maxima: 1 MiB for USBPCAP (a 300 000-byte packet is whole), 262 144 bytes for
+    Ethernet (a packet of exactly that is kept whole)."""
+    data = pcapng_file([Section(interfaces=[Iface(linktype=linktype, snaplen=0)],
+                                blocks=[("epb", 0, 1, bytes(size)), ("epb", 0, 2, bytes(64))])])
+    p, cap, w = _read(tmp_path, data, "max.pcapng")
+    assert cap.caplen.tolist() == [size, 64] and not cap.damage and not w
+    if LIB is not None:
+        ref, error = libpcap_read(LIB, p)
+        assert not error and [r[1] for r in ref] == [size, 64]
+
+
+def test_the_wrap_note_counts_each_interfaces_timestamps_past_2262(tmp_path) -> None:
+    """Whole-second units: 9.3e9 s is past 2262 (int64 ns end at 9 223 372 036.85 s), but not
+    with an if_tsoffset of -1e8 s; in ns, 9 223 372 035.999999999 s is still before it."""
+    ifaces = [Iface(tsresol=0), Iface(tsresol=0, tsoffset=-100_000_000), Iface(tsresol=9)]
+    blocks = [("epb", 0, 9_300_000_000, FRAMES[0]), ("epb", 1, 9_300_000_000, FRAMES[1]),
+              ("epb", 2, 9_223_372_035_999_999_999, FRAMES[2])]
+    p, cap, w = _read(tmp_path, pcapng_file([Section(interfaces=ifaces, blocks=blocks)]), "wrap.pcapng")
+    assert cap.ts_ns.tolist()[1:] == [9_200_000_000 * 10**9, 9_223_372_035_999_999_999]
+    assert cap.notes == ["1 timestamps beyond 2262 (outside int64 nanoseconds) wrapped around"]

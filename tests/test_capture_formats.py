@@ -276,11 +276,14 @@ def _idb(options: list[tuple[int, bytes]], end: bool = True) -> tuple:
 
 
 def test_idb_options_as_libpcap(tmp_path) -> None:
-    """if_tsresol is found after other options (a comment first, as Wireshark may write), and an
-    option of another code with a 1-byte value (if_fcslen) is not a resolution (both as libpcap)."""
+    """if_tsresol is found after other options (a comment first, as Wireshark may write; options of
+    4 and 5 bytes, padded to 4 and 8), an option of another code with a 1-byte value (if_fcslen) is
+    not a resolution, nor one with 8 bytes (if_speed) an offset (all as libpcap)."""
     t = 1_700_000_000_123_456_789
     for what, opts, units, want_ns in [("comment first", [(1, b"hi"), (9, bytes([9]))], t, t),
-                                       ("fcslen", [(13, bytes([9]))], t // 1000, t // 1000 * 1000)]:
+                                       ("padding", [(1, b"four"), (2, b"eth0\x00"), (9, bytes([9]))], t, t),
+                                       ("fcslen", [(13, bytes([9]))], t // 1000, t // 1000 * 1000),
+                                       ("speed", [(8, struct.pack("<Q", 10**9))], t // 1000, t // 1000 * 1000)]:
         sec = [Section(interfaces=[], blocks=[_idb(opts), ("epb", 0, units, _frame(0))])]
         p = _write(tmp_path, f"{what}.pcapng", pcapng_file(sec))
         cap = read_capture(p)
@@ -321,3 +324,34 @@ def test_an_idb_too_short_for_its_fields_stops_reading(tmp_path) -> None:
     assert cap.n_records == 1 and len(cap.damage) == 1 and cap.damage[0].stopped
     assert cap.damage[0].message.endswith("interface description block too short; reading stopped, "
                                           "1 packets before it kept")
+
+
+@pytest.mark.parametrize(("tsresol", "why"), [(0x80 | 63, None), (0x80 | 64, "if_tsresol 2^-64 is too fine"),
+                                              (19, None), (20, "if_tsresol 10^-20 is too fine")])
+def test_the_finest_timestamp_resolutions(tmp_path, tsresol, why) -> None:
+    """2^-63 and 10^-19 s are the finest resolutions read (as libpcap); finer ones are damage that
+    stops reading at their IDB."""
+    t = (1 << 63) + 5 if tsresol & 0x80 else 10**19 + 7  # one second and a few units
+    sec = [Section(interfaces=[Iface(tsresol=tsresol)], blocks=[("epb", 0, t, _frame(0))])]
+    p = _write(tmp_path, "fine.pcapng", pcapng_file(sec))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cap = read_capture(p)
+    if why is None:
+        assert cap.ts_ns.tolist() == [10**9] and not cap.damage
+        if LIB is not None:
+            ref, error = libpcap_read(LIB, p)
+            assert not error and [r[0] for r in ref] == [10**9]
+    else:
+        assert cap.n_records == 0 and len(cap.damage) == 1 and cap.damage[0].offset == 32
+        assert cap.damage[0].message == f"{p}: offset 32: {why}; reading stopped, 0 packets before it kept"
+
+
+def test_pcapng_is_told_by_its_byte_order_magic() -> None:
+    """The first 4 bytes of an SHB and a byte-order magic of either order; with fewer than 12
+    bytes the magic cannot be read, and the file is taken for pcapng (to say it is cut short)."""
+    shb = bytes.fromhex("0a0d0d0a1c000000")
+    assert FORMATS["pcapng"].is_format(shb + bytes.fromhex("4d3c2b1a"))
+    assert FORMATS["pcapng"].is_format(shb + bytes.fromhex("1a2b3c4d"))
+    assert not FORMATS["pcapng"].is_format(shb + bytes.fromhex("4d3c2b1b"))
+    assert FORMATS["pcapng"].is_format(shb + bytes.fromhex("4d3c2b"))
