@@ -364,3 +364,15 @@ def test_minimal_fit_three_points() -> None:
         f = fit_clock(t, t + 1000 + np.array([0, 50, 100]), [], [])
     assert f.drift_ppm == pytest.approx(10.0, abs=1e-6)
     assert f.method == "lp (forward only)"
+
+
+@pytest.mark.parametrize("directions", ["rev", "fwd", "both"])
+def test_the_fit_does_not_depend_on_the_local_clocks_epoch(directions: str) -> None:
+    """The same pair with the controller's clock read from another epoch (1.7e18 ns earlier: a
+    boot-time clock against a Unix-time plant): the offset moves by exactly that, the drift is the
+    same (no float ever holds an epoch; the rough trend takes each direction's proxy with its sign)."""
+    k = -1_700_000_000_000_000_000
+    p = make_pair(2000, drift_ppm=30.0, seed=3, directions=directions)  # type: ignore[arg-type]
+    a = fit_clock(p.fwd_send_ref, p.fwd_recv_local, p.rev_send_local, p.rev_recv_ref)
+    b = fit_clock(p.fwd_send_ref, p.fwd_recv_local + k, p.rev_send_local + k, p.rev_recv_ref)
+    assert b.offset_ns - k == a.offset_ns and b.drift_ppm == pytest.approx(a.drift_ppm, rel=1e-12, abs=0)
