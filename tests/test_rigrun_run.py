@@ -615,7 +615,15 @@ def test_quadcopter_mode_closes_the_loop_over_udp(tmp_path: Path, tmp_path_facto
     # the sensors in the plant's packets are the model's (altitude = z one tick later)
     alt = np.array([np.frombuffer(p, "<f8", 8, 8)[6] for _, _, sp, p in run.plant if sp == run.rig.plant.port])
     assert np.allclose(alt[1:200], traj["z"].to_numpy()[1:200], atol=0.05)
-    # closed loop: the roll follows the 0.1 rad pulse that starts at 2 s
+    # closed loop: the roll follows the 0.1 rad pulse that starts at 2 s -- closely where the
+    # machine ran both processes on time; where it stopped them for more than two sample times the
+    # loop's latency grew by as much and the roll overshoots (seen under ~100 ms stalls: a mean of
+    # 0.178 rad), but an open loop (commands not applied, or of the wrong sign) stays off the pulse
     phi = traj["phi"].to_numpy()
-    assert abs(phi[300:390]).max() < 0.03 and abs(phi[500:595].mean() - 0.1) < 0.03
+    late = max(ep["tick"]["lateness_max_ns"] for ep in run.manifest["endpoints"].values())
+    assert abs(phi[300:390]).max() < 0.03
+    if late <= 2 * T_S:
+        assert abs(phi[500:595].mean() - 0.1) < 0.03, late
+    else:
+        assert 0.05 < phi[500:595].mean() < 0.25, late
     assert abs(traj["z"]).max() < 0.5
