@@ -376,3 +376,45 @@ def test_the_fit_does_not_depend_on_the_local_clocks_epoch(directions: str) -> N
     a = fit_clock(p.fwd_send_ref, p.fwd_recv_local, p.rev_send_local, p.rev_recv_ref)
     b = fit_clock(p.fwd_send_ref, p.fwd_recv_local + k, p.rev_send_local + k, p.rev_recv_ref)
     assert b.offset_ns - k == a.offset_ns and b.drift_ppm == pytest.approx(a.drift_ppm, rel=1e-12, abs=0)
+
+
+_T = np.arange(100, dtype=np.int64) * 5_000_000
+_NAN = _T.astype(float)
+_NAN[3] = np.nan
+
+
+@pytest.mark.parametrize(("args", "kw", "error", "message"), [
+    ((_T, _T[:-1], [], []), {}, AnalysisError, "fwd_send_ref has 100 values but fwd_recv_local has 99"),
+    ((_T, _T, _T, _T[:-1]), {}, AnalysisError, "rev_send_local has 100 values but rev_recv_ref has 99"),
+    ((_NAN, _T, [], []), {}, AnalysisError, "fwd_send_ref: position 3: not a finite time"),
+    ((_T, _NAN, [], []), {}, AnalysisError, "fwd_recv_local: position 3: not a finite time"),
+    ((_T, _T, _T, _NAN), {}, AnalysisError, "rev_recv_ref: position 3: not a finite time"),
+    ((_T, _T, [], []), {"round_index": _NAN}, AnalysisError, "round_index: position 3: not a finite time"),
+    ((_T, _T, np.array([[1]]), []), {}, AnalysisError, "rev_send_local: expected a 1-d array, got shape (1, 1)"),
+    ((np.array(["a", "b", "c"]), _T[:3], [], []), {}, AnalysisError,
+     "fwd_send_ref: expected integer nanoseconds, got <U1"),
+    ((np.zeros(10, np.int64), _T[:10], [], []), {}, AnalysisError,
+     "all packets have the same reference time; no span to fit"),
+    ((_T, _T, [], []), {"round_index": [1, 2, 3]}, AnalysisError,
+     "round_index has 3 values but the forward direction has 100"),
+    (([1], [2], [3], [4]), {}, AnalysisError, "too few matched packets (forward 1, reverse 1); need at least 3"),
+    ((_T, _T, [], []), {"method": "hull"}, ParameterError, "method must be 'auto', 'lp' or 'lp+wmin', not 'hull'"),
+    ((_T, _T, [], []), {"steps": "yes"}, ParameterError, "steps must be 'auto' or 'none', not 'yes'"),
+    ((_T, _T, [], []), {"segments": "maybe"}, ParameterError, "segments must be 'auto' or 'none', not 'maybe'"),
+])
+def test_bad_input_is_named_exactly(args: tuple, kw: dict, error: type, message: str) -> None:
+    """Each refusal names the array (or option), the position and what is wrong, in one line."""
+    with pytest.raises(error) as exc:
+        fit_clock(*args, **kw)
+    assert str(exc.value) == "clock fit: " + message
+
+
+def test_times_as_floats_or_empty_objects_are_read_as_ns() -> None:
+    """Float nanoseconds are rounded to the nearest ns (1.6 -> 2), not cut; an empty direction of any
+    dtype is no packets."""
+    p = make_pair(600, drift_ppm=25.0, seed=2)
+    x, y = p.fwd_send_ref - p.fwd_send_ref[0], p.fwd_recv_local - p.fwd_send_ref[0]  # exact as floats
+    a = fit_clock(x, y + 1, [], [])
+    b = fit_clock(x.astype(float), y.astype(float) + 0.6, np.array([], dtype=object), np.array([], dtype=object))
+    assert b.offset_ns == a.offset_ns and b.drift_ppm == pytest.approx(a.drift_ppm, rel=1e-12, abs=0)
+    assert b.fwd_delay_ns.tolist() == a.fwd_delay_ns.tolist()
