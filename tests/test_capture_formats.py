@@ -355,3 +355,30 @@ def test_pcapng_is_told_by_its_byte_order_magic() -> None:
     assert FORMATS["pcapng"].is_format(shb + bytes.fromhex("1a2b3c4d"))
     assert not FORMATS["pcapng"].is_format(shb + bytes.fromhex("4d3c2b1b"))
     assert FORMATS["pcapng"].is_format(shb + bytes.fromhex("4d3c2b"))
+
+
+def test_an_option_that_ends_at_the_blocks_end_is_read(tmp_path) -> None:
+    """if_tsoffset as the last option, its 8 bytes ending where the trailer starts (no
+    opt_endofopt): it is read (as libpcap reads it), with no damage."""
+    t = 1_700_000_000_123_456
+    sec = [Section(interfaces=[], blocks=[_idb([(14, struct.pack("<q", 100))], end=False), ("epb", 0, t, _frame(0))])]
+    p = _write(tmp_path, "last.pcapng", pcapng_file(sec))
+    cap = read_capture(p)
+    assert cap.ts_ns.tolist() == [(t + 100_000_000) * 1000] and not cap.damage
+    if LIB is not None:
+        ref, error = libpcap_read(LIB, p)
+        assert not error and [r[0] for r in ref] == [(t + 100_000_000) * 1000]
+
+
+def test_options_before_a_cut_one_are_kept(tmp_path) -> None:
+    """A USBPCAP interface (snapshot length 0: 1 MiB) with if_tsresol 2^-20, then an option cut
+    by the block's end: the resolution (binary) and the link type's snapshot length still hold."""
+    idb = ("raw", 1, struct.pack("<HHI", 249, 0, 0) + struct.pack("<HH", 9, 1) + bytes([0x80 | 20, 0, 0, 0])
+           + struct.pack("<HH", 1, 200) + b"\xff" * 4)
+    t = 1000 * 2**20 + 2**19  # 1000.5 s
+    sec = [Section(interfaces=[], blocks=[idb, ("epb", 0, t, bytes(300_000))])]
+    p = _write(tmp_path, "cut.pcapng", pcapng_file(sec))
+    with pytest.warns(HiltimeWarning, match="an option runs past the block's end"):
+        cap = read_capture(p)
+    assert cap.ts_ns.tolist() == [1000_500_000_000] and cap.caplen.tolist() == [300_000]
+    assert len(cap.damage) == 1
