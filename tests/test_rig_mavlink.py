@@ -90,10 +90,11 @@ def _counts_as_the_endpoints_counted(out: Path) -> dict:
     edge = int(said.group(1)) if said else 0
     assert -slack <= ep["controller"]["app_drops"] - s["counts"]["controller_buffer_drops"] <= slack + edge, (
         s["counts"], ep["controller"], s["notes"])
-    # the controller sends nothing before its first sensor message nor after its last send: those
-    # empty reads leave no trace (the endpoint counts the latter)
-    seen = ep["controller"]["empty_reads"] - ep["controller"]["empty_reads_after_last_send"]
-    assert -slack <= seen - s["counts"]["controller_empty_reads"] <= 2 + slack, (s["counts"], ep["controller"])
+    # the controller sends nothing before its first sensor message (nor on a last empty tick): those
+    # empty reads leave no trace in any capture (the endpoint counts them; seen: 2, and 5 where the
+    # plant's first 11 messages came in one burst after a stall at the start)
+    seen = ep["controller"]["empty_reads"] - ep["controller"]["empty_reads_unsent"]
+    assert -slack <= seen - s["counts"]["controller_empty_reads"] <= slack, (s["counts"], ep["controller"])
     assert s["counts"]["wire_loss_fwd"] == 0 and s["counts"]["wire_loss_rev"] == 0
     assert s["fates"].get("unknown", 0) == 0
     assert s["rounds"] == ep["plant"]["sent"]

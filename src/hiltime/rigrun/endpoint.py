@@ -157,7 +157,7 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
     stalls: list[tuple[int, int, int]] = []  # (tick, start, end), CLOCK_MONOTONIC ns
     sent = 0
     send_errors = 0
-    last_send = -1  # the last tick that sent
+    sent_at = np.zeros(n_ticks, dtype=bool)
     n = 0  # ticks run
     gc.collect()
     gc.disable()  # no collector pauses inside the loop (it allocates little; re-enabled below)
@@ -178,7 +178,7 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
         if out is not None:
             if (_send(sock, out, peer) if key_message is None else _send_stream(sock, out)):
                 sent += 1
-                last_send = k
+                sent_at[k] = True
             else:
                 send_errors += 1
         behaviour.after(k)
@@ -210,9 +210,9 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
         "received": buf.received,
         "app_drops": buf.app_drops,
         "empty_reads": int(n - popped[:n].sum()),
-        # ticks after the last send that found nothing: a host that sends only what it read
-        # (the MAVLink lockstep controller) leaves no trace of them in any capture
-        "empty_reads_after_last_send": int((~popped[last_send + 1:n]).sum()),
+        # ticks that found nothing and sent nothing: no capture shows them (the MAVLink lockstep
+        # controller sends nothing before its first sensor message, nor after a last empty read)
+        "empty_reads_unsent": int((~popped[:n] & ~sent_at[:n]).sum()),
         "received_after_end": received_after_end,
         "fifo_capacity": buf.capacity,
         "fifo_max_occupancy": buf.max_occupancy,
