@@ -314,21 +314,21 @@ def test_packet_damage_says_what(tmp_path) -> None:
 
 def test_caplen_over_the_interfaces_snapshot_length_is_cut(tmp_path) -> None:
     """An interface with a snapshot length of 40: packets of 52 and 54 bytes are cut to 40 (one
-    damage for both, at the first), one of exactly 40 is not over it; reading goes on (libpcap stops
+    damage for both, at the first of them), one of exactly 40 before them is not over it; reading goes on (libpcap stops
     at the first with an error: the module's documented choice, as for pcap)."""
     data = pcapng_file([Section(interfaces=[Iface(snaplen=40)],
-                                blocks=[("epb", 0, 1, FRAMES[0]), ("epb", 0, 2, FRAMES[1][:40], 53),
+                                blocks=[("epb", 0, 2, FRAMES[1][:40], 53), ("epb", 0, 1, FRAMES[0]),
                                         ("epb", 0, 3, FRAMES[2])])])
     p, cap, w = _read(tmp_path, data, "snap.pcapng")
-    assert cap.caplen.tolist() == [40, 40, 40] and cap.origlen.tolist() == [52, 53, 54]
-    first = _ng_packet_bounds(data)[1][0]
+    assert cap.caplen.tolist() == [40, 40, 40] and cap.origlen.tolist() == [53, 52, 54]
+    first = _ng_packet_bounds(data)[1][1]
     assert len(cap.damage) == 1 and not cap.damage[0].stopped and cap.damage[0].offset == first
     assert cap.damage[0].message == (f"{p}: offset {first}: 2 packets with caplen larger than their interface's "
                                      "snapshot length, cut to it")
     assert [cap.payload_off[i] >= 0 for i in range(3)] == [False] * 3  # 40 bytes: the UDP header cut
     if LIB is not None:
         ref, error = libpcap_read(LIB, p)
-        assert error and ref == []  # libpcap 1.10: "invalid packet capture length 52, bigger than snaplen of 40"
+        assert error and [r[1] for r in ref] == [40]  # libpcap 1.10: "invalid packet capture length 52, ..."
 
 
 @pytest.mark.parametrize(("linktype", "size"), [(249, 300_000), (1, 262_144)])
@@ -353,3 +353,15 @@ def test_the_wrap_note_counts_each_interfaces_timestamps_past_2262(tmp_path) -> 
     p, cap, w = _read(tmp_path, pcapng_file([Section(interfaces=ifaces, blocks=blocks)]), "wrap.pcapng")
     assert cap.ts_ns.tolist()[1:] == [9_200_000_000 * 10**9, 9_223_372_035_999_999_999]
     assert cap.notes == ["1 timestamps beyond 2262 (outside int64 nanoseconds) wrapped around"]
+
+
+@pytest.mark.parametrize("n", [0, 2])
+def test_pcapng_columns_have_their_dtypes(n) -> None:
+    """The records' columns are int64 (times, offsets, lengths) and int32 (link type, interface),
+    with packets or none."""
+    data = pcapng_file([Section(blocks=[("epb", 0, i + 1, FRAMES[i]) for i in range(n)])])
+    rec = pcapng.parse(np.frombuffer(data, dtype=np.uint8), "d.pcapng")
+    for col in (rec.ts_ns, rec.data_off, rec.caplen, rec.origlen):
+        assert col.dtype == np.int64 and col.size == n
+    for col in (rec.link_type, rec.interface):
+        assert col.dtype == np.int32 and col.size == n
