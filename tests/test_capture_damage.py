@@ -365,3 +365,21 @@ def test_pcapng_columns_have_their_dtypes(n) -> None:
         assert col.dtype == np.int64 and col.size == n
     for col in (rec.link_type, rec.interface):
         assert col.dtype == np.int32 and col.size == n
+
+
+@pytest.mark.parametrize(("offset", "t", "wrapped"), [
+    (None, 2**63 - 1, False),                        # the last ns of int64: 2262-04-11 23:47:16.854775807
+    (None, 9_223_372_036 * 10**9, False),            # the start of that second
+    (None, 2**63, True),                             # one ns later
+    (-2 * 9_223_372_036 - 1, 9_223_372_036_145_224_192, False),  # the first ns of int64 (1677)
+    (-2 * 9_223_372_036 - 1, 9_223_372_036_145_224_191, True),   # one ns before
+])
+def test_the_wrap_note_at_the_ends_of_int64_ns(tmp_path, offset, t, wrapped) -> None:
+    """Nanosecond units (and an if_tsoffset for 1677): a timestamp is noted as wrapped exactly when
+    it is outside int64 ns; before, every time in 2262's last second and 1677's first was noted."""
+    data = pcapng_file([Section(interfaces=[Iface(tsresol=9, tsoffset=offset)], blocks=[("epb", 0, t, FRAMES[0])])])
+    p, cap, w = _read(tmp_path, data, "end.pcapng")
+    want = (t // 10**9 + (offset or 0)) * 10**9 + t % 10**9
+    assert (cap.notes == ["1 timestamps beyond 2262 (outside int64 nanoseconds) wrapped around"]) == wrapped
+    if not wrapped:
+        assert cap.ts_ns.tolist() == [want] and cap.notes == []

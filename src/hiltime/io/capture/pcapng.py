@@ -134,6 +134,23 @@ def _ts_to_ns(t: np.ndarray, itf: _Interface) -> np.ndarray:
         return sec * np.int64(1_000_000_000) + fns.astype(np.int64)
 
 
+#: int64 ns end at 9 223 372 036.854775807 s (2262) and begin at -9 223 372 037 s + 145 224 192 ns (1677)
+_END_S, _END_FRAC_NS = 9_223_372_036, 854_775_807
+
+
+def _wrapped(t: np.ndarray, ts: np.ndarray, itf: _Interface) -> npt.NDArray[np.bool_]:
+    """Which raw timestamps ``t`` are outside int64 ns, so that :func:`_ts_to_ns` (giving ``ts``)
+    wrapped them around: a 64-bit count of coarse units, or an offset, can reach past 1677..2262."""
+    with np.errstate(over="ignore"):
+        secs = t // np.uint64(itf.resol)
+        total = secs.astype(np.float64) + itf.tsoffset  # exact near the ends (below 2^53)
+        sec = secs.astype(np.int64) + np.int64(itf.tsoffset)  # as _ts_to_ns has it
+        frac_ns = ts - sec * np.int64(1_000_000_000)  # exact: ts wrapped alike
+    first_s = -_END_S - 1
+    return ((total > _END_S) | ((total == _END_S) & (frac_ns > _END_FRAC_NS))
+            | (total < first_s) | ((total == first_s) & (frac_ns < 1_000_000_000 - _END_FRAC_NS - 1)))
+
+
 def parse(buf: npt.NDArray[np.uint8], name: str) -> Records:
     """Index every packet of a pcapng file held in ``buf``.
 
@@ -258,10 +275,7 @@ def parse(buf: npt.NDArray[np.uint8], name: str) -> Records:
         sel = gid == g
         if sel.any():
             ts[sel] = _ts_to_ns(t[sel], itf)
-            # int64 ns spans 1677..2262; a 64-bit count of coarse units can go beyond
-            secs = t[sel] // np.uint64(itf.resol)
-            total = secs.astype(np.float64) + itf.tsoffset
-            n_wrapped += int(np.count_nonzero((total >= 9_223_372_036.0) | (total < -9_223_372_036.0)))
+            n_wrapped += int(np.count_nonzero(_wrapped(t[sel], ts[sel], itf)))
     if stop_off >= 0:
         damage.append(Damage(stop_off, f"{name}: offset {stop_off}: {stop_why}; reading stopped, "
                                        f"{pk.size} packets before it kept", True))
