@@ -82,7 +82,7 @@ GROUPS: dict[str, Group] = {
 FAMILIES = sorted({g.split("-")[0] for g in GROUPS})
 
 #: Exit codes of mutmut's meta files -> what they mean here (see mutmut.stats).
-KILLED = {1, 3, 36, -24, 24, 152, 255, -11, -9}  # a failing test, a timeout, a crash
+KILLED = {1, 3, 36, -24, 24, 152, 255, -11, -9, -6}  # a failing test, a timeout, a crash (SEGV, KILL, ABRT)
 SURVIVED = {0, 5, 33}  # every test passed, or no test ran the function
 
 
