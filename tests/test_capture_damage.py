@@ -352,7 +352,7 @@ def test_the_wrap_note_counts_each_interfaces_timestamps_past_2262(tmp_path) -> 
               ("epb", 2, 9_223_372_035_999_999_999, FRAMES[2])]
     p, cap, w = _read(tmp_path, pcapng_file([Section(interfaces=ifaces, blocks=blocks)]), "wrap.pcapng")
     assert cap.ts_ns.tolist()[1:] == [9_200_000_000 * 10**9, 9_223_372_035_999_999_999]
-    assert cap.notes == ["1 timestamps beyond 2262 (outside int64 nanoseconds) wrapped around"]
+    assert cap.notes == ["1 timestamps before 1677 or beyond 2262 (outside int64 nanoseconds) wrapped around"]
 
 
 @pytest.mark.parametrize("n", [0, 2])
@@ -380,6 +380,6 @@ def test_the_wrap_note_at_the_ends_of_int64_ns(tmp_path, offset, t, wrapped) -> 
     data = pcapng_file([Section(interfaces=[Iface(tsresol=9, tsoffset=offset)], blocks=[("epb", 0, t, FRAMES[0])])])
     p, cap, w = _read(tmp_path, data, "end.pcapng")
     want = (t // 10**9 + (offset or 0)) * 10**9 + t % 10**9
-    assert (cap.notes == ["1 timestamps beyond 2262 (outside int64 nanoseconds) wrapped around"]) == wrapped
+    assert (cap.notes == ["1 timestamps before 1677 or beyond 2262 (outside int64 nanoseconds) wrapped around"]) == wrapped
     if not wrapped:
         assert cap.ts_ns.tolist() == [want] and cap.notes == []

@@ -281,7 +281,7 @@ def parse(buf: npt.NDArray[np.uint8], name: str) -> Records:
                                        f"{pk.size} packets before it kept", True))
     notes: list[str] = []
     if n_wrapped:
-        notes.append(f"{n_wrapped} timestamps beyond 2262 (outside int64 nanoseconds) wrapped around")
+        notes.append(f"{n_wrapped} timestamps before 1677 or beyond 2262 (outside int64 nanoseconds) wrapped around")
     if len(section_base) > 1:
         notes.append(f"{len(section_base)} sections")
     return Records(
