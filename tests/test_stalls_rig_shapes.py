@@ -163,3 +163,24 @@ def test_stalls_in_a_row_before_their_burst_are_not_a_skip() -> None:
     assert [g for g in events if g < 510] == [502, 503, 505, 506]
     injected = 500 + len(STALLS_IN_A_ROW_MS)
     assert abs(events[injected] - 24_070_000) < 10_000
+
+
+#: plant rounds 98-135 of a run with one core busy (ms late per tick): a 5.6 ms stall, a 35 ms one at
+#: the next tick, the rig's injected 40 ms stall at the one after, their burst, then another injected
+#: one at 126
+SHORT_STALL_BEFORE_LONG_ONES_MS = [0.031, 0.021, 0.024, 0.02, 0.021, 0.021, 0.022, 0.031, 5.59, 35.128, 70.545,
+                                   *[65.688 - 4.95 * i for i in range(14)], 0.034, 0.034, 0.021,
+                                   *[40.369 - 4.95 * i for i in range(9)], 0.03, 0.03, *[0.0] * 30]
+
+
+def test_a_short_stall_before_longer_ones_is_not_a_skip() -> None:
+    """The 5.6 ms stall missed no tick, and its next tick came 35.13 ms late: 7 whole periods, as a
+    skipping loop's would; it once read as a skip of 11, and every later stall 11 ticks off (the
+    injected ones at 108 and 126 not found)."""
+    late_ms = np.array(SHORT_STALL_BEFORE_LONG_ONES_MS)
+    k = np.arange(98, 98 + late_ms.size)
+    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
+    st = find_stalls(k, t, T_S)
+    assert st.policy == "catch-up"
+    assert not st.grid_shift.any()
+    assert [g for g, _ in st.events] == [106, 107, 108, 126]

@@ -167,7 +167,9 @@ def find_stalls(index: npt.ArrayLike, tick_ns: npt.ArrayLike, period_ns: int, ba
         # under load they were all 2-7 ms late: 'steady' at one period, read as a skip; under ~100 ms
         # stalls a 17 ms stall, a 25 ms one the next tick and a 23 ms one two ticks on, then the burst
         # of all three: the middle one read as a skip of 4, every later stall misplaced by 4 ticks)
-        burst = m >= 2 and _two_short_gaps(idx, t, j, int(later[-1]) + 1 if later.size else j + 3, thr)
+        # (whatever this stall's own length: a 5.6 ms stall, then 35 and 40 ms ones at the next two
+        # ticks and their burst, once read as a skip of 11)
+        burst = _two_short_gaps(idx, t, j, int(later[-1]) + 1 if later.size else j + 3, thr)
         if m >= 1 and k >= 1 and abs(jump - k * tp) < thr and (steady or on_grid) and not burst:
             policy = "skip"
             shift += k * tp
