@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -418,3 +419,16 @@ def test_times_as_floats_or_empty_objects_are_read_as_ns() -> None:
     b = fit_clock(x.astype(float), y.astype(float) + 0.6, np.array([], dtype=object), np.array([], dtype=object))
     assert b.offset_ns == a.offset_ns and b.drift_ppm == pytest.approx(a.drift_ppm, rel=1e-12, abs=0)
     assert b.fwd_delay_ns.tolist() == a.fwd_delay_ns.tolist()
+
+
+
+def test_window_minima_that_the_machine_held_back_do_not_bend_the_line() -> None:
+    """A real rig run under ~100 ms stalls (MAVLink over UDP, 4 s, the controller clock emulated
+    at +150 ppm exactly): stretches of packets the machine held back raised some 50-packet
+    windows' lowest tenth, and the window-minima refinement bent the line to 147.61 ppm, where
+    some packets would have arrived before they were sent (round-trip floor -6.6 us); the
+    envelope LP alone has 150.04.  The refinement is kept only where its line leaves the floor."""
+    data = np.load(Path(__file__).parent / "data" / "clock-pair-under-stalls.npz")
+    fit = fit_clock(data["fwd_send_ref"], data["fwd_recv_local"], data["rev_send_local"], data["rev_recv_ref"])
+    assert abs(fit.drift_ppm - 150.0) < 0.1, (fit.drift_ppm, fit.method)
+    assert fit.method == "lp (both directions)"

@@ -109,11 +109,15 @@ def _twins(tmp: Path, factory: pytest.TempPathFactory, clean_args: tuple[str, ..
     before its diagnosis (e.g. the profile as the user wrote it)."""
     seen = []
     for attempt in range(TWIN_ATTEMPTS):
+        # each run after a diagnosis, not the hidden one straight after its twin: run back to back,
+        # the second had about twice the overrun ticks of the first in every pair (seen with one core
+        # busy: 143/286, 186/383, 118/226 for two runs of one and the same rig), and failed the twins
         clean_out = _run(tmp, factory, f"clean{attempt}-", *clean_args, rig=rig, duration=duration)
+        clean = _diagnose(clean_out, "clean twin")
         out = _run(tmp, factory, f"hidden{attempt}-", *hidden_args, rig=rig, duration=duration)
         if prepare is not None:
             prepare(out)
-        clean, hidden = _diagnose(clean_out, "clean twin"), _diagnose(out, what)
+        hidden = _diagnose(out, what)
         noise, before = clean.gap_final, hidden.gap_initial
         over_clean, over_hidden = _overruns(clean_out), _overruns(out)
         twins = over_hidden <= TWIN_OVERRUNS_RATIO * over_clean + TWIN_OVERRUNS_SLACK

@@ -50,6 +50,12 @@ STEP_N_SIGMA = 7.0
 MIN_STEP_US = 3.0
 #: Windows of the drift-change test and of the window-minima refinement, in packets.
 WMIN_WINDOW_PACKETS = 50
+#: The window-minima refinement is kept only if its line leaves the round-trip floor at least
+#: this far above the LP's (or above 0, if the LP's is negative): a line that puts packets'
+#: arrivals before their sends is not the clock.  Under ~100 ms stalls, windows whose lowest
+#: tenth the machine held back bent it 2.4 ppm off (floor -6.6 us; the LP's 150.04 ppm for a
+#: declared 150 left +1.4 us).  The slack covers microsecond timestamps.
+WMIN_FLOOR_SLACK_US = 2.0
 #: Shortest segment of a drift change, in windows.
 HINGE_MIN_WINDOWS = 20
 #: A drift change must exceed this many standard errors and this size (ppm).
@@ -209,7 +215,8 @@ def fit_clock(
     scale_us = 0.0
     if method == "lp+wmin" or (method == "auto" and enough):
         c_w, theta_w, scale = window_minima_fit(dirs, basis, c, theta, wmin_window)
-        if np.all(np.isfinite(theta_w)) and np.isfinite(scale):
+        if (np.all(np.isfinite(theta_w)) and np.isfinite(scale)
+                and _floor_us(dirs, basis, theta_w) >= min(_floor_us(dirs, basis, theta), 0.0) - WMIN_FLOOR_SLACK_US):
             c, theta, scale_us, used = c_w, theta_w, scale, "lp+wmin"
 
     env = [float(np.min(r)) for r in residuals(dirs, basis, np.zeros(len(dirs)), theta)]
@@ -287,6 +294,15 @@ def _rough_trend(xf: I64, yf: I64, xr: I64, yr: I64, use_f: bool, use_r: bool,
         return y0, 0.0
     dy = float(np.median(p[-q:] - y0)) - float(np.median(p[:q] - y0))
     return y0, dy / dt
+
+
+def _floor_us(dirs: list[Direction], basis: Basis, theta: F64) -> float:
+    """The round-trip delay floor a line implies (µs): the two directions' smallest envelope
+    residuals added, which the true clock keeps >= 0 (no packet arrives before it was sent);
+    +inf with one direction, which has no such bound."""
+    if len(dirs) < 2:
+        return float("inf")
+    return float(sum(np.min(r) for r in residuals(dirs, basis, np.zeros(len(dirs)), theta)))
 
 
 def _spacing(dirs: list[Direction]) -> float:
