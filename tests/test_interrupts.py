@@ -75,8 +75,11 @@ def test_ctrl_c_while_hiltime_starts(tmp_path: Path, which: str) -> None:
     else:
         cmd = [str(SCRIPT), "simulate", LOOPBACK, "--rounds", "200", "--out", str(tmp_path / "sim"), "--quiet",
                "--no-scope", "--force"]
-    full = _run_cpu(cmd)
-    moments = [0.02 + k * (full - 0.02) / 7 for k in range(8)]
+    # the shorter of two runs, and moments up to 80 % of it: a first, cold run used more CPU than
+    # the interrupted ones later needed to finish (seen with a core busy: 4 of 8 moments after
+    # the end, rc 0)
+    full = min(_run_cpu(cmd), _run_cpu(cmd))
+    moments = [0.02 + k * (0.8 * full - 0.02) / 7 for k in range(8)]
     outcomes = []
     for m in moments:
         rc, err, sent = interrupt_at_cpu(cmd, m)
