@@ -5,8 +5,9 @@ around an OS stall episode, copied from a capture (ms late per tick, 0.06 = on t
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
-from hiltime.fitting.stalls import find_stalls
+from hiltime.fitting.stalls import Stalls, find_stalls
 
 T_S = 5_000_000
 #: rounds 650-699 of a rig run with a core busy: three stalls in a row, each caught up
@@ -15,12 +16,18 @@ EPISODE_MS = [0.07, 0.06, 0.06, 0.07, 0.07, 0.05, 0.06, 4.47, 29.15, 24.17, 19.1
               *[93.74 - 4.99 * i for i in range(19)], 0.06, 0.07, 0.06]
 
 
+def _stalls(late_ms: npt.ArrayLike, first: int = 0) -> Stalls:
+    """:func:`find_stalls` on ticks ``first, first + 1, ...`` late by ``late_ms`` (ms) on the 5 ms grid."""
+    late = np.asarray(late_ms, dtype=np.float64)
+    k = np.arange(first, first + late.size)
+    return find_stalls(k, k * T_S + np.round(late * 1e6).astype(np.int64), T_S)
+
+
+
 def test_a_stall_right_after_a_catch_up_is_not_a_skip() -> None:
     # the episode, then 100 ticks on time, then an injected 40 ms stall caught up
     late_ms = EPISODE_MS + [0.07] * 100 + [40.18 - 5 * i for i in range(8)] + [0.07] * 20
-    k = np.arange(len(late_ms))
-    t = k * T_S + np.round(np.array(late_ms) * 1e6).astype(np.int64)
-    st = find_stalls(k, t, T_S)
+    st = _stalls(late_ms)
     assert st.policy == "catch-up"
     assert not st.grid_shift.any()  # nothing was skipped: the rounds stay on their grid
     injected = len(EPISODE_MS) + 100
@@ -68,9 +75,7 @@ def test_a_catch_up_burst_after_a_slow_step_is_not_a_skip() -> None:
     after the late one, more than the 5 % of a period once taken for "right after": read as a skip
     of 5 ticks, which put every later stall 5 ticks late and 25 ms short (test_rig_stall failed)."""
     late_ms = np.array(BURST_AFTER_SLOW_STEP_MS)
-    k = np.arange(796, 796 + late_ms.size)
-    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
-    st = find_stalls(k, t, T_S)
+    st = _stalls(late_ms, 796)
     assert st.policy == "catch-up"
     assert not st.grid_shift.any()
     events = dict(st.events)
@@ -88,9 +93,7 @@ BURST_PAUSED_MS = [0.003, 0.011, -0.005, -0.015, -0.004, 44.602, 39.9, 38.102, 3
 
 def test_a_paused_catch_up_burst_is_not_a_skip() -> None:
     late_ms = np.array(BURST_PAUSED_MS)
-    k = np.arange(696, 696 + late_ms.size)
-    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
-    st = find_stalls(k, t, T_S)
+    st = _stalls(late_ms, 696)
     assert st.policy == "catch-up"
     assert not st.grid_shift.any()
     assert dict(st.events)[701] == 44_602_000 - int(np.median(late_ms[late_ms < 1]) * 1e6)
@@ -119,9 +122,7 @@ def test_a_catch_up_burst_among_late_ticks_is_not_a_skip() -> None:
     once read as a steady skip of one tick; the burst itself (ticks a fraction of a period apart) says
     catch-up, and the injected stall 100 ticks later stays at its own tick."""
     late_ms = np.array(START_UNDER_LOAD_MS)
-    k = np.arange(late_ms.size)
-    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
-    st = find_stalls(k, t, T_S)
+    st = _stalls(late_ms)
     assert st.policy == "catch-up"
     assert not st.grid_shift.any()
     assert 7 in dict(st.events) and 122 in dict(st.events)
@@ -135,9 +136,7 @@ LOADED_AFTER_STALL_MS = [0.031, 0.031, 0.252, 19.476, 18.732, 13.734, 8.747, 3.7
 
 def test_late_ticks_near_a_period_after_a_stall_are_not_a_skip() -> None:
     late_ms = np.array(LOADED_AFTER_STALL_MS)
-    k = np.arange(1297, 1297 + late_ms.size)
-    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
-    st = find_stalls(k, t, T_S)
+    st = _stalls(late_ms, 1297)
     assert not st.grid_shift.any() and st.policy == "catch-up"
 
 
@@ -154,9 +153,7 @@ def test_stalls_in_a_row_before_their_burst_are_not_a_skip() -> None:
     later stall then 4 ticks off, the rig's injected one not found); the burst that follows,
     ticks 14 us apart, says catch-up."""
     late_ms = np.array(STALLS_IN_A_ROW_MS + [24.07 - 5 * i for i in range(5)] + [0.0] * 20)
-    k = np.arange(500, 500 + late_ms.size)
-    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
-    st = find_stalls(k, t, T_S)
+    st = _stalls(late_ms, 500)
     assert st.policy == "catch-up"
     assert not st.grid_shift.any()
     events = dict(st.events)
@@ -178,9 +175,7 @@ def test_a_short_stall_before_longer_ones_is_not_a_skip() -> None:
     skipping loop's would; it once read as a skip of 11, and every later stall 11 ticks off (the
     injected ones at 108 and 126 not found)."""
     late_ms = np.array(SHORT_STALL_BEFORE_LONG_ONES_MS)
-    k = np.arange(98, 98 + late_ms.size)
-    t = k * T_S + np.round(late_ms * 1e6).astype(np.int64)
-    st = find_stalls(k, t, T_S)
+    st = _stalls(late_ms, 98)
     assert st.policy == "catch-up"
     assert not st.grid_shift.any()
     assert [g for g, _ in st.events] == [106, 107, 108, 126]
