@@ -159,16 +159,17 @@ def test_sigint_stops_fit_promptly(tmp_path: Path) -> None:
     full = fulls[-1]
     for frac in (0.45, 0.7):
         out = tmp_path / f"m-{frac}.json"
-        # a run that ends before its moment (a run's CPU varies with the load) is run again,
-        # interrupted earlier
+        # a run that ends before its moment (a run's CPU varies with the load), or whose Ctrl-C
+        # lands once its output is in place (then ignored, by design: exit 0; seen in CI, a run
+        # 0.7 of the way through the reference's CPU already done), is run again, interrupted earlier
         for moment in (frac, frac / 2, frac / 4):
             rc, latency, err = _interrupt([*cmd[:-3], str(out), "--quiet"], moment * full)
-            if latency is not None:
+            if rc != 0:
                 break
-            assert rc == 0, err[-400:]
-            out.unlink(missing_ok=True)
-        assert latency is not None, (frac, fulls)
-        assert rc == 130, (frac, full, rc, err[-400:])
+            assert out.exists() and "Traceback" not in err, (frac, latency, err[-400:])
+            out.unlink()
+        assert rc == 130, (frac, fulls, rc, latency, err[-400:])
+        assert latency is not None
         assert err.strip().splitlines()[-1] == "hiltime: interrupted" and "Traceback" not in err
         assert latency < 1.0, latency
         assert not out.exists()  # nothing half-done left behind

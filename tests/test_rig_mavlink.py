@@ -13,13 +13,14 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from hiltime.analysis import analyze
 from hiltime.cli import main
 from hiltime.rig import load_rig
-from rig_noise import drift_resolution_ppm
+from rig_noise import delivery_shift_ns, drift_resolution_ppm
 from test_rigrun_run import SOCKET_BUFFER, _shared_root, read_udp, rig_lock
 
 pytestmark = pytest.mark.rig
@@ -53,6 +54,10 @@ class MavRun:
         c = read_udp(out / "controller.pcap")
         self.p_sent, self.p_recv = self._side([r for r in p if r[2] == pp], "HIL_SENSOR"), self._side([r for r in p if r[2] != pp], "HIL_ACTUATOR_CONTROLS")
         self.c_recv, self.c_sent = self._side([r for r in c if r[2] == pp], "HIL_SENSOR"), self._side([r for r in c if r[2] != pp], "HIL_ACTUATOR_CONTROLS")
+        # (arrival in the plant's capture, the reply's time_usec in us) of every reply
+        parser = mav.MAVLink(None)
+        self.p_recv_stamps = [(t, m.time_usec) for t, _, port, payload in p if port != pp
+                              for m in parser.parse_buffer(payload) or [] if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
 
     def _side(self, records: list[tuple[int, str, int, bytes]], name: str) -> list[tuple[int, int, int]]:
         parser = mav.MAVLink(None)
@@ -63,6 +68,23 @@ class MavRun:
                     rows.append((t, m.time_usec // self.ts_us, m.get_seq()))
         seqs = _unwrap8([s for _, _, s in rows])
         return [(t, r, s) for (t, r, _), s in zip(rows, seqs, strict=True)]
+
+
+def board_floor_resolution_ppm(run: MavRun) -> tuple[float, float]:
+    """How far the floor of the replies' one-way delay (board time stamp to arrival in the plant's
+    capture, the declared drift taken out) moved in the run: ``(shift / duration in ppm, shift in us)``.
+
+    That floor (the lowest delay in each quarter of the run) is what the board-clock estimate
+    fits a line under; it holds the control step between the stamp and the send, whose shortest
+    duration moves with the load (seen in 16 saved runs: 1-15 us in most, 75-160 us in three,
+    one of them with a core busy), so no drift read from it can be better than ``shift / duration``.
+    """
+    a = np.array(run.p_recv_stamps, dtype=np.int64)
+    rate = 1 + run.manifest["controller_clock"]["drift_ppm"] * 1e-6
+    floor = a[:, 0] - a[:, 1] * 1e3 / rate
+    duration_s = run.manifest["duration_ns"] / 1e9
+    shift_ns = delivery_shift_ns((a[:, 0] - a[0, 0]) / 1e9, floor, "min", window_s=duration_s / 4)
+    return shift_ns / 1e3 / duration_s, shift_ns / 1e3
 
 
 def _run(factory: pytest.TempPathFactory, name: str, *extra: str) -> Path:
@@ -112,11 +134,13 @@ def test_mavlink_udp_without_lockstep(tmp_path_factory: pytest.TempPathFactory) 
                     f"(drift resolution {resolution:.1f} ppm > {DRIFT_RESOLUTION_MAX_PPM} ppm): machine too loaded")
     assert abs(s["clock"]["drift_ppm"] - DRIFT) <= 2 * resolution + 0.5, (s["clock"], resolution)
     # the board clock in the replies (no lockstep): a third estimate, from the packets and the
-    # plant's capture alone.  Its envelope is one-way and includes the control step (a Python
-    # step of ~0.2 ms whose shortest duration moves with the load), so it is coarser than the
-    # two-way capture fit: 6.8 ppm off in a 4 s run with a busy core (1.7 ppm delivery noise)
+    # plant's capture alone.  Its envelope is one-way and includes the control step, so it is
+    # held to how far that floor moved in this run (a fixed +10 ppm failed on a busy core: 128.9
+    # for 150, its floor moved 75 us over the 4 s run, 18.7 ppm)
     assert s["protocol"]["lockstep"] is False
-    assert abs(s["protocol"]["board_clock"]["drift_ppm"] - DRIFT) <= 4 * resolution + 10.0, s["protocol"]
+    board, board_shift = board_floor_resolution_ppm(run)
+    assert abs(s["protocol"]["board_clock"]["drift_ppm"] - DRIFT) <= 2 * max(board, resolution) + 0.5, (
+        s["protocol"], board_shift)
 
 
 # (once an xfail: 96 controller buffer drops in the captures against the endpoint's 122, when a
