@@ -19,7 +19,6 @@ from __future__ import annotations
 import warnings
 from collections import Counter
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -27,6 +26,7 @@ from numba import njit
 
 from ..clock import fit_clock
 from ..errors import AnalysisError, HiltimeWarning
+from ..io.capture.table import CaptureTable
 from ..io.mavlink import FrameTable, decode_bytes, decode_capture, decode_tcp, fields
 from ..io.tcp import tcp_streams
 from ..rig import ROUND_UNITS, Host, MessageSpec, RigProfile
@@ -113,7 +113,7 @@ def _mavlink_notes(name: str, frames: FrameTable, chosen: npt.NDArray[np.bool_],
 
 
 def select_mavlink(
-    cap: Any, name: str, src: Host, dst: Host, spec: MessageSpec, sample_time_ns: int, *,
+    cap: CaptureTable, name: str, src: Host, dst: Host, spec: MessageSpec, sample_time_ns: int, *,
     dedupe_window_ns: int, replies: bool, transport: str = "udp",
 ) -> Direction:
     """The ``spec.message`` frames ``src -> dst`` in ``cap`` as a :class:`Direction`.
@@ -162,7 +162,7 @@ def select_mavlink(
                      notes=notes, stamp_ns=key_to_ns(key, spec), lockstep=lockstep, timesync=timesync)
 
 
-def _tcp_frames(cap: Any, name: str, src: Host, dst: Host) -> tuple[FrameTable, I64, I64, list[str]]:
+def _tcp_frames(cap: CaptureTable, name: str, src: Host, dst: Host) -> tuple[FrameTable, I64, I64, list[str]]:
     """The frames of the TCP direction ``src -> dst`` (ports; addresses too when they match),
     with the records that delivered them: (frames, record index, ts, notes)."""
     streams = [s for s in tcp_streams(cap) if (s.sport, s.dport) == (src.port, dst.port)]
@@ -212,7 +212,7 @@ def _positions(index: I64, records: I64) -> I64:
 
 
 
-def select_protocol(cap: Any, role: str, profile: RigProfile, *, dedupe_window_ns: int) -> tuple[Direction, Direction]:
+def select_protocol(cap: CaptureTable, role: str, profile: RigProfile, *, dedupe_window_ns: int) -> tuple[Direction, Direction]:
     """Both directions of a protocol rig in one host's capture: (plant -> controller, controller -> plant)."""
     assert profile.messages is not None
     p, c = profile.plant, profile.controller

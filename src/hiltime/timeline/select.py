@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..io.capture.table import CaptureTable
 from ..rig import FieldSpec, Host, PayloadLayout
 
 I64 = npt.NDArray[np.int64]
@@ -63,7 +64,7 @@ def _addr16(address: str) -> bytes:
     return ip.packed
 
 
-def _raw_field(cap: Any, index: I64, spec: FieldSpec) -> tuple[npt.NDArray[Any], npt.NDArray[np.bool_]]:
+def _raw_field(cap: CaptureTable, index: I64, spec: FieldSpec) -> tuple[npt.NDArray[Any], npt.NDArray[np.bool_]]:
     values, ok = cap.udp_field(index, spec.offset, spec.dtype)
     return np.asarray(values), np.asarray(ok, dtype=bool)
 
@@ -108,7 +109,7 @@ def _unwrap(values: I64, bits: int | None) -> I64:
     return out
 
 
-def payload_digest(cap: Any, index: I64, size: int) -> npt.NDArray[np.uint64]:
+def payload_digest(cap: CaptureTable, index: I64, size: int) -> npt.NDArray[np.uint64]:
     """A 64-bit digest of each record's first ``size`` payload bytes (and its length), to
     tell a datagram seen twice from two datagrams with the same counters."""
     n = index.size
@@ -129,7 +130,7 @@ def payload_digest(cap: Any, index: I64, size: int) -> npt.NDArray[np.uint64]:
     return h if n else np.zeros(0, np.uint64)
 
 
-def _tail_word(cap: Any, index: I64, off: int, k: int) -> npt.NDArray[np.uint64]:
+def _tail_word(cap: CaptureTable, index: I64, off: int, k: int) -> npt.NDArray[np.uint64]:
     """The little-endian word of the bytes ``off .. off + k`` that the records ``index`` have
     (0 for the bytes past their end)."""
     word = np.zeros(index.size, dtype=np.uint64)
@@ -139,7 +140,7 @@ def _tail_word(cap: Any, index: I64, off: int, k: int) -> npt.NDArray[np.uint64]
     return word
 
 
-def dedupe_datagrams(cap: Any, index: I64, ts: I64, window_ns: int) -> npt.NDArray[np.bool_]:
+def dedupe_datagrams(cap: CaptureTable, index: I64, ts: I64, window_ns: int) -> npt.NDArray[np.bool_]:
     """Records to keep: a datagram whose bytes equal the one before it within the window is a copy."""
     keep = np.ones(index.size, dtype=bool)
     if index.size > 1:
@@ -154,7 +155,7 @@ def wrap_bits(spec: FieldSpec) -> int | None:
     return None if spec.is_float else spec.size * 8
 
 
-def rig_datagrams(cap: Any, name: str, src: Host, dst: Host,
+def rig_datagrams(cap: CaptureTable, name: str, src: Host, dst: Host,
                   dedupe_window_ns: int) -> tuple[I64, I64, list[str], int]:
     """:func:`rig_records` without the duplicated datagrams (:func:`dedupe_datagrams`), noted:
     (index, ts_ns, notes, duplicates removed)."""
@@ -166,7 +167,7 @@ def rig_datagrams(cap: Any, name: str, src: Host, dst: Host,
     return index[keep], ts[keep], notes, dups
 
 
-def rig_records(cap: Any, name: str, src: Host, dst: Host) -> tuple[I64, I64, list[str]]:
+def rig_records(cap: CaptureTable, name: str, src: Host, dst: Host) -> tuple[I64, I64, list[str]]:
     """The records of the rig's datagrams ``src -> dst`` in ``cap``, in time order: (index, ts_ns, notes).
 
     Matched on the UDP ports; the addresses must match too when the rig's addresses occur
@@ -204,7 +205,7 @@ def rig_records(cap: Any, name: str, src: Host, dst: Host) -> tuple[I64, I64, li
 
 
 def select_direction(
-    cap: Any,
+    cap: CaptureTable,
     name: str,
     src: Host,
     dst: Host,

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..io.capture.table import CaptureTable
 from ..io.villas import decode_capture
 from ..rig import Host, MessageSpec
 from .select import Direction, _unwrap, rig_datagrams
@@ -33,7 +34,7 @@ I64 = npt.NDArray[np.int64]
 SEQUENCE_BITS = 32
 
 
-def select_villas(cap: Any, name: str, src: Host, dst: Host, spec: MessageSpec, sample_time_ns: int, *,
+def select_villas(cap: CaptureTable, name: str, src: Host, dst: Host, spec: MessageSpec, sample_time_ns: int, *,
                   dedupe_window_ns: int) -> Direction:
     """The VILLAS samples ``src -> dst`` in ``cap`` as a :class:`Direction`.
 
