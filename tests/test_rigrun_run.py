@@ -157,8 +157,12 @@ def test_plant_sends_one_packet_per_sample_time(drift_run: Run):
     assert abs(n - 4_000_000_000 // T_S) <= 3
     missing = sorted(set(range(drift_run.manifest["endpoints"]["plant"]["sent"])) - {r for _, r, _ in drift_run.p_sent})
     assert n == drift_run.manifest["endpoints"]["plant"]["sent"], (missing, drift_run.manifest["tcpdump"])
-    gaps = np.diff([t for t, _, _ in drift_run.p_sent])
-    assert abs(np.median(gaps) - T_S) < 20_000
+    # the period over half the run (each send against the one n/2 later): a send the OS held up
+    # moves only the pairs it is in (the median of the gaps between neighbours did not hold with
+    # a core busy: gaps of 4.97, 4.88, 5.08, 4.90, 5.10 ms ... around a 5 ms period, median 4.970)
+    t = np.array([t for t, _, _ in drift_run.p_sent], dtype=np.int64)
+    lag = t.size // 2
+    assert abs(np.median(t[lag:] - t[:-lag]) / lag - T_S) < 1_000
 
 
 def test_payload_counters_consecutive(drift_run: Run):
