@@ -50,6 +50,12 @@ CASES = {
                                      ext=[(0, b"\x01\x04\x00\x00\x00\x00"), (43, b"\x00" * 6 + b"\x00" * 16),
                                           (60, b"\x01\x04\x00\x00\x00\x00"), (51, b"\x00" * 10)])), 6),
     "ethernet-padding": (1, eth(0x0800, V4, pad_to=80), 4),
+    "null-v6-linux": (0, null(10, V6), 6),  # tcpdump 4.99 leaves AF 10 undecoded ("AF Unknown (10)")
+    # one 4-byte option (IHL 6) and a TOS byte of 0x45, where IHL 5 would have its version/IHL byte
+    "ipv4-ihl6-tos45": (1, eth(0x0800, ipv4("10.1.2.3", "10.9.8.7", 17, U, options=b"\x01\x01\x01\x00", tos=0x45)), 4),
+    # tcpdump stops at the mobility header (its payload is meant to be "no next header", 59)
+    "ipv6-mobility-hip-shim6": (1, eth(0x86DD, ipv6("2001:db8::1", "2001:db8::", 17, U,
+                                                    ext=[(135, bytes(6)), (139, bytes(14)), (140, bytes(6))])), 6),
 }
 
 
@@ -132,3 +138,123 @@ def test_engines_agree_on_any_bytes(frames) -> None:
     has = a.payload_off >= 0
     assert ((a.payload_off[has] + a.payload_len[has]) <= (off + lens)[has]).all()
     assert (a.payload_len[has] >= 0).all()
+
+
+def _fields(d: Decoded, *names: str) -> list[tuple]:
+    return list(zip(*(getattr(d, n).tolist() for n in names), strict=True))
+
+
+@pytest.mark.parametrize("engine", sorted(ENGINES))
+def test_records_the_plain_path_must_not_take(engine: str) -> None:
+    """Ethernet records of >= 42 bytes that are not plain IPv4 + UDP (the numpy engine's fast path)
+    are decoded by the general rules, as the numba kernel decodes them."""
+    frames = [
+        (1, eth(0x0900, V4)),  # not IPv4's ethertype
+        (1, eth(0x0800, ipv4("1.1.1.1", "2.2.2.2", 18, U))),  # protocol 18, not UDP
+        (1, eth(0x0800, ipv4("1.1.1.1", "2.2.2.2", 17, U, frag_off=2048))),  # a last fragment at 2048
+        (1, eth(0x0800, ipv4("1.1.1.1", "2.2.2.2", 17, U, frag_off=8))),  # a last fragment at 8
+        (1, eth(0x0800, ipv4("1.1.1.1", "2.2.2.2", 17, U, frag_off=24, ttl=0))),  # TTL 0, at 24
+        (1, eth(0x0800, V4)),
+    ]
+    d, notes, _ = run(frames, engine)
+    assert _fields(d, "ip_version", "ip_proto", "fragment", "sport", "dport") == [
+        (0, -1, False, -1, -1), (4, 18, False, -1, -1), (4, 17, True, -1, -1), (4, 17, True, -1, -1),
+        (4, 17, True, -1, -1), (4, 17, False, 40000, 50000)]
+    assert notes == ["3 IP fragments (3 UDP); only first fragments give UDP ports, datagrams are not reassembled"]
+
+
+@pytest.mark.parametrize("engine", sorted(ENGINES))
+def test_headers_cut_or_beyond_the_rules(engine: str) -> None:
+    """Each header exactly as long as captured is read; one byte short is cut; the limits of the
+    rules (3 VLAN tags, 16 IPv6 extension headers) hold in both engines.  tcpdump 4.99 walks on past
+    both limits (it decodes the 4-tag and 17-header frames here); the limits keep the vectorised
+    walk's passes fixed, whatever the file holds."""
+    frag = ipv6("::1", "::2", 17, U, ext=[frag6(0, True)])
+    hop = ipv6("::1", "::2", 17, U, ext=[(0, bytes(6))])
+    many = ipv6("::1", "::2", 17, U, ext=[(60, bytes(6))] * 17)
+    frames = [
+        (1, eth(0x86DD, V6)[:14 + 40]),  # the IPv6 header and nothing after it
+        (1, eth(0x86DD, frag)[:14 + 48]),  # the whole fragment header, no UDP header
+        (1, eth(0x86DD, frag)[:14 + 47]),  # the fragment header cut (unread: not known as a fragment)
+        (1, eth(0x86DD, hop)[:14 + 42]),  # two bytes of hop-by-hop (its next header and length): read
+        (1, eth(0x86DD, hop)[:14 + 41]),  # one byte of it: cut
+        (1, eth(0x86DD, many)),  # 17 destination-options headers: the walk stops after 16
+        (1, eth(0x86DD, ipv6("::1", "::2", 17, U, ext=[(60, bytes(6))] * 16))),  # 16: UDP found
+        (1, eth(0x0800, V4, vlans=[(0x8100, 1)] * 4)),  # a fourth VLAN tag: beyond the rule
+        (1, eth(0x0800, V4, vlans=[(0x8100, 1)])[:15]),  # the last record, cut inside its tag
+    ]
+    d, notes, _ = run(frames, engine)
+    assert _fields(d, "ip_version", "ip_proto", "fragment", "sport", "dport") == [
+        (6, 17, False, -1, -1), (6, 17, True, -1, -1), (6, -1, False, -1, -1), (6, 17, False, -1, -1),
+        (6, -1, False, -1, -1), (6, 60, False, -1, -1), (6, 17, False, 40000, 50000), (0, -1, False, -1, -1),
+        (0, -1, False, -1, -1)]
+
+
+@pytest.mark.parametrize("engine", sorted(ENGINES))
+def test_a_fragment_headers_reserved_byte_is_ignored(engine: str) -> None:
+    """RFC 8200: the fragment header's reserved byte is ignored on reception (its length is fixed, 8)."""
+    frame = bytearray(eth(0x86DD, ipv6("::1", "::2", 17, U, ext=[frag6(0, True)])))
+    frame[14 + 40 + 1] = 3  # a generic header of length 3 would be 32 bytes long
+    d, _, _ = run([(1, bytes(frame))], engine)
+    assert _fields(d, "ip_proto", "fragment", "sport", "dport", "payload_len") == [(17, True, 40000, 50000, 8)]
+
+
+@pytest.mark.parametrize("engine", sorted(ENGINES))
+def test_columns_have_the_documented_dtypes(engine: str) -> None:
+    """One 1-d column per record, of the dtype :class:`Decoded` declares (what the table, its memory and
+    ``to_pandas`` rely on)."""
+    d, _, _ = run([(1, eth(0x0800, V4)), (1, b"\x00" * 10), (101, V6)], engine)
+    dtypes = {"ip_version": np.int8, "src_ip": "S16", "dst_ip": "S16", "ip_proto": np.int16, "fragment": np.bool_,
+              "sport": np.int32, "dport": np.int32, "payload_off": np.int64, "payload_len": np.int32}
+    assert {n: getattr(d, n).dtype for n in dtypes} == {n: np.dtype(t) for n, t in dtypes.items()}
+    assert {getattr(d, n).shape for n in dtypes} == {(3,)}
+
+
+def test_in_place_consumes_the_offsets_and_only_then() -> None:
+    """``in_place`` (numba) writes the payload offsets into ``data_off`` (no second column); without it,
+    with either engine or the default one (numpy), ``data_off`` is left as it was."""
+    frames = [(1, eth(0x0800, V4)), (101, V6), (1, b"\x00" * 10)]
+    buf = np.frombuffer(b"".join(f for _, f in frames), dtype=np.uint8)
+    lens = np.array([len(f) for _, f in frames], dtype=np.int64)
+    off = np.array([0, lens[0], lens[0] + lens[1]], dtype=np.int64)
+    lt = np.array([t for t, _ in frames], dtype=np.int32)
+    want = [42, int(lens[0]) + 48, -1]
+    for kw in ({"engine": "numba"}, {"engine": "numpy"}, {}, {"engine": "numpy", "in_place": True}):
+        data_off = off.copy()
+        d, _ = decode(buf, data_off, lens, lt, **kw)  # type: ignore[arg-type]
+        assert d.payload_off.tolist() == want and data_off.tolist() == off.tolist(), kw
+        assert not np.shares_memory(d.payload_off, data_off), kw
+    data_off = off.copy()
+    d, _ = decode(buf, data_off, lens, lt, engine="numba", in_place=True)
+    assert d.payload_off.tolist() == want and np.shares_memory(d.payload_off, data_off)
+
+
+def test_notes_name_what_was_not_decoded() -> None:
+    """An unknown engine, a link type without a name, and the fragments' note, word for word."""
+    with pytest.raises(ValueError) as exc:
+        run([(1, eth(0x0800, V4))], "gpu")
+    assert str(exc.value) == "unknown decode engine 'gpu' (have: numba, numpy)"
+    _, notes, _ = run([(300, V4), (1, eth(0x0800, ipv4("1.1.1.1", "2.2.2.2", 17, U, mf=True)))], "numpy")
+    assert notes == ["link type 300 (300) not decoded: 1 records",
+                     "1 IP fragments (1 UDP); only first fragments give UDP ports, datagrams are not reassembled"]
+
+
+@pytest.mark.parametrize("mixed", [False, True])
+def test_an_undecoded_link_type_is_not_read_as_ethernet(mixed: bool) -> None:
+    """Records of link type 2 holding what would be an Ethernet/IPv4/UDP frame stay undecoded (only
+    link type 1 is Ethernet), in a file of them alone or among Ethernet records."""
+    frames = [(2, eth(0x0800, V4))] * 3 + ([(1, eth(0x0800, V4))] if mixed else [])
+    for engine in sorted(ENGINES):
+        d, notes, _ = run(frames, engine)
+        assert d.sport.tolist() == [-1, -1, -1] + ([40000] if mixed else []), engine
+        assert d.ip_version.tolist() == [0, 0, 0] + ([4] if mixed else []), engine
+        assert notes == ["link type 2 (2) not decoded: 3 records"]
+
+
+def test_docstring_examples_run() -> None:
+    """The examples (an ARP frame; link type names; IPv6 hop-by-hop then TCP at byte 48) as written."""
+    import doctest
+    import importlib
+
+    failed, tried = doctest.testmod(importlib.import_module("hiltime.io.capture.decode"))
+    assert tried >= 6 and failed == 0

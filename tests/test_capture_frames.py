@@ -22,12 +22,12 @@ def udp(sport: int, dport: int, payload: bytes, length: int | None = None) -> by
 
 
 def ipv4(src: str, dst: str, proto: int, payload: bytes, *, options: bytes = b"", mf: bool = False,
-         frag_off: int = 0, ident: int = 1, total_length: int | None = None) -> bytes:
+         frag_off: int = 0, ident: int = 1, total_length: int | None = None, tos: int = 0, ttl: int = 64) -> bytes:
     assert len(options) % 4 == 0
     ihl = 5 + len(options) // 4
     tl = 4 * ihl + len(payload) if total_length is None else total_length
     ff = (0x2000 if mf else 0) | (frag_off // 8)
-    hdr = struct.pack(">BBHHHBBH4s4s", 0x40 | ihl, 0, tl, ident, ff, 64, proto, 0,
+    hdr = struct.pack(">BBHHHBBH4s4s", 0x40 | ihl, tos, tl, ident, ff, ttl, proto, 0,
                       ipaddress.IPv4Address(src).packed, ipaddress.IPv4Address(dst).packed)
     return hdr + options + payload
 

@@ -399,6 +399,13 @@ _NAN[3] = np.nan
     ((_T, _T, [], []), {"round_index": [1, 2, 3]}, AnalysisError,
      "round_index has 3 values but the forward direction has 100"),
     (([1], [2], [3], [4]), {}, AnalysisError, "too few matched packets (forward 1, reverse 1); need at least 3"),
+    # each direction at one plant time (a span between them, but no slope): every drift fits alike
+    (([10**9] * 2, [10**9 + 5_000, 10**9 + 6_000], [10**9 + 1_000], [10**9 + 2 * 10**8]), {}, AnalysisError,
+     "the forward packets are all at one reference time and so are the reverse ones; the drift is undetermined"),
+    # two replies sent at one controller time, 100 us apart at the plant: a clock that stood still
+    (([1_000_000], [1_500_000], [2_000_000] * 2, [3_100_000, 3_200_000]), {}, AnalysisError,
+     "the packets put the controller clock's drift at -1000000 ppm (a clock that stands still or runs "
+     "backwards): too few packets, or not one clock"),
     ((_T, _T, [], []), {"method": "hull"}, ParameterError, "method must be 'auto', 'lp' or 'lp+wmin', not 'hull'"),
     ((_T, _T, [], []), {"steps": "yes"}, ParameterError, "steps must be 'auto' or 'none', not 'yes'"),
     ((_T, _T, [], []), {"segments": "maybe"}, ParameterError, "segments must be 'auto' or 'none', not 'maybe'"),
@@ -432,3 +439,32 @@ def test_window_minima_that_the_machine_held_back_do_not_bend_the_line() -> None
     fit = fit_clock(data["fwd_send_ref"], data["fwd_recv_local"], data["rev_send_local"], data["rev_recv_ref"])
     assert abs(fit.drift_ppm - 150.0) < 0.1, (fit.drift_ppm, fit.method)
     assert fit.method == "lp (both directions)"
+
+
+def test_datagrams_in_same_time_threes_fit_as_single_ones() -> None:
+    """Every forward datagram followed by two more stamped in the same plant tick (20 and 40 us later
+    at the controller): the zero gaps are not the packet spacing (a spacing of 0 would make every
+    window empty); the drift and offset are those of the truth, as without the copies."""
+    p = make_pair(12_000, drift_ppm=-40.0, seed=1)
+    n = len(p.fwd_send_ref)
+    f = fit_clock(np.repeat(p.fwd_send_ref, 3), np.repeat(p.fwd_recv_local, 3) + np.tile([0, 20_000, 40_000], n),
+                  p.rev_send_local, p.rev_recv_ref)
+    assert abs(f.drift_ppm + 40.0) <= TARGET_PPM and f.method == "lp+wmin (both directions)"
+    assert abs(f.offset_ns - p.offset_at(f.t0_ref_ns)) < 3_000 and f.steps == [] and len(f.segments) == 1
+
+
+def test_spacing_is_the_smallest_median_gap_of_a_directions_start() -> None:
+    """``_spacing`` by its docstring, computed by hand: a direction of two packets counts; gaps of 0
+    (packets at one time) do not; only the first 20 001 packets (20 000 gaps) are looked at."""
+    from hiltime.clock.envelope import Direction
+    from hiltime.clock.fit import _spacing
+
+    def d(x: list[float] | np.ndarray) -> Direction:
+        x = np.asarray(x, dtype=np.float64)
+        return Direction(x, np.zeros_like(x), 1.0)
+
+    assert _spacing([d([0.0, 0.001]), d(np.arange(100) * 0.01)]) == 0.001  # two packets
+    assert _spacing([d([0.0, 0.0, 0.003, 0.003, 0.006, 0.006, 0.009])]) == pytest.approx(0.003)  # zero gaps out
+    # 20 000 gaps of 1 and 3 ms, then a gap of 3 ms: the median of the first 20 000 is 2 ms, of 20 001: 3 ms
+    gaps = np.concatenate([np.tile([0.001, 0.003], 10_000), [0.003] * 10])
+    assert _spacing([d(np.concatenate([[0.0], np.cumsum(gaps)]))]) == pytest.approx(0.002)

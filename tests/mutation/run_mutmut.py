@@ -76,7 +76,10 @@ GROUPS: dict[str, Group] = {
                           ("test_capture_pcap_header.py", "test_capture_formats.py", "test_capture_damage.py",
                            "test_capture_walk.py")),
     "capture-pcapng": Group(("hiltime/io/capture/pcapng.py",), ("test_capture_formats.py", "test_capture_damage.py")),
-    "capture-decode": Group(("hiltime/io/capture/decode.py",), ("test_capture_decode.py", "test_capture_formats.py")),
+    "capture-decode": Group(("hiltime/io/capture/decode.py",),
+                            ("test_capture_decode.py", "test_capture_formats.py", "test_capture_walk.py",
+                             "test_capture_corpus.py"),
+                            ("test_capture_corpus.py::test_after_2038_reads_as_wireshark",)),
 }
 #: A family name (``clock``) stands for every group of that family (``clock-*``).
 FAMILIES = sorted({g.split("-")[0] for g in GROUPS})
@@ -111,8 +114,10 @@ def prepare(name: str, group: Group, only_tests: list[str] | None = None) -> Pat
     (work / "pyproject.toml").write_text(text)
     links = {work / "src": ROOT / "src", work / "tests": ROOT / "tests",
              work / "mutants" / "captures": ROOT / "captures", work / "mutants" / "rigs": ROOT / "rigs"}
-    shared = ROOT.parent / "shared"
-    if shared.is_dir():  # tests look for ../shared a few levels above themselves
+    # tests look for shared/corpus a few levels above themselves: beside the checkout (/work/main)
+    # or a worktree's parent (/work/wt/NAME); without the link the corpus tests skip unseen
+    shared = next((p / "shared" for p in ROOT.parents if (p / "shared" / "corpus").is_dir()), None)
+    if shared is not None:
         links[work / "shared"] = shared
     for link, target in links.items():
         if not link.is_symlink():

@@ -180,6 +180,10 @@ def fit_clock(
     t_end = int(max(lasts))
     if t_end <= t0:
         raise AnalysisError("clock fit: all packets have the same reference time; no span to fit")
+    if not any(u and a[-1] > a[0] for a, u in ((xf_ns, use_f), (xr_ns, use_r))):
+        # one time per direction: every slope fits them equally well (the LP would return its start)
+        raise AnalysisError("clock fit: the forward packets are all at one reference time and so are the "
+                            "reverse ones; the drift is undetermined")
 
     # Integer base and rough trend: the floats below only ever hold µs-sized residuals.
     y0, b0 = _rough_trend(xf_ns, yf_ns, xr_ns, yr_ns, use_f, use_r, t0)
@@ -240,6 +244,9 @@ def fit_clock(
     for s in starts_s:
         extra = sum(float(theta[1 + j]) for j, h in enumerate(basis.hinges) if h <= s)
         rates.append(b0 + (float(theta[0]) + extra) * 1e-6)
+    if min(rates) <= -1.0:  # e.g. two reverse packets sent at one local time, one forward packet
+        raise AnalysisError(f"clock fit: the packets put the controller clock's drift at {min(rates) * 1e6:.0f} ppm "
+                            "(a clock that stands still or runs backwards): too few packets, or not one clock")
     offs = [offset_ns(s) for s in starts_s]
     ends = starts_ns[1:] + [t_end]
     segs = [ClockSegment(a, e, o, r * 1e6) for a, e, o, r in zip(starts_ns, ends, offs, rates,
@@ -306,7 +313,9 @@ def _floor_us(dirs: list[Direction], basis: Basis, theta: F64) -> float:
 
 
 def _spacing(dirs: list[Direction]) -> float:
-    """Typical packet spacing (s) of the densest direction."""
+    """Typical packet spacing (s) of the densest direction: the smallest median of the gaps
+    between a direction's first 20 001 packets at different times (:func:`fit_clock` has refused
+    pairs where no direction has two)."""
     best = np.inf
     for d in dirs:
         if len(d.x) > 1:
@@ -314,8 +323,6 @@ def _spacing(dirs: list[Direction]) -> float:
             dx = dx[dx > 0]
             if len(dx):
                 best = min(best, float(np.median(dx)))
-    if not np.isfinite(best):
-        best = 1e-3
     return best
 
 
