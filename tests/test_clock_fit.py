@@ -468,3 +468,21 @@ def test_spacing_is_the_smallest_median_gap_of_a_directions_start() -> None:
     # 20 000 gaps of 1 and 3 ms, then a gap of 3 ms: the median of the first 20 000 is 2 ms, of 20 001: 3 ms
     gaps = np.concatenate([np.tile([0.001, 0.003], 10_000), [0.003] * 10])
     assert _spacing([d(np.concatenate([[0.0], np.cumsum(gaps)]))]) == pytest.approx(0.002)
+    # bursts of two 20 us apart every 5 ms: the median gap (20 us) is not the spacing; 2.5 ms per packet is
+    burst = (np.arange(400) // 2) * 0.005 + (np.arange(400) % 2) * 20e-6
+    assert _spacing([d(burst)]) == pytest.approx(0.0025)
+
+
+def test_replies_in_bursts_fit_as_single_ones() -> None:
+    """A controller that sends two datagrams 20 us apart in every round (2000 rounds, 10 s): the same
+    clock as the pair without the second ones, one segment.  The median gap (20 us) taken as the
+    spacing made windows of one burst each: 9 drift changes, 29.98 ppm, and 40 s of CPU for a fit
+    that takes 0.05 s."""
+    p = make_pair(2000, drift_ppm=30.0, seed=3)
+    n = len(p.rev_send_local)
+    second = np.tile([0, 20_000], n)
+    f = fit_clock(p.fwd_send_ref, p.fwd_recv_local, np.repeat(p.rev_send_local, 2) + second,
+                  np.repeat(p.rev_recv_ref, 2) + second)
+    plain = fit_clock(p.fwd_send_ref, p.fwd_recv_local, p.rev_send_local, p.rev_recv_ref)
+    assert len(f.segments) == 1 and f.steps == [] and abs(f.drift_ppm - plain.drift_ppm) < 0.01
+    assert abs(f.drift_ppm - 30.0) < 0.25  # 10 s of packets: the plain fit is 0.07 ppm off

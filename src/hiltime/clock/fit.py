@@ -315,14 +315,20 @@ def _floor_us(dirs: list[Direction], basis: Basis, theta: F64) -> float:
 def _spacing(dirs: list[Direction]) -> float:
     """Typical packet spacing (s) of the densest direction: the smallest median of the gaps
     between a direction's first 20 001 packets at different times (:func:`fit_clock` has refused
-    pairs where no direction has two)."""
+    pairs where no direction has two); where that median is under half the direction's time per
+    packet over ``DETECT_WINDOW_PACKETS`` packets (the median of those spans), the packets come in
+    bursts (a controller sending two datagrams a few µs apart each round) and that time is the
+    spacing: windows of 20 bursts' gaps would hold one burst each."""
     best = np.inf
     for d in dirs:
         if len(d.x) > 1:
-            dx = np.diff(d.x[:20_001])  # the start is as typical as the whole
+            x = d.x[:20_001]  # the start is as typical as the whole
+            dx = np.diff(x)
             dx = dx[dx > 0]
             if len(dx):
-                best = min(best, float(np.median(dx)))
+                k = min(DETECT_WINDOW_PACKETS, len(x) - 1)
+                gap, per_packet = float(np.median(dx)), float(np.median(x[k:] - x[:-k])) / k
+                best = min(best, gap if gap >= per_packet / 2 else per_packet)
     return best
 
 
