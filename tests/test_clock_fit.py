@@ -486,3 +486,17 @@ def test_replies_in_bursts_fit_as_single_ones() -> None:
     plain = fit_clock(p.fwd_send_ref, p.fwd_recv_local, p.rev_send_local, p.rev_recv_ref)
     assert len(f.segments) == 1 and f.steps == [] and abs(f.drift_ppm - plain.drift_ppm) < 0.01
     assert abs(f.drift_ppm - 30.0) < 0.25  # 10 s of packets: the plain fit is 0.07 ppm off
+
+
+def test_two_packets_at_the_first_time_fit_without_a_numpy_warning() -> None:
+    """Two forward datagrams stamped at the capture's first plant time (the later-listed one lower):
+    the lower hull has a vertical edge there, which the hull shortcut leaves to the LP solver, with
+    no division by zero (a NumPy RuntimeWarning would reach the user's terminal) and the true drift."""
+    p = make_pair(2000, drift_ppm=-60.0, seed=4)
+    fs = np.concatenate([p.fwd_send_ref[:1], p.fwd_send_ref])
+    fr = np.concatenate([p.fwd_recv_local[:1] + 20_000, p.fwd_recv_local])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        f = fit_clock(fs, fr, p.rev_send_local, p.rev_recv_ref)
+    plain = fit_clock(p.fwd_send_ref, p.fwd_recv_local, p.rev_send_local, p.rev_recv_ref)
+    assert abs(f.drift_ppm - plain.drift_ppm) < 0.01 and abs(f.drift_ppm + 60.0) < 0.25
