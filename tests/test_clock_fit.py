@@ -500,3 +500,25 @@ def test_two_packets_at_the_first_time_fit_without_a_numpy_warning() -> None:
         f = fit_clock(fs, fr, p.rev_send_local, p.rev_recv_ref)
     plain = fit_clock(p.fwd_send_ref, p.fwd_recv_local, p.rev_send_local, p.rev_recv_ref)
     assert abs(f.drift_ppm - plain.drift_ppm) < 0.01 and abs(f.drift_ppm + 60.0) < 0.25
+
+
+@pytest.mark.parametrize("directions", ["both", "fwd", "rev"])
+def test_ols_drift_is_numpys_least_squares(directions: str) -> None:
+    """``drift_ppm_ols`` (in the JSON summary) is the least-squares slope shared by the apparent
+    delays of both directions, each with its own intercept (forward ``recv - send = offset + d``,
+    reverse ``recv - send = -offset + d``): here solved by ``numpy.linalg.lstsq`` on the design
+    matrix; on three packets exactly on a 10 ppm line (10 ms), exactly 10."""
+    p = make_pair(3000, drift_ppm=70.0, seed=5, spike_prob=0.05, directions=directions)  # type: ignore[arg-type]
+    f = fit_clock(p.fwd_send_ref, p.fwd_recv_local, p.rev_send_local, p.rev_recv_ref)
+    t0 = f.t0_ref_ns
+    xs = [(p.fwd_send_ref - t0) / 1e9, (p.rev_recv_ref - t0) / 1e9]
+    ys = [(p.fwd_recv_local - p.fwd_send_ref) / 1e3, -(p.rev_recv_ref - p.rev_send_local) / 1e3]  # us; reverse: -y
+    rows = [np.column_stack([x, np.full(len(x), k == 0), np.full(len(x), k == 1)]) for k, x in enumerate(xs)]
+    a = np.vstack(rows).astype(np.float64)
+    keep = a[:, 1:].any(axis=0)  # an absent direction has no intercept
+    sol = np.linalg.lstsq(np.column_stack([a[:, 0], a[:, 1:][:, keep]]), np.concatenate(ys), rcond=None)[0]
+    # the fit subtracts its rough trend in whole ns first: rounding of 0.5 ns over 15 s, ~3e-5 ppm
+    assert f.drift_ppm_ols == pytest.approx(sol[0], abs=1e-3)
+    assert abs(f.drift_ppm_ols - 70.0) > 0.05  # the delivery tail: OLS is off, so the check is not the LP's drift
+    t = np.array([0, 5_000_000, 10_000_000], dtype=np.int64) + 10**18
+    assert fit_clock(t, t + 1000 + np.array([0, 50, 100]), [], []).drift_ppm_ols == pytest.approx(10.0, rel=1e-9)

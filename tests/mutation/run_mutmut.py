@@ -28,6 +28,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import re
@@ -122,6 +123,14 @@ def prepare(name: str, group: Group, only_tests: list[str] | None = None) -> Pat
     for link, target in links.items():
         if not link.is_symlink():
             link.symlink_to(target)
+    # mutmut maps each function to the tests that ran it once, in its first clean run, and later
+    # only adds new tests: a function added to a module since has only those new tests (its
+    # mutants "survive" tests that never ran it).  A changed module: the map is made again.
+    digest = hashlib.sha256(b"".join((ROOT / "src" / m).read_bytes() for m in group.modules)).hexdigest()
+    stamp, stats = work / "modules.sha256", work / "mutants" / "mutmut-stats.json"
+    if stats.exists() and (not stamp.exists() or stamp.read_text() != digest):
+        stats.unlink()
+    stamp.write_text(digest)
     return work
 
 
