@@ -471,6 +471,10 @@ def test_spacing_is_the_smallest_median_gap_of_a_directions_start() -> None:
     # bursts of two 20 us apart every 5 ms: the median gap (20 us) is not the spacing; 2.5 ms per packet is
     burst = (np.arange(400) // 2) * 0.005 + (np.arange(400) % 2) * 20e-6
     assert _spacing([d(burst)]) == pytest.approx(0.0025)
+    # threes 1.5 ms apart every 10 ms: the median gap 1.5 ms is under half the time per packet (~10/3 ms;
+    # 3.425 ms over 20 packets, which are not whole threes)
+    threes = (np.arange(300) // 3) * 0.010 + (np.arange(300) % 3) * 0.0015
+    assert _spacing([d(threes)]) == pytest.approx(0.003425)
 
 
 def test_replies_in_bursts_fit_as_single_ones() -> None:
