@@ -426,6 +426,7 @@ def test_times_as_floats_or_empty_objects_are_read_as_ns() -> None:
     b = fit_clock(x.astype(float), y.astype(float) + 0.6, np.array([], dtype=object), np.array([], dtype=object))
     assert b.offset_ns == a.offset_ns and b.drift_ppm == pytest.approx(a.drift_ppm, rel=1e-12, abs=0)
     assert b.fwd_delay_ns.tolist() == a.fwd_delay_ns.tolist()
+    assert (b.fwd_delay_ns.dtype, b.rev_delay_ns.dtype) == (np.int64, np.int64)  # int64 ns inside, whatever came in
 
 
 
@@ -475,6 +476,9 @@ def test_spacing_is_the_smallest_median_gap_of_a_directions_start() -> None:
     # 3.425 ms over 20 packets, which are not whole threes)
     threes = (np.arange(300) // 3) * 0.010 + (np.arange(300) % 3) * 0.0015
     assert _spacing([d(threes)]) == pytest.approx(0.003425)
+    # gaps of 2, 2 and 5 ms: the median gap (2 ms) is 0.66 of the time per packet (3.05 ms): no burst, 2 ms
+    twos = np.concatenate([[0.0], np.cumsum(np.tile([0.002, 0.002, 0.005], 100))])
+    assert _spacing([d(twos)]) == pytest.approx(0.002)
 
 
 def test_replies_in_bursts_fit_as_single_ones() -> None:
