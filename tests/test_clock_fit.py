@@ -404,8 +404,8 @@ _NAN[3] = np.nan
      "the forward packets are all at one reference time and so are the reverse ones; the drift is undetermined"),
     # two replies sent at one controller time, 100 us apart at the plant: a clock that stood still
     (([1_000_000], [1_500_000], [2_000_000] * 2, [3_100_000, 3_200_000]), {}, AnalysisError,
-     "the packets put the controller clock's drift at -1000000 ppm (a clock at half speed or slower, standing "
-     "still or running backwards): too few packets, or not one clock"),
+     "the packets put the controller clock's drift at -1000000 ppm (a clock that stands still or runs "
+     "backwards): too few packets, or not one clock"),
     ((_T, _T, [], []), {"method": "hull"}, ParameterError, "method must be 'auto', 'lp' or 'lp+wmin', not 'hull'"),
     ((_T, _T, [], []), {"steps": "yes"}, ParameterError, "steps must be 'auto' or 'none', not 'yes'"),
     ((_T, _T, [], []), {"segments": "maybe"}, ParameterError, "segments must be 'auto' or 'none', not 'maybe'"),

@@ -246,10 +246,10 @@ def fit_clock(
         rates.append(b0 + (float(theta[0]) + extra) * 1e-6)
     # e.g. two reverse packets sent at one local time and one forward packet: a clock standing still
     # (-1e6 ppm, which the conversions divide by), or, after float conditioning, a hair above it
-    if min(rates) <= -0.5:
+    # (-999 999.99999 ppm).  Steps fitted without the step model give -554 701 ppm: a number, as before
+    if min(rates) <= -0.999:
         raise AnalysisError(f"clock fit: the packets put the controller clock's drift at {min(rates) * 1e6:.0f} ppm "
-                            "(a clock at half speed or slower, standing still or running backwards): too few "
-                            "packets, or not one clock")
+                            "(a clock that stands still or runs backwards): too few packets, or not one clock")
     offs = [offset_ns(s) for s in starts_s]
     ends = starts_ns[1:] + [t_end]
     segs = [ClockSegment(a, e, o, r * 1e6) for a, e, o, r in zip(starts_ns, ends, offs, rates,
