@@ -79,7 +79,11 @@ def test_ctrl_c_while_hiltime_starts(tmp_path: Path, which: str) -> None:
     # the interrupted ones later needed to finish (seen with a core busy: 4 of 8 moments after
     # the end, rc 0)
     full = min(_run_cpu(cmd), _run_cpu(cmd))
-    moments = [0.02 + k * (0.8 * full - 0.02) / 7 for k in range(8)]
+    # and from twice what Python needs before hiltime's first line (interpreter start-up, the
+    # venv's .pth files, finding `_hiltime_entry`): a Ctrl-C then is Python's own traceback,
+    # as for any Python program (seen at 0.02 s with a core busy); plus one tick of /proc's clock
+    first = 2 * max(_run_cpu([sys.executable, "-c", "import _hiltime_entry"]) for _ in range(2)) + 0.01
+    moments = [first + k * (0.8 * full - first) / 7 for k in range(8)]
     outcomes = []
     for m in moments:
         rc, err, sent = interrupt_at_cpu(cmd, m)
