@@ -52,22 +52,24 @@ class MavRun:
         pp = rig.plant.port
         p = read_udp(out / "plant.pcap")
         c = read_udp(out / "controller.pcap")
-        self.p_sent, self.p_recv = self._side([r for r in p if r[2] == pp], "HIL_SENSOR"), self._side([r for r in p if r[2] != pp], "HIL_ACTUATOR_CONTROLS")
-        self.c_recv, self.c_sent = self._side([r for r in c if r[2] == pp], "HIL_SENSOR"), self._side([r for r in c if r[2] != pp], "HIL_ACTUATOR_CONTROLS")
+        replies = self._messages([r for r in p if r[2] != pp], "HIL_ACTUATOR_CONTROLS")
+        self.p_sent, self.p_recv = self._side(self._messages([r for r in p if r[2] == pp], "HIL_SENSOR")), self._side(replies)
+        self.c_recv = self._side(self._messages([r for r in c if r[2] == pp], "HIL_SENSOR"))
+        self.c_sent = self._side(self._messages([r for r in c if r[2] != pp], "HIL_ACTUATOR_CONTROLS"))
         # (arrival in the plant's capture, the reply's time_usec in us) of every reply
-        parser = mav.MAVLink(None)
-        self.p_recv_stamps = [(t, m.time_usec) for t, _, port, payload in p if port != pp
-                              for m in parser.parse_buffer(payload) or [] if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+        self.p_recv_stamps = [(t, us) for t, us, _ in replies]
 
-    def _side(self, records: list[tuple[int, str, int, bytes]], name: str) -> list[tuple[int, int, int]]:
+    @staticmethod
+    def _messages(records: list[tuple[int, str, int, bytes]], name: str) -> list[tuple[int, int, int]]:
+        """(t, time_usec, 8-bit seq) of every ``name`` message in ``records``."""
         parser = mav.MAVLink(None)
-        rows = []
-        for t, _, _, payload in records:
-            for m in parser.parse_buffer(payload) or []:
-                if m.get_type() == name:
-                    rows.append((t, m.time_usec // self.ts_us, m.get_seq()))
+        return [(t, m.time_usec, m.get_seq()) for t, _, _, payload in records
+                for m in parser.parse_buffer(payload) or [] if m.get_type() == name]
+
+    def _side(self, rows: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
+        """(t, round, unwrapped seq) of :meth:`_messages`' rows."""
         seqs = _unwrap8([s for _, _, s in rows])
-        return [(t, r, s) for (t, r, _), s in zip(rows, seqs, strict=True)]
+        return [(t, us // self.ts_us, s) for (t, us, _), s in zip(rows, seqs, strict=True)]
 
 
 def board_floor_resolution_ppm(run: MavRun) -> tuple[float, float]:
