@@ -38,10 +38,13 @@ import threading
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from types import TracebackType
-from typing import Any
+from types import FrameType, TracebackType
+from typing import TYPE_CHECKING, Any
 
 from .errors import HiltimeError, OutputError
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 #: Prefix of the temporary files beside an output, followed by the writer's pid and "-"
 #: (hidden; removed on failure or Ctrl-C, and by :func:`remove_stale_temps` after a SIGKILL).
@@ -306,7 +309,7 @@ def _sigint_deferred(redeliver: bool = True) -> Iterator[list[int]]:
         return
     old = signal.getsignal(signal.SIGINT)
 
-    def _note(signum: int, frame: Any) -> None:
+    def _note(signum: int, frame: FrameType | None) -> None:
         got.append(signum)
 
     try:
@@ -546,7 +549,7 @@ class Outputs:
         return f"{where}: cannot write: {_why(exc)}"
 
 
-def save_figure(fig: Any, path: str | Path, **kwargs: Any) -> Path:
+def save_figure(fig: Figure, path: str | Path, **kwargs: Any) -> Path:
     """``fig.savefig(path, **kwargs)``, atomically (the format comes from ``path``'s suffix)."""
     p = Path(path)
     with atomic_path(p) as tmp:

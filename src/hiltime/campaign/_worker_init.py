@@ -17,10 +17,13 @@ from __future__ import annotations
 
 import logging
 import signal
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from distributed import Worker
 
 
-def dask_setup(worker: Any) -> None:
+def dask_setup(worker: Worker) -> None:
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)

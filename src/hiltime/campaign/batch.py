@@ -26,7 +26,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
@@ -35,8 +35,12 @@ from ..errors import OutputError, ParameterError
 from ..inputs import CAPTURE_NAMES
 from ..outdir import remove_stale_temps
 from ._files import check_target, write_atomic, write_text_atomic
+from .cluster import check_workers, dask_client, default_workers
 from .columns import COLUMNS, COUNTS, DIAGNOSE_COLUMNS
 from .runs import RunResult, empty_row, process_run
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 MARKER = "campaign.json"
 #: A run is given this many extra tries when the task itself fails (not counting worker losses,
@@ -222,7 +226,7 @@ def run_batch(
     force: bool = False,
     reports: bool = True,
     progress: Progress | None = None,
-    client: Any = None,
+    client: Client | None = None,
 ) -> Campaign:
     """Analyze (and diagnose) every run directory as a Dask task; write the campaign into ``out``.
 
@@ -249,7 +253,6 @@ def run_batch(
     -------
     Campaign
     """
-    from .cluster import check_workers, dask_client
 
     check_workers(workers)
     paths = expand_runs(dirs)
@@ -284,8 +287,6 @@ def run_batch(
             if client is not None:
                 _run_tasks(client, todo, diagnose, seed, c, force, results, progress, total)
             else:
-                from .cluster import default_workers
-
                 # a local cluster: no more workers than runs; an existing one: wait for --workers
                 size = workers if scheduler else min(workers or default_workers(), len(todo))
                 with dask_client(scheduler, size) as cl:
@@ -307,7 +308,7 @@ def run_batch(
     return camp
 
 
-def _run_tasks(client: Any, todo: list[tuple[str, str]], diagnose: bool, seed: int, c: Path, force: bool,
+def _run_tasks(client: Client, todo: list[tuple[str, str]], diagnose: bool, seed: int, c: Path, force: bool,
                results: dict[str, RunResult], progress: Progress | None, total: int) -> None:
     from distributed import as_completed
 

@@ -14,9 +14,12 @@ import os
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING
 
 from ..errors import HiltimeError, ParameterError
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 #: How long to wait for the scheduler to answer and for its first worker to connect.
 CONNECT_TIMEOUT_S = 30.0
@@ -42,7 +45,7 @@ def check_workers(workers: int | None) -> None:
 
 
 @contextmanager
-def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
+def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[Client]:
     """A :class:`distributed.Client`, closed (and a local cluster stopped) on exit.
 
     Parameters
@@ -61,10 +64,10 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     """
     check_workers(workers)
     # imported here, not at the top: `hiltime analyze` need not load Dask
-    from distributed import Client, LocalCluster
+    from distributed import Client, LocalCluster  # noqa: F811 - the runtime import of the name typed above
 
-    cluster: Any = None
-    client: Any = None
+    cluster: LocalCluster | None = None
+    client: Client | None = None
     try:
         if scheduler is None:
             try:
@@ -108,7 +111,7 @@ def _hiltime_version() -> str:
     return str(hiltime.__version__)
 
 
-def check_hiltime_on_workers(client: Any, scheduler: str) -> None:
+def check_hiltime_on_workers(client: Client, scheduler: str) -> None:
     """Every worker must import hiltime; another version than ours is worth a warning."""
     from .. import __version__
     from ..errors import HiltimeWarning

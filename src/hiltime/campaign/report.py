@@ -10,7 +10,7 @@ from __future__ import annotations
 import base64
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from html import escape
 from pathlib import Path
@@ -24,7 +24,12 @@ from ._files import write_atomic
 from .columns import COUNTS
 
 if TYPE_CHECKING:
+    from types import ModuleType
+
+    from matplotlib.figure import Figure
+
     from .batch import Campaign
+    from .runs import RunResult
     from .sweep import Sweep
 
 #: Box plots and labels per figure: past this many runs, the table still has them all.
@@ -75,7 +80,7 @@ document.querySelectorAll('table.sortable').forEach(function (table) {
 """
 
 
-def _plt() -> Any:
+def _plt() -> ModuleType:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -84,7 +89,7 @@ def _plt() -> Any:
     return plt
 
 
-def _png(fig: Any) -> str:
+def _png(fig: Figure) -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
@@ -106,7 +111,7 @@ def _cell(v: Any, digits: int = 4) -> tuple[str, str]:
     return str(v), str(v)
 
 
-def _sortable(df: pd.DataFrame, columns: Sequence[tuple[str, str]], row_class: Any = None) -> str:
+def _sortable(df: pd.DataFrame, columns: Sequence[tuple[str, str]], row_class: Callable[[pd.Series], str] | None = None) -> str:
     """A table that sorts on a click; a column labelled ``(ms)`` shows its seconds in ms."""
     head = "".join(f"<th>{escape(label)}</th>" for _, label in columns)
     body = []
@@ -137,13 +142,13 @@ def _document(title: str, intro: str, sections: list[tuple[str, str]]) -> str:
     return "\n".join(parts)
 
 
-def _fig_html(fig: Any | None, caption: str, missing: str) -> str:
+def _fig_html(fig: Figure | None, caption: str, missing: str) -> str:
     if fig is None:
         return f'<p class="na">{escape(missing)}</p>'
     return f'<figure><img src="{_png(fig)}" alt="{escape(caption)}"><figcaption>{escape(caption)}</figcaption></figure>'
 
 
-def _write_pdf(path: Path, title: str, lines: list[str], figures: list[Any], force: bool) -> Path:
+def _write_pdf(path: Path, title: str, lines: list[str], figures: list[Figure], force: bool) -> Path:
     plt = _plt()
     from matplotlib.backends.backend_pdf import PdfPages
 
@@ -167,11 +172,11 @@ def _labels(names: Sequence[str]) -> list[str]:
     return [n if len(n) <= 22 else n[:10] + "…" + n[-10:] for n in names]
 
 
-def _drawn(camp: Campaign) -> list[Any]:
+def _drawn(camp: Campaign) -> list[RunResult]:
     return [r for r in camp.results if r.status == "ok"][:MAX_RUNS_DRAWN]
 
 
-def fig_drift(camp: Campaign) -> Any | None:
+def fig_drift(camp: Campaign) -> Figure | None:
     runs = [r for r in _drawn(camp) if r.row.get("drift_ppm") is not None]
     if not runs:
         return None
@@ -187,7 +192,7 @@ def fig_drift(camp: Campaign) -> Any | None:
     return fig
 
 
-def fig_boxes(camp: Campaign) -> Any | None:
+def fig_boxes(camp: Campaign) -> Figure | None:
     quantities = [("T_r", "round-trip time T_r"), ("T_d", "delivery time T_d"), ("D_q1", "queue controller D_q1"),
                   ("D_q2", "queue plant D_q2"), ("T_e", "execution time T_e")]
     runs = _drawn(camp)
@@ -215,7 +220,7 @@ def fig_boxes(camp: Campaign) -> Any | None:
     return fig
 
 
-def fig_counts(camp: Campaign) -> Any | None:
+def fig_counts(camp: Campaign) -> Figure | None:
     runs = _drawn(camp)
     if not runs:
         return None
@@ -244,7 +249,7 @@ def effect_counts(camp: Campaign) -> dict[str, int]:
     return dict(sorted(out.items(), key=lambda t: (-t[1], t[0])))
 
 
-def fig_effects(camp: Campaign) -> Any | None:
+def fig_effects(camp: Campaign) -> Figure | None:
     counts = effect_counts(camp)
     if not counts:
         return None
@@ -334,7 +339,7 @@ def _axis_labels(sw: Sweep, name: str) -> tuple[str, list[Any], list[str]]:
     return ax.column, [ax.stored(v) for v in ax.values], list(ax.texts)
 
 
-def fig_heatmaps(sw: Sweep, df: pd.DataFrame, fixed: dict[str, Any], title: str) -> Any:
+def fig_heatmaps(sw: Sweep, df: pd.DataFrame, fixed: dict[str, Any], title: str) -> Figure:
     plt = _plt()
     names = list(sw.heat_axes)
     ycol, yvals, ytexts = _axis_labels(sw, names[0])
@@ -380,7 +385,7 @@ def fig_heatmaps(sw: Sweep, df: pd.DataFrame, fixed: dict[str, Any], title: str)
     return fig
 
 
-def fig_spread(sw: Sweep, df: pd.DataFrame) -> Any | None:
+def fig_spread(sw: Sweep, df: pd.DataFrame) -> Figure | None:
     ok = df[df["status"] == "ok"].dropna(subset=["T_r_median_s"])
     if ok.empty:
         return None
@@ -414,7 +419,7 @@ def write_sweep_reports(sw: Sweep, html: Path, pdf: Path, force: bool = False) -
     df = sw.to_pandas()
     facets = _facets(sw)
     shown = facets[:MAX_FACETS]
-    figs: list[tuple[str, Any]] = []
+    figs: list[tuple[str, Figure]] = []
     for fx in shown:
         desc = ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in fx.items())
         title = f"Heatmaps over {' x '.join(sw.heat_axes)}" + (f" at {desc}" if desc else "") + \

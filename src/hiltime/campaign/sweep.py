@@ -24,7 +24,7 @@ import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
@@ -34,6 +34,10 @@ from ..model import ModelConfig
 from ..rig import load_rig
 from ..simoptions import ModelOptions
 from ..units import parse_duration_ns
+from .cluster import check_workers, dask_client, default_workers
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 #: Most tasks one sweep may ask for (points x replications).
 MAX_TASKS = 100_000
@@ -335,7 +339,7 @@ def run_sweep(
     scheduler: str | None = None,
     workers: int | None = None,
     progress: Progress | None = None,
-    client: Any = None,
+    client: Client | None = None,
 ) -> Sweep:
     """Simulate every grid point ``replications`` times as Dask tasks.
 
@@ -358,7 +362,6 @@ def run_sweep(
     -------
     Sweep
     """
-    from .cluster import check_workers, dask_client, default_workers
 
     check_workers(workers)
     check_sweep(axes, replications, rounds)
@@ -368,7 +371,7 @@ def run_sweep(
     rows: dict[tuple[int, int], dict[str, Any]] = {}
     interrupted = False
 
-    def go(cl: Any) -> None:
+    def go(cl: Client) -> None:
         _run(cl, tasks, points, configs, axes, rounds, seed, rows, progress)
 
     if progress is not None:
@@ -390,7 +393,7 @@ def run_sweep(
                  heat_axes=heat, interrupted=interrupted, total=len(tasks), meta=meta)
 
 
-def _run(client: Any, tasks: list[tuple[int, int]], points: list[dict[str, Any]], configs: list[ModelConfig],
+def _run(client: Client, tasks: list[tuple[int, int]], points: list[dict[str, Any]], configs: list[ModelConfig],
          axes: Sequence[Axis], rounds: int, seed: int, rows: dict[tuple[int, int], dict[str, Any]],
          progress: Progress | None) -> None:
     from distributed import as_completed

@@ -30,7 +30,7 @@ from ..synth.mavlink import ARMED_HIL_MODE, BOARD_BOOT_US, FIELDS_UPDATED
 TIMESYNC_EVERY = 250
 
 
-def _link(spec: MessageSpec, default: tuple[int, int]) -> Any:
+def _link(spec: MessageSpec, default: tuple[int, int]) -> mav.MAVLink:
     return mav.MAVLink(None, srcSystem=spec.sysid if spec.sysid is not None else default[0],
                        srcComponent=spec.compid if spec.compid is not None else default[1])
 
@@ -42,7 +42,7 @@ def _warm_up() -> None:
     fields(decode_bytes(frame), "HIL_SENSOR", ["time_usec"])
 
 
-def _pack(link: Any, msg: Any) -> bytes:
+def _pack(link: mav.MAVLink, msg: mav.MAVLink_message) -> bytes:
     """One frame from the link's sender, with its next header seq (pymavlink's send() does the same)."""
     data = bytes(msg.pack(link))
     link.seq = (link.seq + 1) % 256
