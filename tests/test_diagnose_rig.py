@@ -131,15 +131,18 @@ def _twins(tmp: Path, factory: pytest.TempPathFactory, clean_args: tuple[str, ..
                 f"{TWIN_OVERRUNS_RATIO:g}x (+{TWIN_OVERRUNS_SLACK}) as often as its twin ({'; '.join(seen)})")
 
 
-#: The shrink asked for where the clean twin's diagnosis names ``stall``: the machine stopped
+#: The shrink asked for where the diagnosis of either run names ``stall``: the machine stopped
 #: the rig's processes, and the model places its stalls at random, so two runs' stall
 #: residuals differ by more than one twin's gap shows (seen under ~100 ms stalls: a buffer
-#: depth found exactly, the excess over the twin's gap shrunk 4.3x).
+#: depth found exactly, the excess over the twin's gap shrunk 4.3x).  The stalled run may be
+#: the hidden one alone (busy core, 71982a9: the twin's gap 0.078 with no stall named, the
+#: delivery-tail run stopped 30-40 ms at a time, `stall` named after the tail, the excess
+#: 0.311 -> 0.081, 3.8x): its stall residual is the machine's, not the hidden effect's.
 STALLED_FACTOR = 3.0
 
 
 def _assert_explained(hidden: Ledger, noise: float, factor: float, clean: Ledger) -> None:
-    if "stall" in [s.effect for s in clean.steps]:
+    if "stall" in [s.effect for s in (*clean.steps, *hidden.steps)]:
         factor = min(factor, STALLED_FACTOR)
     excess_before, excess_after = hidden.gap_initial - noise, hidden.gap_final - noise
     assert excess_after <= excess_before / factor, (
