@@ -33,10 +33,10 @@ ALLOWED: dict[str, tuple[str, frozenset[str]]] = {
     "io/capture/pcap.py": ("numba kernels compile on first use", frozenset({"hiltime.io.capture._kernels"})),
     "io/capture/pcapng.py": ("numba kernels compile on first use", frozenset({"hiltime.io.capture._kernels"})),
     "io/mavlink.py": ("numba kernel compiles on first use", frozenset({"hiltime.io._mavlink_kernel"})),
-    "campaign/batch.py": ("Dask loads only when a campaign runs; the campaign report draws a Campaign (circle "
-                          "batch <-> report by type only)", frozenset({"hiltime.campaign.cluster", "hiltime.campaign.report"})),
-    "campaign/sweep.py": ("Dask and the model fit load only when a sweep runs; the sweep report draws a Sweep",
-                          frozenset({"hiltime.campaign.cluster", "hiltime.campaign.report", "hiltime.campaign._files",
+    "campaign/batch.py": ("matplotlib loads only when a campaign report is drawn; the campaign report draws a "
+                          "Campaign (circle batch <-> report by type only)", frozenset({"hiltime.campaign.report"})),
+    "campaign/sweep.py": ("matplotlib and the model fit load only when a sweep runs; the sweep report draws a Sweep",
+                          frozenset({"hiltime.campaign.report", "hiltime.campaign._files",
                                      "hiltime.fitting.fit", "hiltime.fitting.pieces", "hiltime.fitting.whatif",
                                      "hiltime.simulation"})),
     "campaign/cluster.py": ("runs on a Dask worker: imports what the worker has", frozenset({"hiltime", "hiltime.errors"})),
