@@ -14,13 +14,15 @@ import re
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 from pymavlink.dialects.v20 import common as mav
+from scipy.optimize import linprog
 
 from hiltime.analysis import analyze
 from hiltime.cli import main
 from hiltime.rig import load_rig
-from rig_noise import delivery_shift_ns, drift_resolution_ppm
+from rig_noise import drift_resolution_ppm
 from test_rigrun_run import SOCKET_BUFFER, _shared_root, read_udp, rig_lock
 
 pytestmark = pytest.mark.rig
@@ -55,9 +57,12 @@ class MavRun:
         replies = self._messages([r for r in p if r[2] != pp], "HIL_ACTUATOR_CONTROLS")
         self.p_sent, self.p_recv = self._side(self._messages([r for r in p if r[2] == pp], "HIL_SENSOR")), self._side(replies)
         self.c_recv = self._side(self._messages([r for r in c if r[2] == pp], "HIL_SENSOR"))
-        self.c_sent = self._side(self._messages([r for r in c if r[2] != pp], "HIL_ACTUATOR_CONTROLS"))
-        # (arrival in the plant's capture, the reply's time_usec in us) of every reply
+        sent_replies = self._messages([r for r in c if r[2] != pp], "HIL_ACTUATOR_CONTROLS")
+        self.c_sent = self._side(sent_replies)
+        # (arrival in the plant's capture, the reply's time_usec in us) of every reply, and
+        # (send in the controller's capture, time_usec) of every reply sent
         self.p_recv_stamps = [(t, us) for t, us, _ in replies]
+        self.c_sent_stamps = [(t, us) for t, us, _ in sent_replies]
 
     @staticmethod
     def _messages(records: list[tuple[int, str, int, bytes]], name: str) -> list[tuple[int, int, int]]:
@@ -72,21 +77,27 @@ class MavRun:
         return [(t, us // self.ts_us, s) for (t, us, _), s in zip(rows, seqs, strict=True)]
 
 
-def board_floor_resolution_ppm(run: MavRun) -> tuple[float, float]:
-    """How far the floor of the replies' one-way delay (board time stamp to arrival in the plant's
-    capture, the declared drift taken out) moved in the run: ``(shift / duration in ppm, shift in us)``.
+def lower_envelope_slope_ppm(t_ns: npt.NDArray[np.int64], y_ns: npt.NDArray[np.int64]) -> float:
+    """Slope (ppm) of the line under every ``(t, y)`` with the largest sum: the one-way delay
+    floor's lean as a lower-envelope clock fit sees it (scipy's LP, independent of hiltime's)."""
+    x, y = (t_ns - t_ns[0]) / 1e9, (y_ns - y_ns[0]) / 1e3  # s, us: slope in us/s = ppm
+    res = linprog([-x.size, -x.sum()], A_ub=np.c_[np.ones_like(x), x], b_ub=y, bounds=[(None, None)] * 2)
+    assert res.status == 0, res.message
+    return float(res.x[1])
 
-    That floor (the lowest delay in each quarter of the run) is what the board-clock estimate
-    fits a line under; it holds the control step between the stamp and the send, whose shortest
-    duration moves with the load (seen in 16 saved runs: 1-15 us in most, 75-160 us in three,
-    one of them with a core busy), so no drift read from it can be better than ``shift / duration``.
+
+def control_step_lean_ppm(run: MavRun) -> float:
+    """How far the interval from a reply's board stamp to its send leans over the run (ppm).
+
+    The board stamps ``time_usec`` when its control step starts and sends the reply after it,
+    so the floor the board-clock estimate fits under (arrival in the plant's capture minus the
+    stamp) holds that interval; its shortest value moves with the load (seen with a core busy:
+    14.8 us over a 4 s run, in the middle of it, leaning the envelope 7.7 ppm).  Measured from
+    the controller's own capture (send time and stamp are on its clock), independent of the
+    plant's capture and of the analyzer: no estimate from the stamps can be better than this.
     """
-    a = np.array(run.p_recv_stamps, dtype=np.int64)
-    rate = 1 + run.manifest["controller_clock"]["drift_ppm"] * 1e-6
-    floor = a[:, 0] - a[:, 1] * 1e3 / rate
-    duration_s = run.manifest["duration_ns"] / 1e9
-    shift_ns = delivery_shift_ns((a[:, 0] - a[0, 0]) / 1e9, floor, "min", window_s=duration_s / 4)
-    return shift_ns / 1e3 / duration_s, shift_ns / 1e3
+    a = np.array(run.c_sent_stamps, dtype=np.int64)
+    return lower_envelope_slope_ppm(a[:, 0], a[:, 0] - a[:, 1] * 1000)
 
 
 def _run(factory: pytest.TempPathFactory, name: str, *extra: str) -> Path:
@@ -136,13 +147,22 @@ def test_mavlink_udp_without_lockstep(tmp_path_factory: pytest.TempPathFactory) 
                     f"(drift resolution {resolution:.1f} ppm > {DRIFT_RESOLUTION_MAX_PPM} ppm): machine too loaded")
     assert abs(s["clock"]["drift_ppm"] - DRIFT) <= 2 * resolution + 0.5, (s["clock"], resolution)
     # the board clock in the replies (no lockstep): a third estimate, from the packets and the
-    # plant's capture alone.  Its envelope is one-way and includes the control step, so it is
-    # held to how far that floor moved in this run (a fixed +10 ppm failed on a busy core: 128.9
-    # for 150, its floor moved 75 us over the 4 s run, 18.7 ppm)
+    # plant's capture alone.  It is the lower envelope of (arrival - stamp): first the same
+    # envelope fitted by scipy's LP to the stamps pymavlink reads, then the drift, held to the
+    # delivery time's resolution plus the lean of the control step inside that floor (a fixed
+    # +10 ppm failed on a busy core: 128.9 for 150; a bound from the floor's quarter minima, at
+    # 141.96: their 14.8 us over 4 s said 3.7 ppm, where two minima 1.5 s apart leaned it 8)
     assert s["protocol"]["lockstep"] is False
-    board, board_shift = board_floor_resolution_ppm(run)
-    assert abs(s["protocol"]["board_clock"]["drift_ppm"] - DRIFT) <= 2 * max(board, resolution) + 0.5, (
-        s["protocol"], board_shift)
+    a = np.array(run.p_recv_stamps, dtype=np.int64)
+    floor_lean = lower_envelope_slope_ppm(a[:, 0], a[:, 0] - a[:, 1] * 1000)  # board against plant clock
+    board = s["protocol"]["board_clock"]["drift_ppm"]
+    # a board clock fast by d (ppm) against the plant's: the floor falls d us per second
+    assert abs(-floor_lean - board) <= 0.05, (floor_lean, board)
+    # the floor is (send - stamp) + delivery, less the drift: the estimate is off by the control
+    # step's lean (measured on the controller's side) and the delivery time's, within resolution
+    # (17 saved runs, idle to ~100 ms stalls: leans -2.1..+7.7 ppm, the rest -0.33..+0.47 ppm)
+    lean = control_step_lean_ppm(run)
+    assert abs(board - DRIFT + lean) <= 2 * resolution + 0.5, (s["protocol"], lean, resolution)
 
 
 # (once an xfail: 96 controller buffer drops in the captures against the endpoint's 122, when a
