@@ -236,3 +236,22 @@ def test_oracle_agrees_on_a_long_thesis_like_run(seed: int) -> None:
     assert_same(eng.controller_ticks, orc.controller_ticks, CTRL_COLUMNS, "controller_ticks")
     assert len(eq34_violations(eng.rounds)) == 0
     assert eng.rounds["ctrl_dropped"].sum() > 0 and eng.controller_ticks["empty"].sum() > 0
+
+
+def test_a_lost_packets_late_arrival_does_not_hold_back_the_next() -> None:
+    """Found by the reordering property (busy-core run 3 on 315baca): round 0 is lost and a spike
+    gave it an arrival after round 1's.  Round 1 arrives at 0.500001 ms and must be read at the
+    controller's 1 ms tick; the engine's in-order path waited for the lost packet's time and read
+    it at 1.5 ms (the oracle: 1 ms)."""
+    zero = Distribution(kind="constant", params=(("value", 0.0),), values=())
+    cfg = ModelConfig(plant_period_ns=500_000, controller_period_ns=500_000, plant_buffer=1, controller_buffer=1,
+                      clock=ClockModel(offset_ns=0, drift_ppm=0.0, steps=(), drift_changes=()),
+                      controller_phase_ns=0, delivery_fwd=zero, delivery_rev=zero, loss_fwd=0.3, loss_rev=0.0,
+                      exec_plant=zero, exec_controller=zero,
+                      effects=(DeliveryTail(prob=0.0, extra=zero, direction="fwd", events=((0, 1_000_001),), span=0),
+                               Reordering(direction="fwd")))
+    tr = generate_trace(cfg, 5, 0)
+    assert tr.fwd_lost[0] and not tr.fwd_lost[1] and tr.fwd_arrival_ns[0] > tr.fwd_arrival_ns[1]  # the case
+    eng, orc = run_engine(tr, cfg), run_oracle(tr, cfg)
+    assert_same(eng.rounds, orc.rounds, ROUND_COLUMNS, "rounds")
+    assert int(eng.rounds["t_BI"][1]) == 1_000_000

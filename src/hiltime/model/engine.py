@@ -72,11 +72,14 @@ def _host_queue(lo, hi, st, natural, order, arr_time, lost, tick_time, cap, newe
         t = tick_time[j]
         while i < n_order:
             item = i if natural else order[i]
+            # a lost item never arrives: its time, which may be later than the next items' on a
+            # wire that reorders (a spike on a packet then lost), must not hold them back
+            if natural and lost[item]:
+                i += 1
+                continue
             if arr_time[item] > t:
                 break
             i += 1
-            if natural and lost[item]:
-                continue
             if tail - head < cap:
                 acc[tail] = item
                 tail += 1
