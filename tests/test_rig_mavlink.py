@@ -96,7 +96,12 @@ def control_step_lean_ppm(run: MavRun) -> float:
     the controller's own capture (send time and stamp are on its clock), independent of the
     plant's capture and of the analyzer: no estimate from the stamps can be better than this.
     """
-    a = np.array(run.c_sent_stamps, dtype=np.int64)
+    return stamp_lean_ppm(run.c_sent_stamps)
+
+
+def stamp_lean_ppm(stamps: list[tuple[int, int]]) -> float:
+    """The lower envelope's slope (ppm) of capture time minus ``time_usec`` over capture time."""
+    a = np.array(stamps, dtype=np.int64)
     return lower_envelope_slope_ppm(a[:, 0], a[:, 0] - a[:, 1] * 1000)
 
 
@@ -153,8 +158,7 @@ def test_mavlink_udp_without_lockstep(tmp_path_factory: pytest.TempPathFactory) 
     # +10 ppm failed on a busy core: 128.9 for 150; a bound from the floor's quarter minima, at
     # 141.96: their 14.8 us over 4 s said 3.7 ppm, where two minima 1.5 s apart leaned it 8)
     assert s["protocol"]["lockstep"] is False
-    a = np.array(run.p_recv_stamps, dtype=np.int64)
-    floor_lean = lower_envelope_slope_ppm(a[:, 0], a[:, 0] - a[:, 1] * 1000)  # board against plant clock
+    floor_lean = stamp_lean_ppm(run.p_recv_stamps)  # board against plant clock
     board = s["protocol"]["board_clock"]["drift_ppm"]
     # a board clock fast by d (ppm) against the plant's: the floor falls d us per second
     assert abs(-floor_lean - board) <= 0.05, (floor_lean, board)
