@@ -162,11 +162,16 @@ def test_mavlink_udp_without_lockstep(tmp_path_factory: pytest.TempPathFactory) 
     board = s["protocol"]["board_clock"]["drift_ppm"]
     # a board clock fast by d (ppm) against the plant's: the floor falls d us per second
     assert abs(-floor_lean - board) <= 0.05, (floor_lean, board)
-    # the floor is (send - stamp) + delivery, less the drift: the estimate is off by the control
-    # step's lean (measured on the controller's side) and the delivery time's, within resolution
-    # (17 saved runs, idle to ~100 ms stalls: leans -2.1..+7.7 ppm, the rest -0.33..+0.47 ppm)
+    # the floor is (send - stamp) + delivery, less the drift: the estimate is off by at most the
+    # control step's lean (measured on the controller's side), and by none of it where the step's
+    # shortest intervals and the shortest deliveries fall on different packets (the floor of a sum
+    # is not the sum of the floors), within the delivery time's resolution (17 saved runs, idle to
+    # ~100 ms stalls: leans -2.1..+7.7 ppm, error less lean -0.33..+0.47 ppm; busy-core run 3 of
+    # 94b0e15: lean -1.76 ppm, error +0.09)
     lean = control_step_lean_ppm(run)
-    assert abs(board - DRIFT + lean) <= 2 * resolution + 0.5, (s["protocol"], lean, resolution)
+    lo, hi = sorted((0.0, -lean))
+    tol = 2 * resolution + 0.5
+    assert lo - tol <= board - DRIFT <= hi + tol, (s["protocol"], lean, resolution)
 
 
 # (once an xfail: 96 controller buffer drops in the captures against the endpoint's 122, when a

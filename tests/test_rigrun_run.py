@@ -444,27 +444,80 @@ def test_impairment_engine_is_the_one_the_kernel_allows(impaired_run: Run):
         assert any("netem" in n for n in m["notes"])
 
 
+def _requested_holds(seed: int, direction: int, frames: int, delay_ns: int, jitter_ns: int,
+                     loss: float) -> list[int | None]:
+    """The hold the bridge drew for each frame of a direction, in the order it received them
+    (None: lost): one generator per direction seeded ``[seed, direction]``, per frame a uniform
+    draw against the loss, then a normal one for the jitter (the documented model, written here
+    again rather than taken from hiltime)."""
+    rng = np.random.default_rng([seed, direction])
+    out: list[int | None] = []
+    for _ in range(frames):
+        if loss > 0 and rng.random() < loss:
+            out.append(None)
+        else:
+            out.append(max(delay_ns + (int(round(rng.normal(0.0, jitter_ns))) if jitter_ns else 0), 0))
+    return out
+
+
+def _beyond_hold(sent: list[tuple[int, int, int]], arrived: dict[int, int], key: int,
+                 holds: list[int | None]) -> npt.NDArray[np.int64]:
+    """Per datagram that arrived: its delay less the hold drawn for it (ns)."""
+    at = {x[key]: (x[0], h) for x, h in zip(sent, holds, strict=True)}
+    return np.array([t - at[k][0] - (at[k][1] or 0) for k, t in arrived.items()], dtype=np.int64)
+
+
 def test_impairment_adds_requested_delay(impaired_run: Run):
+    m = impaired_run.manifest["impairment"]
     plant_t = {r: t for t, r, _ in impaired_run.p_sent}
     fwd = np.array([t - plant_t[r] for t, r, _ in impaired_run.c_recv if r in plant_t])
     ctrl_t = {s: t for t, _, s in impaired_run.c_sent}
     back = np.array([t - ctrl_t[s] for t, _, s in impaired_run.p_recv if s in ctrl_t])
-    # Gaussian, sigma 0.1 ms: IQR 135 us.  The userspace bridge (a Python loop on a shared VM)
-    # releases each frame late by its own release lateness, measured in this run: the delays'
-    # median and IQR are checked against the requested ones plus that lateness's median and
-    # IQR (seen widening the IQR 2.1x).  An OS freeze delays a few frames by tens of ms (p99
-    # 40 ms seen with a core busy); quartiles do not see them, so only a bridge late for the
-    # bulk of its frames (p75 above 500 us, the size of the jitter under test) is a skip.
-    bridge = impaired_run.manifest["impairment"]["bridge"]
+    bridge = m["bridge"]
     q = {p: bridge.get(f"release_lateness_p{p}_ns", 0) for p in (25, 50, 75)} if bridge else {25: 0, 50: 0, 75: 0}
     if q[75] > 500_000:
         pytest.skip(f"machine too loaded: the impairment bridge released half its frames late by "
                     f"{q[25] / 1e3:.0f}-{q[75] / 1e3:.0f} us (p25-p75, > 500 us), the size of the jitter under test")
-    for d in (fwd, back):
-        assert len(d) > 450
-        assert abs(np.median(d) - 1_000_000 - q[50]) < 300_000
-        iqr = np.subtract(*np.percentile(d, [75, 25]))
-        assert 0.5 * 134_900 < iqr < 1.5 * 134_900 + 2 * (q[75] - q[25]), (iqr, q)
+    if bridge is None:  # netem: the kernel draws the delays; their distribution is what can be checked
+        for d in (fwd, back):
+            assert len(d) > 450
+            assert abs(np.median(d) - 1_000_000) < 300_000
+            assert 0.5 * 134_900 < np.subtract(*np.percentile(d, [75, 25])) < 1.5 * 134_900
+        return
+    # The userspace bridge: its draws are known frame by frame (the seed is in the manifest), so
+    # each frame's delay is checked against its own requested hold.  The frames the draws lose
+    # are exactly the ones missing at the receiver; the rest arrive their hold plus the path's own
+    # latency, never earlier (a hold skipped, doubled or drawn anew is off by 0.1-1 ms for
+    # most frames; at least half arrive within 0.5 ms of their hold).  A shared VM stops
+    # the bridge or the kernel's delivery for up to tens of ms now and then (seen with a core
+    # busy: the path's latency 25 us at the median, 89 us at p75, 10 ms at p99, where the bridge's
+    # own release lateness was 4 us at p75), which widened the delays' IQR to 211 us against the
+    # requested 135: the lateness falls on some frames, not on the distribution's width.
+    for direction, (sent, recv, key, name) in enumerate(((impaired_run.p_sent, impaired_run.c_recv, 1, "a_to_b"),
+                                                         (impaired_run.c_sent, impaired_run.p_recv, 2, "b_to_a"))):
+        st = bridge["directions"][name]
+        assert st["udp_received"] == len(sent), st
+        sent_at = {x[key]: x[0] for x in sent}
+        arrived = {x[key]: x[0] for x in recv if x[key] in sent_at}
+        # a frame that is not a datagram (an IPv6 router solicitation at link-up: seen once in
+        # ~10 runs) took its draws too, at a place the captures do not show: the one place where
+        # the draws lose exactly the datagrams the receiver lacks
+        draws = _requested_holds(m["seed"], direction, st["received"], m["delay_ns"], m["jitter_ns"], m["loss"])
+        strays = st["received"] - st["udp_received"]
+        assert 0 <= strays <= 1, st
+        lost = set(sent_at) - set(arrived)
+        fits = [draws[:p] + draws[p + 1:] for p in (range(len(draws)) if strays else [len(draws)])]
+        fits = [h for h in fits if {x[key] for x, v in zip(sent, h, strict=True) if v is None} == lost]
+        assert fits, (name, sorted(lost))
+        # of those places, the stray frame's is the one after which no datagram came early (past
+        # it, every later hold is one draw off: ~0.1 ms early for about half of them)
+        holds, extra = max(((h, _beyond_hold(sent, arrived, key, h)) for h in fits), key=lambda he: int(he[1].min()))
+        drawn = np.array([h for h in holds if h is not None], dtype=np.int64)
+        assert len(drawn) > 450
+        assert abs(drawn.mean() - 1_000_000) < 20_000  # 5 standard errors of the mean of ~570 draws
+        assert 0.8 * 134_900 < np.subtract(*np.percentile(drawn, [75, 25])) < 1.2 * 134_900
+        assert extra.min() > -10_000, (name, np.percentile(extra, [0, 1, 50]))
+        assert np.median(extra) < 500_000, (name, np.percentile(extra, [1, 25, 50, 75, 99]), q)
 
 
 def test_impairment_loss_matches_counts(impaired_run: Run):
