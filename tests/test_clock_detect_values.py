@@ -26,7 +26,8 @@ from hiltime.clock.detect import (
     locate_step,
     window_series,
 )
-from hiltime.clock.envelope import Direction
+from hiltime.clock.envelope import Basis, Direction, envelope_lp
+from hiltime.errors import AnalysisError
 
 F64 = npt.NDArray[np.float64]
 
@@ -360,3 +361,122 @@ def test_fine_place_puts_a_hinge_between_window_centres() -> None:
     (got,) = _fine_place(T300, z, [123], [])
     step = (T300[124] - T300[122]) / 80
     assert abs(got - 12.34) <= step / 2 + 1e-12, got
+
+
+def _loop_locate_step(dirs: list[Direction], lo: float, hi: float, context: float) -> tuple[float, float] | None:
+    """:func:`locate_step` one packet at a time: the envelope LP on up to ``context`` s each side
+    of the stretch (three packets a side at least), each stretch packet's cost on either side
+    of the step from the excesses' box-kernel density, the split of least total cost (packets in
+    time order, a direction's before the next one's at the same time)."""
+    approx = (lo + hi) / 2.0
+    used, sub = [], []
+    for i, d in enumerate(dirs):
+        pre = [j for j in range(len(d.x)) if lo - context <= d.x[j] < lo]
+        post = [j for j in range(len(d.x)) if hi < d.x[j] <= hi + context]
+        if len(pre) >= 3 and len(post) >= 3:
+            keep = sorted(pre + post)
+            sub.append(Direction(d.x[keep], d.y[keep], d.sign))
+            used.append(i)
+    if not sub:
+        return None
+    try:
+        c, theta = envelope_lp(sub, Basis(steps=(approx,)))
+    except AnalysisError:
+        return None
+    b, s = float(theta[0]), float(theta[1])
+    pts = []
+    for ci, i in enumerate(used):
+        d, sd = dirs[i], sub[ci]
+        ctx = np.array([sd.y[j] - (c[ci] + d.sign * (b * sd.x[j] + s * (1.0 if sd.x[j] >= approx else 0.0)))
+                        for j in range(len(sd.x))])
+        for j in range(len(d.x)):
+            if lo <= d.x[j] <= hi:
+                e_pre = d.y[j] - (c[ci] + d.sign * b * d.x[j])
+                e_post = d.y[j] - (c[ci] + d.sign * b * d.x[j] + d.sign * s)
+                pts.append((float(d.x[j]), ci, j, float(_loop_neg_log_density(ctx, np.array([e_pre]))[0]),
+                            float(_loop_neg_log_density(ctx, np.array([e_post]))[0])))
+    if not pts:
+        return approx, s
+    pts.sort(key=lambda p: (p[0], p[1], p[2]))
+    run_pre, run_post = [0.0], [0.0]
+    for p in pts:
+        run_pre.append(run_pre[-1] + p[3])
+        run_post.append(run_post[-1] + p[4])
+    cost = [run_pre[k] + (run_post[-1] - run_post[k]) for k in range(len(pts) + 1)]
+    j = int(np.argmin(cost))
+    left = pts[j - 1][0] if j > 0 else lo
+    right = pts[j][0] if j < len(pts) else hi
+    return (left + right) / 2.0, s
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**20), step_us=st.sampled_from([0.0, 15.0, 60.0, 400.0]), a=st.integers(20, 60),
+       width=st.integers(0, 12), k=st.integers(2, 30))
+def test_locate_step_is_the_loop_over_splits(seed: int, step_us: float, a: int, width: int, k: int) -> None:
+    """Stretch edges and context ends exactly on packets (both directions on one 2 ms grid: ties
+    in time), integer excesses (ties in the density counts), steps from none to far above the
+    floor's spread."""
+    rng = np.random.default_rng(seed)
+    x = np.round(np.arange(100) * 0.002, 6)
+    at = float(x[a + width // 2]) + 0.0007
+    dirs = []
+    for sign in (1.0, -1.0):
+        keep = np.sort(rng.choice(100, 80, replace=False))
+        xs = x[keep]
+        dirs.append(Direction(xs, 50.0 + sign * (4.0 * xs + step_us * (xs >= at)) + np.rint(rng.exponential(8.0, xs.size)),
+                              sign))
+    lo, hi = float(x[a]), float(x[a + width])
+    context = float(x[a] - x[a - min(k, a)])
+    got, want = locate_step(dirs, lo, hi, context), _loop_locate_step(dirs, lo, hi, context)
+    if want is None:
+        assert got is None
+    else:
+        assert got is not None
+        assert got[0] == pytest.approx(want[0], abs=1e-12) and got[1] == pytest.approx(want[1], rel=1e-9, abs=1e-9)
+
+
+def test_locate_step_needs_three_packets_on_each_side_exactly() -> None:
+    x = np.round(np.arange(20) * 0.01, 6)
+    y = 10.0 + 300.0 * (x >= 0.1) + np.r_[0.0, 2.0, 1.0] .repeat(7)[:20]
+    d = Direction(x, y, 1.0)
+    # the stretch [0.06, 0.12]: before it 0.03, 0.04, 0.05 are the context's three (0.03 = lo - context)
+    assert locate_step([d], 0.06, 0.12, 0.03) is not None
+    assert _loop_locate_step([d], 0.06, 0.12, 0.03) is not None
+    assert locate_step([d], 0.06, 0.12, 0.029) is None  # two before it
+    assert locate_step([d], 0.05, 0.16, 0.03) is None  # 0.17, 0.18, 0.19: then only 0.19 - 0.16... two after
+    assert locate_step([d], 0.05, 0.16, 0.031) is not None
+    # one packet in the stretch: the step goes before or after it, not at the stretch's centre
+    one = locate_step([d], 0.095, 0.115, 0.03)
+    assert one is not None and one == _loop_locate_step([d], 0.095, 0.115, 0.03)
+    assert one[0] == pytest.approx((0.095 + 0.1) / 2.0)  # the packet at 0.1 s is after the step
+
+
+def test_joint_hinges_with_a_hinge_after_every_point_has_no_error() -> None:
+    changes, se, rss = _joint_hinges(T300, 0.7 * T300, [float(T300[-1]) + 1.0], 1.0, [])
+    assert se.tolist() == [np.inf]  # its column is all zero: singular, no standard error
+
+
+def _hinge_rss(t: F64, z: F64, idx: list[int]) -> float:
+    a = np.column_stack([np.ones_like(t), t, *[np.maximum(t - t[j], 0.0) for j in idx]])
+    sol, *_ = np.linalg.lstsq(a, z, rcond=None)
+    return float(np.sum((z - a @ sol) ** 2))
+
+
+def test_refine_keeps_min_len_from_each_neighbour() -> None:
+    """Two drift changes 10 windows apart, refined with min_len 25: each ends at the place of
+    least squares among those min_len from its neighbour (and from the ends) and within reach."""
+    z = 25.0 * np.maximum(T300 - T300[100], 0.0) - 40.0 * np.maximum(T300 - T300[110], 0.0)
+    assert _refine_hinges(T300, z, [60, 110], 5, []) == [100, 110]  # free: where they are
+    for start in ([100, 140], [60, 110], [90, 120]):
+        got = _refine_hinges(T300, z, start, 25, [])
+        assert got[1] - got[0] == 25, got  # held apart
+        for k in range(2):
+            lo = got[k - 1] + 25 if k else 25
+            hi = got[k + 1] - 25 if k == 0 else T300.size - 25 - 1
+            places = range(max(lo, got[k] - 40), min(hi, got[k] + 40) + 1)
+            rss = [_hinge_rss(T300, z, got[:k] + [j] + got[k + 1:]) for j in places]
+            assert list(places)[int(np.argmin(rss))] == got[k], (start, got, k)
+
+
+def test_refine_takes_the_earliest_of_equal_places() -> None:
+    assert _refine_hinges(T300, np.zeros(T300.size), [100], 10, [], passes=1) == [60]
