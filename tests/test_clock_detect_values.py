@@ -4,6 +4,8 @@ known by construction (a step or a hinge placed at a given time, noise-free or s
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import numpy.typing as npt
 import pytest
@@ -445,10 +447,6 @@ def test_locate_step_needs_three_packets_on_each_side_exactly() -> None:
     assert locate_step([d], 0.06, 0.12, 0.029) is None  # two before it
     assert locate_step([d], 0.05, 0.16, 0.03) is None  # 0.17, 0.18, 0.19: then only 0.19 - 0.16... two after
     assert locate_step([d], 0.05, 0.16, 0.031) is not None
-    # one packet in the stretch: the step goes before or after it, not at the stretch's centre
-    one = locate_step([d], 0.095, 0.115, 0.03)
-    assert one is not None and one == _loop_locate_step([d], 0.095, 0.115, 0.03)
-    assert one[0] == pytest.approx((0.095 + 0.1) / 2.0)  # the packet at 0.1 s is after the step
 
 
 def test_joint_hinges_with_a_hinge_after_every_point_has_no_error() -> None:
@@ -480,3 +478,109 @@ def test_refine_keeps_min_len_from_each_neighbour() -> None:
 
 def test_refine_takes_the_earliest_of_equal_places() -> None:
     assert _refine_hinges(T300, np.zeros(T300.size), [100], 10, [], passes=1) == [60]
+
+
+# --- the edges the first mutation run found unguarded ---------------------------------------------
+
+
+def test_window_series_edge_cases_are_the_loop_and_warn_nothing() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no NumPy warning reaches the user's terminal
+        # a window of one packet where the other direction fills windows this one lacks: the
+        # median count is over this direction's own windows (4), not over all (0)
+        a = Direction(np.array([0.01, 0.02, 0.03, 0.04, 0.11, 0.12, 0.13, 0.14, 0.21, 0.22, 0.23, 0.24, 0.31]),
+                      np.zeros(13), 1.0)
+        b = Direction(np.round(np.arange(0.0, 1.0, 0.05) + 0.001, 6), np.zeros(20), -1.0)
+        ra, rb = np.arange(13.0), np.arange(20.0)
+        for steps in ((), (5.0,), (0.15,)):  # a known step after every packet, and one inside
+            for dirs, res in (([a, b], [ra, rb]), ([b, a], [rb, ra]), ([a], [ra])):
+                got, want = window_series(dirs, res, 0.1, steps), _loop_window_series(dirs, res, 0.1, steps)
+                np.testing.assert_array_equal(got[0], want[0])
+                np.testing.assert_array_equal(got[1], want[1])
+        # exactly half the denser direction's windows pair: they are paired
+        c = Direction(np.array([0.01, 0.02, 0.11, 0.12, 0.21, 0.22, 0.31, 0.32]), np.zeros(8), 1.0)
+        d = Direction(np.array([0.015, 0.025, 0.115, 0.125]), np.zeros(4), -1.0)
+        t, z = window_series([c, d], [np.arange(8.0), np.arange(4.0)], 0.1)
+        assert t.size == 2 and z.tolist() == [(0.0 - 0.0) / 2.0, (2.0 - 2.0) / 2.0]
+
+
+def test_side_fits_of_short_runs_warn_nothing() -> None:
+    t = np.arange(6) * 0.1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, _, ok = _side_fits(t, np.arange(6.0), 3)  # windows of one point: a zero determinant
+    assert not ok.any()
+
+
+def test_ten_windows_are_enough_and_nine_are_not() -> None:
+    t = (np.arange(10) + 0.5) * W
+    z = 50.0 * (np.arange(10) >= 5) + np.random.default_rng(11).normal(0, 0.1, 10)
+    assert find_step_candidates(t, z, 4, 1.0, 5.0, W) == [(float(t[4]) - W, float(t[5]) + W)]
+    assert find_step_candidates(t[1:], z[1:], 4, 1.0, 5.0, W) == []
+
+
+def test_a_quiet_line_has_no_step_even_at_a_tiny_smallest_size() -> None:
+    # boundaries without k windows on a side have no jump (0), not one of 1 us
+    assert find_step_candidates(CENTRES, _noisy(12, 0.001) + 0.3 * CENTRES, 10, 0.1, 5.0, W) == []
+
+
+def _kink_margin(t: F64, z: F64, j: int, reach: int) -> float | None:
+    """The RSS a hinge anywhere leaves less the RSS of two lines with a jump after window ``j``
+    (``reach`` windows each side), from explicit designs; None under 8 windows."""
+    lo, hi = max(0, j + 1 - reach), min(len(t), j + 1 + reach)
+    tt, zz = t[lo:hi] - t[lo:hi].mean(), z[lo:hi]
+    if len(tt) < 8:
+        return None
+    b = (tt[j - lo] + tt[j + 1 - lo]) / 2.0
+
+    def rss(*cols: F64) -> float:
+        a = np.column_stack([np.ones(len(tt)), tt, *cols])
+        return float(np.sum((zz - a @ np.linalg.lstsq(a, zz, rcond=None)[0]) ** 2))
+
+    jump = rss(np.where(tt > b, tt - b, 0.0), np.where(tt > b, 1.0, 0.0))
+    return min(rss(np.where(tt > h, tt - h, 0.0)) for h in tt[1:-1]) - jump
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**20), n=st.integers(12, 60), reach=st.integers(4, 30), size=st.floats(0.0, 5.0))
+def test_jump_not_kink_is_the_rss_margin_against_n_sigma_noise(seed: int, n: int, reach: int, size: float) -> None:
+    """The test is ``margin >= (n_sigma sigma)^2``: just under and just over the noise that makes
+    it an equality, the answer flips."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.05, 0.15, n))
+    j = int(rng.integers(2, n - 3))
+    z = rng.normal(0, 1.0, n) + size * (np.arange(n) > j) + 0.5 * size * np.maximum(t - t[j // 2], 0.0)
+    margin = _kink_margin(t, z, j, reach)
+    if margin is None:
+        assert _jump_not_kink(t, z, j, reach, 1.0, 5.0)
+        return
+    if margin <= 1e-9:
+        assert not _jump_not_kink(t, z, j, reach, 1e-6, 5.0)
+        return
+    edge = float(np.sqrt(margin)) / 5.0
+    assert _jump_not_kink(t, z, j, reach, edge * (1 - 1e-6), 5.0)
+    assert not _jump_not_kink(t, z, j, reach, edge * (1 + 1e-6), 5.0)
+
+
+@pytest.mark.parametrize("noise", [0.3, 3.0])
+def test_a_drift_change_is_kept_exactly_when_it_is_n_sigma(noise: float) -> None:
+    """One hinge, its significance measured with the window minima's noise as find_hinges
+    estimates it (robust sigma of the differences over sqrt 2): kept for n_sigma just under
+    that, dropped just over."""
+    z = _hinged(13, ((15.0, 1.5),), noise)
+    sigma = _robust_sigma(np.diff(z)) / np.sqrt(2.0)
+    best = _best_hinge(T300, z, 10, sigma)
+    assert best is not None
+    ratio = abs(best[1]) / best[2]
+    assert len(find_hinges(T300, z, 10, 0.1, ratio * 0.98)) == 1
+    assert find_hinges(T300, z, 10, 0.1, ratio * 1.02) == []
+
+
+def test_the_step_goes_before_or_after_the_stretchs_packets() -> None:
+    x = np.round(np.arange(20) * 0.01, 6)
+    d = Direction(x, 10.0 + 300.0 * (x >= 0.1) + np.r_[0.0, 2.0, 1.0].repeat(7)[:20], 1.0)
+    one = locate_step([d], 0.095, 0.105, 0.03)  # one packet (0.1 s) in the stretch, after the step
+    assert one is not None and one == _loop_locate_step([d], 0.095, 0.105, 0.03)
+    assert one[0] == pytest.approx((0.095 + 0.1) / 2.0)
+    first = locate_step([d], 0.085, 0.115, 0.03)  # 0.09 before the step, 0.10 and 0.11 after it
+    assert first is not None and first[0] == pytest.approx((0.09 + 0.1) / 2.0)
