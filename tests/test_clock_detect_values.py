@@ -271,6 +271,9 @@ def test_a_line_or_a_change_under_the_smallest_has_no_drift_change() -> None:
     small = _hinged(4, ((15.0, 0.3),), 0.001)  # clear in the noise, under min_change_ppm
     assert find_hinges(T300, small, 10, 0.5, 5.0) == []
     assert len(find_hinges(T300, small, 10, 0.1, 5.0)) == 1
+    assert len(find_hinges(T300, small, 10, 0.2, 5.0)) == 1  # 1.5x the smallest: kept
+    # noise-free: the minima's noise is taken as 1 ns, so a 0.6 ppm change is thousands of sigma
+    assert len(find_hinges(T300, 0.6 * np.maximum(T300 - 15.0, 0.0), 10, 0.5, 50.0)) == 1
     loud = _hinged(5, ((15.0, 2.0),), 40.0)
     best = _best_hinge(T300, loud, 10, _robust_sigma(np.diff(loud)) / np.sqrt(2.0))
     assert best is not None and 0.5 < abs(best[1]) < 5.0 * best[2]  # over the smallest, under 5 sigma
@@ -315,10 +318,13 @@ def test_best_hinge_is_the_least_squares_hinge(seed: int, n: int, min_len: int) 
 
 def test_best_hinge_uses_a_grid_of_400_for_long_series() -> None:
     t = np.arange(1000) * 0.1
-    got = _best_hinge(t, 5.0 * np.maximum(t - t[437], 0.0), 10, 1.0)
+    got = _best_hinge(t, 5.0 * np.maximum(t - t[137], 0.0), 10, 1.0)
     assert got is not None
     grid = np.unique(np.linspace(10, 1000 - 10 - 1, 400).astype(np.int64))
-    assert got[0] in grid and abs(got[0] - 437) <= 3
+    assert got[0] in grid and abs(got[0] - 137) <= 3
+    # the shortest series with a place for a hinge: min_len on each side of one point
+    assert _best_hinge(t[:21], 5.0 * np.maximum(t[:21] - t[10], 0.0), 10, 1.0) is not None
+    assert _best_hinge(t[:20], 5.0 * np.maximum(t[:20] - t[10], 0.0), 10, 1.0) is None
 
 
 def test_joint_hinges_recovers_the_changes_and_their_errors() -> None:
@@ -361,8 +367,8 @@ def test_refine_moves_a_hinge_to_its_least_squares_place() -> None:
 def test_fine_place_puts_a_hinge_between_window_centres() -> None:
     z = 25.0 * np.maximum(T300 - 12.34, 0.0)
     (got,) = _fine_place(T300, z, [123], [])
-    step = (T300[124] - T300[122]) / 80
-    assert abs(got - 12.34) <= step / 2 + 1e-12, got
+    # 81 places from the window before to the one after, 2.5 ms apart: 12.34 s is the 37th
+    assert got == pytest.approx(12.34, abs=1e-9), got
 
 
 def _loop_locate_step(dirs: list[Direction], lo: float, hi: float, context: float) -> tuple[float, float] | None:
