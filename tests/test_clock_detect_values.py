@@ -590,3 +590,30 @@ def test_the_step_goes_before_or_after_the_stretchs_packets() -> None:
     assert one[0] == pytest.approx((0.095 + 0.1) / 2.0)
     first = locate_step([d], 0.085, 0.115, 0.03)  # 0.09 before the step, 0.10 and 0.11 after it
     assert first is not None and first[0] == pytest.approx((0.09 + 0.1) / 2.0)
+
+
+def test_window_series_drops_by_each_directions_own_median_count() -> None:
+    """``b``: 12 windows of 10 packets and 9 of one (dropped: under half its median of 10);
+    ``a``: 9 of b's full windows, 4 packets each but one with 1.  a's median is over its own
+    windows (4: its 1-packet window dropped), not over all 21 (0: kept); the pair then has 8
+    windows, and the windows both dropped (inf less inf) warn nothing."""
+    xb = np.concatenate([np.repeat(np.arange(12) * 0.1, 10) + np.tile(np.arange(10) * 0.005, 12) + 0.001,
+                         np.arange(12, 21) * 0.1 + 0.05])
+    counts_a = [4, 4, 4, 4, 4, 1, 4, 4, 4]
+    xa = np.concatenate([k * 0.1 + 0.002 + np.arange(c) * 0.01 for k, c in enumerate(counts_a)])
+    a, b = Direction(np.round(xa, 6), np.zeros(xa.size), 1.0), Direction(np.round(xb, 6), np.zeros(xb.size), -1.0)
+    res = [np.arange(xa.size, dtype=np.float64), np.arange(xb.size, dtype=np.float64)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t, z = window_series([a, b], res, 0.1)
+    want = _loop_window_series([a, b], res, 0.1, ())
+    np.testing.assert_array_equal(t, want[0])
+    np.testing.assert_array_equal(z, want[1])
+    assert t.size == 8
+
+
+def test_a_jump_without_k_windows_on_a_side_is_not_a_candidate() -> None:
+    # a 50 us jump after the second window: its boundary has 2 windows on the left, under the 4
+    # a line fit needs, so it is no candidate (the fit says it cannot place steps that near an end)
+    z = _noisy(14, 0.01) + 50.0 * (np.arange(200) >= 2)
+    assert find_step_candidates(CENTRES, z, 10, 0.5, 5.0, W) == []
