@@ -469,16 +469,16 @@ def _beyond_hold(sent: list[tuple[int, int, int]], arrived: dict[int, int], key:
 
 def test_impairment_adds_requested_delay(impaired_run: Run):
     m = impaired_run.manifest["impairment"]
-    plant_t = {r: t for t, r, _ in impaired_run.p_sent}
-    fwd = np.array([t - plant_t[r] for t, r, _ in impaired_run.c_recv if r in plant_t])
-    ctrl_t = {s: t for t, _, s in impaired_run.c_sent}
-    back = np.array([t - ctrl_t[s] for t, _, s in impaired_run.p_recv if s in ctrl_t])
     bridge = m["bridge"]
     q = {p: bridge.get(f"release_lateness_p{p}_ns", 0) for p in (25, 50, 75)} if bridge else {25: 0, 50: 0, 75: 0}
     if q[75] > 500_000:
         pytest.skip(f"machine too loaded: the impairment bridge released half its frames late by "
                     f"{q[25] / 1e3:.0f}-{q[75] / 1e3:.0f} us (p25-p75, > 500 us), the size of the jitter under test")
     if bridge is None:  # netem: the kernel draws the delays; their distribution is what can be checked
+        plant_t = {r: t for t, r, _ in impaired_run.p_sent}
+        ctrl_t = {s: t for t, _, s in impaired_run.c_sent}
+        fwd = np.array([t - plant_t[r] for t, r, _ in impaired_run.c_recv if r in plant_t])
+        back = np.array([t - ctrl_t[s] for t, _, s in impaired_run.p_recv if s in ctrl_t])
         for d in (fwd, back):
             assert len(d) > 450
             assert abs(np.median(d) - 1_000_000) < 300_000
