@@ -445,13 +445,14 @@ def test_locate_step_is_the_loop_over_splits(seed: int, step_us: float, a: int, 
 
 def test_locate_step_needs_three_packets_on_each_side_exactly() -> None:
     x = np.round(np.arange(20) * 0.01, 6)
-    y = 10.0 + 300.0 * (x >= 0.1) + np.r_[0.0, 2.0, 1.0] .repeat(7)[:20]
+    y = 10.0 + 300.0 * (x >= 0.1) + np.r_[0.0, 2.0, 1.0].repeat(7)[:20]
     d = Direction(x, y, 1.0)
     # the stretch [0.06, 0.12]: before it 0.03, 0.04, 0.05 are the context's three (0.03 = lo - context)
     assert locate_step([d], 0.06, 0.12, 0.03) is not None
     assert _loop_locate_step([d], 0.06, 0.12, 0.03) is not None
     assert locate_step([d], 0.06, 0.12, 0.029) is None  # two before it
-    assert locate_step([d], 0.05, 0.16, 0.03) is None  # 0.17, 0.18, 0.19: then only 0.19 - 0.16... two after
+    # after [0.05, 0.16]: 0.17 and 0.18 only, as 0.16 + 0.03 falls just under 0.19 in floating point
+    assert locate_step([d], 0.05, 0.16, 0.03) is None
     assert locate_step([d], 0.05, 0.16, 0.031) is not None
 
 
