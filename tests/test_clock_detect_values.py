@@ -451,7 +451,7 @@ def test_locate_step_needs_three_packets_on_each_side_exactly() -> None:
     assert locate_step([d], 0.06, 0.12, 0.03) is not None
     assert _loop_locate_step([d], 0.06, 0.12, 0.03) is not None
     assert locate_step([d], 0.06, 0.12, 0.029) is None  # two before it
-    # after [0.05, 0.16]: 0.17 and 0.18 only, as 0.16 + 0.03 falls just under 0.19 in floating point
+    # before [0.05, 0.16]: 0.03 and 0.04 only, as 0.05 - 0.03 is just over 0.02 in floating point
     assert locate_step([d], 0.05, 0.16, 0.03) is None
     assert locate_step([d], 0.05, 0.16, 0.031) is not None
 
