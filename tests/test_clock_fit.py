@@ -440,6 +440,45 @@ def test_window_minima_that_the_machine_held_back_do_not_bend_the_line() -> None
     fit = fit_clock(data["fwd_send_ref"], data["fwd_recv_local"], data["rev_send_local"], data["rev_recv_ref"])
     assert abs(fit.drift_ppm - 150.0) < 0.1, (fit.drift_ppm, fit.method)
     assert fit.method == "lp (both directions)"
+    # asked for, the refinement is tried and still refused by the floor it would leave
+    forced = fit_clock(data["fwd_send_ref"], data["fwd_recv_local"], data["rev_send_local"], data["rev_recv_ref"],
+                       method="lp+wmin")
+    assert forced.method == "lp (both directions)" and forced.drift_ppm == fit.drift_ppm
+
+
+def test_rig_pair_on_a_busy_core_keeps_the_envelope() -> None:
+    """The packets of a 4 s MAVLink rig run (1000 each way, declared drift 150 ppm; the true
+    delays' floors lean -0.00 and -0.18 ppm) made with one core busy: their floors are dense
+    (9 % of the packets within 1 us of the envelope), the LP has 149.97, and the window minima,
+    moved by the load, bent the line to 149.04 with a round-trip floor still above -2 us.  The
+    default keeps the LP; the refinement stays available when asked for."""
+    data = np.load(Path(__file__).parent / "data" / "clock-pair-busy-core.npz")
+    args = (data["fwd_send_ref"], data["fwd_recv_local"], data["rev_send_local"], data["rev_recv_ref"])
+    fit = fit_clock(*args)
+    assert fit.method == "lp (both directions)" and abs(fit.drift_ppm - 150.0) < 0.1, (fit.drift_ppm, fit.method)
+    forced = fit_clock(*args, method="lp+wmin")
+    assert forced.method == "lp+wmin (both directions)" and abs(forced.drift_ppm - 150.0) > 0.5
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_dense_floor_is_fitted_by_the_envelope(seed: int) -> None:
+    """5 % of each direction's packets delivered in exactly the minimum time (a floor like a rig's,
+    the rest lognormal), then a load that holds back the others more and more over the second
+    half (up to 30 us): the default is the LP, as close as the µs stamps allow; the window
+    minima's is several times further off (a hand check: 0.005-0.05 ppm against under 0.002)."""
+    p = make_pair(12_000, drift_ppm=150.0, seed=seed)
+    rng = np.random.default_rng(seed)
+    at_f, at_r = rng.random(len(p.fwd_send_ref)) < 0.05, rng.random(len(p.rev_send_local)) < 0.05
+    fr = p.fwd_recv_local - np.where(at_f, p.fwd_delay_ns - 150_000, 0)
+    rr = p.rev_recv_ref - np.where(at_r, p.rev_delay_ns - 150_000, 0)
+    for t, recv, at in ((p.fwd_send_ref, fr, at_f), (p.rev_recv_ref, rr, at_r)):
+        late = np.clip((t - t[0]) / (t[-1] - t[0]) - 0.5, 0.0, None) * 60_000
+        recv += np.where(at, 0, late).astype(np.int64)
+    args = (p.fwd_send_ref, fr, p.rev_send_local, rr)
+    fit = fit_clock(*args)
+    err = abs(fit.drift_ppm - p.mean_drift_ppm)
+    assert fit.method == "lp (both directions)" and err <= 0.002, (fit.drift_ppm, fit.method)
+    assert abs(fit_clock(*args, method="lp+wmin").drift_ppm - p.mean_drift_ppm) > 2 * err
 
 
 def test_datagrams_in_same_time_threes_fit_as_single_ones() -> None:

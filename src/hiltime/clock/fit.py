@@ -18,10 +18,12 @@ The pipeline, chosen by ``bench/bench_clock.py``:
    ``MIN_DRIFT_CHANGE_PPM`` is dropped (window minima that moved with a
    machine's load, not the clock: the shipped TCP rig run had one of 0.06 ppm,
    which the refinement below bent to +-0.5 ppm, a 0.076 ppm drift error), and
-   the LP is solved once more without it; then it is refined by a Huber regression of
-   the lowest 10 % of every 50-packet window (``"lp+wmin"``): the benchmark
-   shows it 2-8 times more accurate than the hull LP and an order of
-   magnitude better than least squares.
+   the LP is solved once more without it; then, where the delay floor is sparse, it is
+   refined by a Huber regression of the lowest 10 % of every 50-packet window
+   (``"lp+wmin"``): on synthetic pairs the benchmark shows it 2-8 times more
+   accurate than the hull LP and an order of magnitude better than least
+   squares.  Where the floor is dense (real rigs: many packets delivered in the
+   minimum time) the LP is pinned to it and kept.
 """
 
 from __future__ import annotations
@@ -56,6 +58,10 @@ WMIN_WINDOW_PACKETS = 50
 #: tenth the machine held back bent it 2.4 ppm off (floor -6.6 us; the LP's 150.04 ppm for a
 #: declared 150 left +1.4 us).  The slack covers microsecond timestamps.
 WMIN_FLOOR_SLACK_US = 2.0
+#: The refinement is not tried (``method="auto"``) where a direction's floor is dense: at least
+#: this share of its packets within this height (µs) of the envelope (see :func:`_dense_floor`).
+DENSE_FLOOR_SHARE = 0.01
+NEAR_FLOOR_US = 1.0
 #: Shortest segment of a drift change, in windows.
 HINGE_MIN_WINDOWS = 20
 #: A drift change must exceed this many standard errors and this size (ppm).
@@ -118,7 +124,10 @@ def fit_clock(
     method : {"auto", "lp", "lp+wmin"}
         ``"lp"``: the two-direction lower-envelope LP alone; ``"lp+wmin"``:
         refined by a robust regression of window minima; ``"auto"``: the
-        refinement when there are enough windows (>= 10 per direction).
+        refinement when there are enough windows (>= 10 per direction) and
+        the floor is sparse (under 1 % of each direction's packets within
+        1 µs of the envelope: a dense floor pins the LP, and the window
+        minima would only add the machine's load to it).
     round_index : array of int, optional
         Round number of each forward packet; step indices are given in it.
     min_delay_ns : int
@@ -217,7 +226,7 @@ def fit_clock(
     enough = span / wmin_window >= 10
     used = "lp"
     scale_us = 0.0
-    if method == "lp+wmin" or (method == "auto" and enough):
+    if method == "lp+wmin" or (method == "auto" and enough and not _dense_floor(dirs, basis, c, theta)):
         c_w, theta_w, scale = window_minima_fit(dirs, basis, c, theta, wmin_window)
         if (np.all(np.isfinite(theta_w)) and np.isfinite(scale)
                 and _floor_us(dirs, basis, theta_w) >= min(_floor_us(dirs, basis, theta), 0.0) - WMIN_FLOOR_SLACK_US):
@@ -304,6 +313,23 @@ def _rough_trend(xf: I64, yf: I64, xr: I64, yr: I64, use_f: bool, use_r: bool,
         return y0, 0.0
     dy = float(np.median(p[-q:] - y0)) - float(np.median(p[:q] - y0))
     return y0, dy / dt
+
+
+def _dense_floor(dirs: list[Direction], basis: Basis, c: F64, theta: F64) -> bool:
+    """Whether a direction has ``DENSE_FLOOR_SHARE`` of its packets within ``NEAR_FLOOR_US`` of
+    its envelope: a floor the LP is pinned to all along, which the window minima can only bend.
+
+    Where the floor is sparse (a few hull vertices, as under lognormal or gamma delays) the
+    window minima average its noise down: on synthetic pairs the refinement is 1.4-3 times
+    closer, and under 0.3 % of the packets of a 60 s pair lie within 1 us of the envelope.  On
+    rig runs 0.4-20 % do (3-15 % typically), and there the window minima add what the machine's
+    load did to them: on 57 saved runs of 4-8 s the LP's drift was within 0.17 ppm of the
+    declared one, the refinement's within 0.96 (a busy core: 149.04 ppm for 150, the LP 149.97).
+    """
+    for r in residuals(dirs, basis, c, theta):
+        if len(r) and np.mean(r - r.min() <= NEAR_FLOOR_US) >= DENSE_FLOOR_SHARE:
+            return True
+    return False
 
 
 def _floor_us(dirs: list[Direction], basis: Basis, theta: F64) -> float:
