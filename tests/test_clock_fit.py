@@ -449,7 +449,7 @@ def test_window_minima_that_the_machine_held_back_do_not_bend_the_line() -> None
 def test_rig_pair_on_a_busy_core_keeps_the_envelope() -> None:
     """The packets of a 4 s MAVLink rig run (1000 each way, declared drift 150 ppm; the true
     delays' floors lean -0.00 and -0.18 ppm) made with one core busy: their floors are dense
-    (9 % of the packets within 1 us of the envelope), the LP has 149.97, and the window minima,
+    (7 and 9 % of the packets within 1 us of the envelope), the LP has 149.97, and the window minima,
     moved by the load, bent the line to 149.04 with a round-trip floor still above -2 us.  The
     default keeps the LP; the refinement stays available when asked for."""
     data = np.load(Path(__file__).parent / "data" / "clock-pair-busy-core.npz")

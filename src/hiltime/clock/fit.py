@@ -317,14 +317,16 @@ def _rough_trend(xf: I64, yf: I64, xr: I64, yr: I64, use_f: bool, use_r: bool,
 
 def _dense_floor(dirs: list[Direction], basis: Basis, c: F64, theta: F64) -> bool:
     """Whether a direction has ``DENSE_FLOOR_SHARE`` of its packets within ``NEAR_FLOOR_US`` of
-    its envelope: a floor the LP is pinned to all along, which the window minima can only bend.
+    its envelope: a floor the LP is pinned to, which the window minima can only bend.
 
     Where the floor is sparse (a few hull vertices, as under lognormal or gamma delays) the
     window minima average its noise down: on synthetic pairs the refinement is 1.4-3 times
     closer, and under 0.3 % of the packets of a 60 s pair lie within 1 us of the envelope.  On
     rig runs 0.4-20 % do (3-15 % typically), and there the window minima add what the machine's
-    load did to them: on 57 saved runs of 4-8 s the LP's drift was within 0.17 ppm of the
-    declared one, the refinement's within 0.96 (a busy core: 149.04 ppm for 150, the LP 149.97).
+    load did to them: on 54 saved runs of 4-8 s the LP's drift was within 0.17 ppm of the
+    declared one (rms 0.055), the refinement's within 0.96 (rms 0.29; a busy core: 149.04 ppm
+    for 150, the LP 149.97); on two 60 s runs, idle and with a core busy, the LP's within
+    0.002 ppm, the refinement's 0.006 and 0.029.
     """
     for r in residuals(dirs, basis, c, theta):
         if len(r) and np.mean(r - r.min() <= NEAR_FLOOR_US) >= DENSE_FLOOR_SHARE:
