@@ -27,7 +27,7 @@ from hiltime.rigrun import (
     tick_stats,
 )
 from hiltime.rigrun.behave import Codec, EchoController, EchoPlant, counter
-from hiltime.rigrun.endpoint import ReceiveBuffer, run_endpoint
+from hiltime.rigrun.endpoint import SO_TIMESTAMPNS, ReceiveBuffer, run_endpoint
 from hiltime.rigrun.pcaptime import pcap_bytes
 from hiltime.rigrun.tcpdump import parse_tcpdump_stats
 
@@ -234,6 +234,36 @@ def test_receive_buffer_drop_tail_and_fifo_order():
     buf.wait_until(time.monotonic_ns() + 1_000_000, spin_ns=200_000)
     assert (buf.received, buf.app_drops, len(buf.fifo)) == (5, 3, 2)
     assert buf.pop() == b"\x00" * 8 and buf.pop() == b"\x01" * 8 and buf.pop() is None
+    rx.close()
+    tx.close()
+
+
+def test_receive_buffer_counts_datagrams_stamped_before_a_read_that_missed_them():
+    """``late_to_read``: by the kernel's own receive stamps (SO_TIMESTAMPNS, the captures' time),
+    a datagram stamped before a tick's read had emptied the socket but taken only by a later
+    drain was missed by that read.  Datagrams queued before a read are not late (it takes them);
+    a read's end stands in here for one the receive path beat by a few microseconds."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    rx.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    buf = ReceiveBuffer(rx, capacity=8)
+    for i in range(2):
+        tx.sendto(bytes([i]) * 8, rx.getsockname())
+    time.sleep(0.02)
+    buf.read()  # takes both: queued before it
+    assert (buf.received, buf.late_to_read) == (2, 0)
+    for i in range(3):
+        tx.sendto(bytes([i]) * 8, rx.getsockname())
+    time.sleep(0.02)
+    buf._read_end_rt = time.time_ns()  # a read that ended after their stamps and did not take them
+    buf.drain()
+    assert (buf.received, buf.late_to_read) == (5, 3)
+    tx.sendto(b"x" * 8, rx.getsockname())  # stamped after that read: not late
+    time.sleep(0.02)
+    buf.read()
+    assert (buf.received, buf.late_to_read) == (6, 3)
     rx.close()
     tx.close()
 

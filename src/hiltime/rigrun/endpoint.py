@@ -50,6 +50,8 @@ from .rt import set_realtime, sleep_until, tick_stats, wait_draining
 from .stream import StreamBuffer
 
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux value; Python does not export it
+#: the kernel's receive timestamp of each datagram (CLOCK_REALTIME ns), the one the captures carry
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux (asm-generic) value, also SCM_TIMESTAMPNS
 
 
 class ReceiveBuffer:
@@ -63,23 +65,35 @@ class ReceiveBuffer:
         self.app_drops = 0
         self.kernel_drops = 0  # latest SO_RXQ_OVFL value (cumulative per socket)
         self.max_occupancy = 0
+        # datagrams the kernel stamped (and the capture shows) before a tick's read had drained the
+        # socket, that reached the socket only after it: no capture can tell that the read missed them
+        self.late_to_read = 0
+        self._read_end_rt = -1  # CLOCK_REALTIME when the last tick's read found the socket empty
 
     def drain(self) -> None:
         """Move every datagram waiting in the socket into the FIFO (drop-tail when full)."""
         while True:
             try:
-                data, anc, _flags, _addr = self.sock.recvmsg(65535, socket.CMSG_SPACE(4))
+                data, anc, _flags, _addr = self.sock.recvmsg(65535, socket.CMSG_SPACE(4) + socket.CMSG_SPACE(16))
             except BlockingIOError:
                 return
             for level, kind, cdata in anc:
                 if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(cdata) >= 4:
                     self.kernel_drops = struct.unpack("I", cdata[:4])[0]
+                elif level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(cdata) >= 16:
+                    sec, nsec = struct.unpack("qq", cdata[:16])
+                    self.late_to_read += sec * 1_000_000_000 + nsec < self._read_end_rt
             self.received += 1
             if len(self.fifo) >= self.capacity:
                 self.app_drops += 1
             else:
                 self.fifo.append(data)
                 self.max_occupancy = max(self.max_occupancy, len(self.fifo))
+
+    def read(self) -> None:
+        """A tick's read: drain the socket and note when it was found empty."""
+        self.drain()
+        self._read_end_rt = time.time_ns()
 
     def pop(self) -> bytes | None:
         return self.fifo.popleft() if self.fifo else None
@@ -172,7 +186,7 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
             stalls.append((k, s0, time.monotonic_ns()))
         w = time.monotonic_ns()
         behaviour.before(k)
-        buf.drain()
+        buf.read()
         packet = buf.pop()
         out = behaviour.step(k, packet)
         if out is not None:
@@ -217,6 +231,7 @@ def run_endpoint(cfg: dict[str, Any], t0_ns: int, n_ticks: int, sock: socket.soc
         "fifo_capacity": buf.capacity,
         "fifo_max_occupancy": buf.max_occupancy,
         "kernel_drops_rxq_ovfl": buf.kernel_drops,
+        "late_to_read": buf.late_to_read,  # None over TCP
         "kernel_drops_proc_net_udp": proc_udp_drops(int(cfg["bind"][1])) if key_message is None else None,
         "socket_rcvbuf_bytes": sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF),
         "tick": stats.to_dict(),
@@ -257,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(cfg["socket_buffer"]))
         sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 18)  # a stalled receiver must not fail our sends
         sock.bind(bind)
         sock.setblocking(False)

@@ -92,7 +92,8 @@ class RigRunResult:
     endpoints : per role (``plant``, ``controller``) the endpoint's statistics:
         ticks, sent, received (``received_after_end`` of them read after the last tick, which no
         buffer dropped), app_drops (while the loop ran), empty_reads
-        (``empty_reads_unsent`` of them on ticks that sent nothing), kernel drops, sched and
+        (``empty_reads_unsent`` of them on ticks that sent nothing), late_to_read (datagrams
+        stamped before a tick's read emptied the socket, queued to it after), kernel drops, sched and
         the ``tick`` timing (:class:`hiltime.rigrun.rt.TickStats` fields).
     tcpdump : per role tcpdump's final counters (captured, dropped_by_kernel ...).
     manifest : the full ``manifest.json`` content.

@@ -77,6 +77,11 @@ class StreamBuffer:
         self.kernel_drops = 0
         self.max_occupancy = 0
         self.dropping = False  # the frames after a dropped item go with it
+        self.late_to_read: int | None = None  # not measured: a segment's frames are stamped as one
+
+    def read(self) -> None:
+        """A tick's read: drain the socket."""
+        self.drain()
 
     def drain(self) -> None:
         while True:
