@@ -8,7 +8,8 @@ note must agree exactly."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -57,6 +58,31 @@ class Rig:
     exec_at_bo: tuple[I64, I64] | None
     consumed: str | None
     has_seq: bool
+    clock: Callable[[I64], I64] = to_ref  # controller ns -> plant ns
+
+
+def at_epoch(rig: Rig) -> Rig:
+    """The same rig with each clock's first record at 0 ns and the first round 0: a capture of the
+    Unix epoch, where 0 is a time and a round like any other (only -1 is unknown)."""
+    p = min(int(d.ts_ns.min()) for d in (rig.po, rig.bd) if len(d))
+    c = min(int(d.ts_ns.min()) for d in (rig.pd_, rig.bo) if len(d))
+    r = min(int(d.round[d.round >= 0].min()) for d in (rig.po, rig.pd_) if (d.round >= 0).any())
+
+    def shift(d: Direction, dt: int, rounds_consumed: bool) -> Direction:
+        cons = d.consumed
+        if cons is not None and rounds_consumed:
+            cons = np.where(cons >= 0, cons - r, cons)
+        return Direction(d.name, d.ts_ns - dt, np.where(d.round >= 0, d.round - r, d.round), d.seq, cons)
+
+    def clock(t: I64) -> I64:
+        return rig.clock(np.asarray(t, dtype=np.int64) + c) - p
+
+    ex = None if rig.exec_at_bo is None else (rig.exec_at_bo[0] - c, rig.exec_at_bo[1])
+    return replace(rig, po=shift(rig.po, p, rig.consumed == "round"), bd=shift(rig.bd, p, False),
+                   pd_=shift(rig.pd_, c, False), bo=shift(rig.bo, c, False),
+                   cov_plant=None if rig.cov_plant is None else (rig.cov_plant[0] - p, rig.cov_plant[1] - p),
+                   cov_ctrl_ref=None if rig.cov_ctrl_ref is None else (rig.cov_ctrl_ref[0] - p, rig.cov_ctrl_ref[1] - p),
+                   exec_at_bo=ex, clock=clock)
 
 
 def _dir(name: str, rows: list[tuple[int, int, int, int]], seq: bool, consumed: bool) -> Direction:
@@ -196,7 +222,7 @@ def reference(rig: Rig) -> tuple[dict[str, list[Any]], dict[str, list[Any]], dic
     ipo, ipd = _first_per_round(po, r0, n), _first_per_round(pd_, r0, n)
     t_PO = [int(po.ts_ns[i]) if i != U else U for i in ipo]
     t_PD = [int(pd_.ts_ns[i]) if i != U else U for i in ipd]
-    rep = _replies(bo, bd, to_ref)
+    rep = _replies(bo, bd, rig.clock)
     nrep = len(rep["seq"])
     ifirst = [U] * n
     for i in range(nrep):
@@ -213,7 +239,7 @@ def reference(rig: Rig) -> tuple[dict[str, list[Any]], dict[str, list[Any]], dic
     T_e = [te_of.get(t, U) if t >= 0 else U for t in t_BO]
 
     def ref(t: int) -> int:
-        return int(to_ref(np.array([t]))[0])
+        return int(rig.clock(np.array([t]))[0])
 
     c: dict[str, list[Any]] = {k: [U] * n for k in ("dt_P", "dt_B", "dt_B_corr", "d_fwd", "d_rev", "T_d", "D_q1",
                                                      "t_apply", "consumed", "T_r", "D_q2")}
@@ -333,7 +359,7 @@ def reference(rig: Rig) -> tuple[dict[str, list[Any]], dict[str, list[Any]], dic
 
 
 def _build(rig: Rig) -> Timeline:
-    return build_timeline(rig.po, rig.bd, rig.pd_, rig.bo, sample_time_ns=TS, to_ref=to_ref,
+    return build_timeline(rig.po, rig.bd, rig.pd_, rig.bo, sample_time_ns=TS, to_ref=rig.clock,
                           coverage_plant=rig.cov_plant, coverage_controller_ref=rig.cov_ctrl_ref,
                           exec_at_bo=rig.exec_at_bo, consumed=rig.consumed, has_seq=rig.has_seq)
 
@@ -358,10 +384,26 @@ def _agree(rig: Rig) -> Timeline:
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), layout=st.sampled_from([("seq", True), ("round", False), (None, True),
                                                                  (None, False)]),
-       late_start=st.booleans(), early_stop=st.booleans(), with_exec=st.booleans())
+       late_start=st.booleans(), early_stop=st.booleans(), with_exec=st.booleans(), epoch=st.booleans())
 def test_build_timeline_is_the_round_by_round_definition(seed: int, layout: tuple[str | None, bool],
-                                                          late_start: bool, early_stop: bool, with_exec: bool) -> None:
-    _agree(make_rig(seed, layout[0], late_start, early_stop, with_exec, has_seq=layout[1]))
+                                                          late_start: bool, early_stop: bool, with_exec: bool,
+                                                          epoch: bool) -> None:
+    rig = make_rig(seed, layout[0], late_start, early_stop, with_exec, has_seq=layout[1])
+    _agree(at_epoch(rig) if epoch else rig)
+
+
+@pytest.mark.parametrize("consumed", ["seq", "round", None])
+def test_a_rig_at_the_epoch_is_timed_like_any_other(consumed: str | None) -> None:
+    """Time 0 and round 0 are known values: shifted to the epoch, each rig's intervals, counts
+    and fates are those of the rig itself (and the reference's)."""
+    for seed in range(12):
+        rig = make_rig(seed, consumed, seed % 3 == 0, seed % 4 == 0, seed % 2 == 0)
+        tl, te = _agree(rig), _agree(at_epoch(rig))
+        assert 0 in te.cols["t_PO"] or 0 in te.replies.t_BD  # the plant's first record, and the controller's
+        assert 0 in te.cols["t_PD"] or 0 in te.replies.t_BO
+        assert te.counts == tl.counts and list(te.cols["fate"]) == list(tl.cols["fate"])
+        for name in ("dt_P", "dt_B", "dt_B_corr", "d_fwd", "d_rev", "T_d", "D_q1", "T_r", "D_q2", "T_e"):
+            assert te.cols[name].tolist() == tl.cols[name].tolist(), name
 
 
 @pytest.mark.parametrize("consumed", ["seq", "round", None])
